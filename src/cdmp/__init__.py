@@ -1,0 +1,3 @@
+"""cdmp: neural motion planning with cascaded diffusion models."""
+
+__version__ = "0.1.0"

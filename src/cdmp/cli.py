@@ -1,0 +1,315 @@
+"""The ``cdmp`` command line: thin; parse, call the library, report.
+
+Bad input ends with exit code 2 and one line naming the file, the problem and the field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from importlib import resources
+from pathlib import Path
+
+from cdmp.io import InputError
+
+EXIT_BAD_INPUT = 2
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, leave=False,
+                disable=None if not os.environ.get("CDMP_PROGRESS") else False)
+
+
+def _bundled(name: str) -> Path:
+    return Path(str(resources.files("cdmp") / "assets" / name))
+
+
+# ---------------------------------------------------------------------------------------------
+# commands
+# ---------------------------------------------------------------------------------------------
+
+
+def cmd_problems(a) -> int:
+    from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert, seed_ompl
+    from cdmp.io import save_problems
+    from cdmp.scenes import make_domain
+
+    domain = make_domain(a.domain)
+    solvable = None
+    if not a.no_verify:
+        seed_ompl(a.seed)
+        expert = OMPLExpert(domain.robot(), ExpertConfig(time_limit=a.verify_time, n_states=None))
+
+        def solvable(p):
+            return expert.plan(p.obstacles, p.start, p.goal)[0] is not None
+
+    probs = []
+    with _progress(a.num, f"problems {a.domain}") as bar:
+        for i in range(a.num):
+            probs.append(domain.sample(a.seed, i, solvable))
+            bar.update()
+    save_problems(a.out, domain.problem_set(probs))
+    print(f"wrote {a.num} {a.domain} problems to {a.out}")
+    return 0
+
+
+def cmd_generate(a) -> int:
+    import time
+
+    from cdmp.data.generate import GenerateConfig, generate
+
+    cfg = GenerateConfig(domain=a.domain, num=a.num, seed=a.seed, shard_size=a.shard_size)
+    t0 = time.perf_counter()
+    with _progress(a.num, f"generate {a.domain}") as bar:
+        man = generate(cfg, a.out, workers=a.workers, progress=bar.update, overwrite=a.overwrite)
+    dt = time.perf_counter() - t0
+    n = sum(s["range"][1] - s["range"][0] for s in man["shards"])
+    print(f"{a.out}: {n} trajectories in {len(man['shards'])} shards "
+          f"({'complete' if man['complete'] else 'incomplete'}); {dt:.1f} s this run")
+    return 0
+
+
+def _load_checked(path, strict: bool):
+    from cdmp.io import invalid_endpoints, load_problems
+    from cdmp.robots import make_robot
+
+    ps = load_problems(path)
+    robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
+    bad = invalid_endpoints(ps, robot)
+    if bad and strict:
+        pid, why = next(iter(bad.items()))
+        field, msg = why.split(": ", 1)
+        raise InputError(path, msg, problem_id=pid, field=field)
+    return ps, robot, bad
+
+
+def _planners(names: str, a):
+    from cdmp.planners import PlannerOptions, make_planner
+
+    opts = PlannerOptions(time_limit=a.time_limit, checkpoint=getattr(a, "checkpoint", None),
+                          device=getattr(a, "device", None))
+    out = {}
+    for name in [n.strip() for n in names.split(",") if n.strip()]:
+        try:
+            out[name] = make_planner(name, opts)
+        except KeyError as e:
+            raise InputError(None, e.args[0], field="--planner") from None
+    if not out:
+        raise InputError(None, "no planner named", field="--planner")
+    return out
+
+
+def cmd_bench(a) -> int:
+    from rich.console import Console
+
+    from cdmp.evaluation.bench import bench, results_table
+    from cdmp.experts.ompl_planner import seed_ompl
+    from cdmp.io import save_plans, save_results
+
+    ps, _robot, _bad = _load_checked(a.problems, a.strict)
+    planners = _planners(a.planner, a)
+    seed_ompl(a.seed)
+    bars = []
+
+    def factory(name, n):
+        bar = _progress(n, f"bench {name}")
+        bars.append(bar)
+        return bar.update
+
+    results, plans = bench(ps, planners, problems_file=str(a.problems), seed=a.seed,
+                           timeout=a.timeout, progress_factory=factory)
+    for b in bars:
+        b.close()
+    if a.out:
+        save_results(a.out, results)
+    if a.plans_dir:
+        for name, pl in plans.items():
+            save_plans(Path(a.plans_dir) / f"{name}.plans.json", name, str(a.problems), pl)
+    Console().print(results_table(results))
+    return 0
+
+
+def cmd_plan(a) -> int:
+    from cdmp.evaluation.bench import run_planner
+    from cdmp.experts.ompl_planner import seed_ompl
+    from cdmp.io import save_plans
+
+    ps, _robot, bad = _load_checked(a.problems, strict=not a.allow_invalid)
+    planner = next(iter(_planners(a.planner, a).values()))
+    seed_ompl(a.seed)
+    with _progress(len(ps), f"plan {a.planner}") as bar:
+        rows, plans = run_planner(planner, ps, a.seed, skip=bad, progress=bar.update)
+    save_plans(a.out, a.planner, str(a.problems), plans)
+    ok = sum(bool(r.get("success")) for r in rows)
+    print(f"wrote {len(plans)} plans to {a.out} ({ok}/{len(rows) - len(bad)} succeed)")
+    return 0
+
+
+def cmd_show(a) -> int:
+    from cdmp.evaluation.plots import show_problems
+    from cdmp.io import load_plans, load_problems
+
+    ps = load_problems(a.problems)
+    plans = {}
+    for p in a.plans or []:
+        name, pl = load_plans(p)
+        plans[name] = pl
+    show_problems(ps, a.out, plans, max_problems=a.max)
+    print(f"wrote {a.out}")
+    return 0
+
+
+def cmd_check(a) -> int:
+    ps, _robot, bad = _load_checked(a.problems, a.strict)
+    print(f"{a.problems}: {len(ps)} {ps.robot} problems, well formed; "
+          f"{len(bad)} with an invalid start or goal")
+    for pid, why in list(bad.items())[:20]:
+        print(f"  {pid}: {why}")
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from rich.console import Console
+
+    from cdmp.evaluation.bench import bench, results_table
+    from cdmp.evaluation.plots import show_problems
+    from cdmp.experts.ompl_planner import seed_ompl
+    from cdmp.io import load_problems, save_plans, save_results
+
+    src = _bundled("nav2d-demo.json")
+    ps = load_problems(src)
+    a.time_limit = 0.5
+    planners = _planners(a.planner, a)
+    seed_ompl(a.seed)
+    out = Path(a.out)
+    results, plans = bench(ps, planners, problems_file=str(src), seed=a.seed)
+    save_results(out / "results.json", results)
+    per = {}
+    for name, pl in plans.items():
+        save_plans(out / f"{name}.plans.json", name, str(src), pl)
+        per[name] = dict(pl)
+    show_problems(ps, out / "demo.png", per, title="cdmp demo: bundled nav2d problems")
+    Console().print(results_table(results, title=f"cdmp demo: {len(ps)} bundled nav2d problems"))
+    print(f"wrote {out / 'demo.png'}, {out / 'results.json'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# parser
+# ---------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cdmp", description="Neural motion planning with cascaded "
+                                "diffusion models.")
+    from cdmp import __version__
+
+    p.add_argument("--version", action="version", version=f"cdmp {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp):
+        sp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+        return sp
+
+    s = common(sub.add_parser("problems", help="make a problem set (cdmp.problems/v1)"))
+    s.add_argument("--domain", default="nav2d")
+    s.add_argument("--num", type=int, required=True)
+    s.add_argument("--out", required=True)
+    s.add_argument("--no-verify", action="store_true",
+                   help="skip the check that the expert solves each problem")
+    s.add_argument("--verify-time", type=float, default=0.5)
+    s.set_defaults(func=cmd_problems)
+
+    s = common(sub.add_parser("generate", help="expert dataset (sharded, resumable)"))
+    s.add_argument("--domain", default="nav2d")
+    s.add_argument("--num", type=int, required=True)
+    s.add_argument("--out", required=True)
+    s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    s.add_argument("--shard-size", type=int, default=500)
+    s.add_argument("--overwrite", action="store_true")
+    s.set_defaults(func=cmd_generate)
+
+    s = common(sub.add_parser("bench", help="run planners side by side, write cdmp.results/v1"))
+    s.add_argument("--problems", required=True)
+    s.add_argument("--planner", default="rrt-connect", help="comma-separated planner names")
+    s.add_argument("--out", default=None)
+    s.add_argument("--plans-dir", default=None, help="also write each planner's plans here")
+    s.add_argument("--checkpoint", default=None)
+    s.add_argument("--time-limit", type=float, default=1.0,
+                   help="budget of classical planners, seconds")
+    s.add_argument("--timeout", type=float, default=None,
+                   help="a plan slower than this (s) counts as a failure")
+    s.add_argument("--strict", action="store_true",
+                   help="an invalid start/goal is an input error (exit 2), not skipped")
+    s.set_defaults(func=cmd_bench)
+
+    s = common(sub.add_parser("plan", help="plan a problem set, write cdmp.plans/v1"))
+    s.add_argument("--problems", required=True)
+    s.add_argument("--planner", default="rrt-connect")
+    s.add_argument("--checkpoint", default=None)
+    s.add_argument("--out", required=True)
+    s.add_argument("--time-limit", type=float, default=1.0)
+    s.add_argument("--allow-invalid", action="store_true",
+                   help="skip problems with an invalid start/goal instead of failing")
+    s.set_defaults(func=cmd_plan)
+
+    s = common(sub.add_parser("show", help="draw problems and plans"))
+    s.add_argument("problems")
+    s.add_argument("--plans", action="append", help="a cdmp.plans/v1 file (repeatable)")
+    s.add_argument("--out", required=True)
+    s.add_argument("--max", type=int, default=16)
+    s.set_defaults(func=cmd_show)
+
+    s = common(sub.add_parser("check", help="validate a problems file"))
+    s.add_argument("problems")
+    s.add_argument("--strict", action="store_true")
+    s.set_defaults(func=cmd_check)
+
+    s = common(sub.add_parser("demo", help="the main job on the bundled defaults"))
+    s.add_argument("--out", default="demo-out")
+    s.add_argument("--planner", default="rrt-connect,rrt-star")
+    s.set_defaults(func=cmd_demo)
+    return p
+
+
+def _quiet_exit() -> None:
+    """OMPL's nanobind bindings report 'leaked' objects at interpreter exit; they are freed by
+    the OS anyway, and the report would look like an error to a user."""
+    import atexit
+
+    def hush():
+        try:
+            sys.stderr.flush()
+            fd = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(fd, 2)
+        except OSError:
+            pass
+
+    atexit.register(hush)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    if "ompl" in sys.modules or a.command in ("problems", "generate", "bench", "plan", "demo"):
+        _quiet_exit()
+    try:
+        return a.func(a)
+    except InputError as e:
+        print(f"cdmp: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as e:  # a bad option value that reached a config's validation
+        if os.environ.get("CDMP_DEBUG"):
+            raise
+        print(f"cdmp: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("cdmp: interrupted (finished work is kept; rerun to resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

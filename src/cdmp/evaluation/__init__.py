@@ -1,0 +1,1 @@
+"""Metrics, the benchmark runner, tables and plots."""

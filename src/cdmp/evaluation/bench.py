@@ -1,0 +1,135 @@
+"""The benchmark runner: every planner on the same problems, scored alike (``cdmp.results/v1``)."""
+
+from __future__ import annotations
+
+import platform
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import asdict
+
+import numpy as np
+
+from cdmp.evaluation.metrics import score_trajectory
+from cdmp.io import invalid_endpoints
+from cdmp.planners import Planner
+from cdmp.robots import make_robot
+from cdmp.types import PlanResult, ProblemSet
+
+
+def machine_description() -> str:
+    import os
+
+    return f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus, {platform.system()}"
+
+
+def run_planner(planner: Planner, ps: ProblemSet, seed: int = 0, timeout: float | None = None,
+                skip: dict[str, str] | None = None, progress=None
+                ) -> tuple[list[dict], list[tuple[str, PlanResult]]]:
+    """Plan and score every problem. A planner that raises, or overruns ``timeout`` seconds,
+    fails that problem; it never stops the run.
+
+    Returns ``(per_problem rows, [(id, PlanResult)])``.
+    """
+    robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
+    skip = skip or {}
+    rows, plans = [], []
+    for k, p in enumerate(ps.problems):
+        if p.id in skip:
+            rows.append({"id": p.id, "valid": False, "reason": skip[p.id]})
+            plans.append((p.id, PlanResult(None, 0.0, {"error": skip[p.id]})))
+            if progress:
+                progress()
+            continue
+        # Each problem gets its own stream, so a planner's result on problem k does not depend
+        # on which problems came before it.
+        rng = np.random.default_rng(np.random.SeedSequence([seed, k]))
+        t0 = time.perf_counter()
+        try:
+            result = planner.plan(p, robot, rng)
+            elapsed = time.perf_counter() - t0
+        except Exception as e:  # a planner's crash is its failure, not the benchmark's
+            elapsed = time.perf_counter() - t0
+            result = PlanResult(None, info={"error": f"{type(e).__name__}: {e}",
+                                            "traceback": traceback.format_exc(limit=3)})
+        result.time_s = elapsed
+        score = score_trajectory(robot, p, result.trajectory)
+        if timeout is not None and elapsed > timeout:
+            score.success = False
+            score.reason = (score.reason + "; " if score.reason else "") + "timed out"
+        row = {"id": p.id, **asdict(score), "time_s": elapsed}
+        if "error" in result.info:
+            row["error"] = result.info["error"]
+        rows.append(row)
+        plans.append((p.id, result))
+        if progress:
+            progress()
+    return rows, plans
+
+
+def summarize(rows: Sequence[dict]) -> dict:
+    """Rates over valid problems; times over all valid problems; path length over successes."""
+    valid = [r for r in rows if r.get("valid", True)]
+    n = len(valid)
+
+    def rate(key):
+        return float(np.mean([bool(r[key]) for r in valid])) if n else float("nan")
+
+    times = np.array([r["time_s"] for r in valid]) if n else np.array([np.nan])
+    lengths = [r["path_length"] for r in valid if r["success"] and r["path_length"] is not None]
+    return {
+        "n_valid": n,
+        "success_rate": rate("success"),
+        "collision_free_rate": rate("collision_free"),
+        "goal_reached_rate": rate("goal_reached"),
+        "median_time_s": float(np.median(times)),
+        "mean_time_s": float(np.mean(times)),
+        "p95_time_s": float(np.percentile(times, 95)),
+        "median_path_length": float(np.median(lengths)) if lengths else None,
+    }
+
+
+def bench(ps: ProblemSet, planners: dict[str, Planner], problems_file: str | None = None,
+          seed: int = 0, timeout: float | None = None, progress_factory=None
+          ) -> tuple[dict, dict[str, list[tuple[str, PlanResult]]]]:
+    """Run each planner on every problem -> ``(cdmp.results/v1 dict, {planner: plans})``."""
+    robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
+    skip = invalid_endpoints(ps, robot)
+    results = {
+        "format": "cdmp.results/v1",
+        "problems_file": problems_file,
+        "n_problems": len(ps),
+        "n_invalid": len(skip),
+        "machine": machine_description(),
+        "seed": seed,
+        "planners": {},
+    }
+    all_plans = {}
+    for name, planner in planners.items():
+        progress = progress_factory(name, len(ps)) if progress_factory else None
+        rows, plans = run_planner(planner, ps, seed, timeout, skip, progress)
+        results["planners"][name] = {**summarize(rows), "per_problem": rows}
+        all_plans[name] = plans
+    return results, all_plans
+
+
+def results_table(results: dict, title: str | None = None):
+    """A rich Table of one results dict."""
+    from rich.table import Table
+
+    t = Table(title=title or f"{results.get('n_problems')} problems "
+              f"({results.get('n_invalid', 0)} invalid, left out)")
+    for col in ("planner", "success", "coll-free", "goal", "t median", "t p95", "length"):
+        t.add_column(col, justify="right" if col != "planner" else "left")
+    for name, r in results["planners"].items():
+        ml = r.get("median_path_length")
+        t.add_row(name, f"{100 * r['success_rate']:.1f} %", f"{100 * r['collision_free_rate']:.1f} %",
+                  f"{100 * r['goal_reached_rate']:.1f} %", _fmt_time(r["median_time_s"]),
+                  _fmt_time(r["p95_time_s"]), "-" if ml is None else f"{ml:.3f}")
+    return t
+
+
+def _fmt_time(s: float) -> str:
+    if not np.isfinite(s):
+        return "-"
+    return f"{1000 * s:.1f} ms" if s < 1 else f"{s:.2f} s"

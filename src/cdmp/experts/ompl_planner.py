@@ -1,0 +1,244 @@
+"""Classical planners on OMPL, with cdmp's validity checker, and the expert's post-processing.
+
+Every step after the planner (shortcutting, smoothing, resampling) is re-validated against
+the true model (every state and every motion); a step that breaks validity is undone, and a
+plan that is still invalid at the end is discarded, never returned.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from cdmp.robots.base import path_valid
+
+# Name -> OMPL geometric planner class name. Any other OMPL planner is reachable by its
+# class name with the ``ompl:`` prefix (e.g. ``ompl:LBKPIECE1``).
+PLANNERS = {
+    "rrt-connect": "RRTConnect",
+    "rrt": "RRT",
+    "rrt-star": "RRTstar",
+    "informed-rrt-star": "InformedRRTstar",
+    "sorrt-star": "SORRTstar",
+    "bit-star": "BITstar",
+    "prm": "PRM",
+    "prm-star": "PRMstar",
+    "fmt": "FMT",
+    "kpiece": "KPIECE1",
+    "bkpiece": "BKPIECE1",
+    "aorrtc": "AORRTC",
+}
+# Planners that refine until their time budget ends (asymptotically optimal ones).
+OPTIMIZING = {"RRTstar", "InformedRRTstar", "SORRTstar", "BITstar", "PRMstar", "AORRTC"}
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """How the OMPL expert plans and post-processes.
+
+    Attributes:
+        planner: a key of :data:`PLANNERS` or ``ompl:<ClassName>``.
+        time_limit: planner budget in seconds (optimising planners use all of it).
+        simplify: shortcut the path (OMPL's vertex reduction and shortcutting).
+        smooth: B-spline smoothing (OMPL) after shortcutting.
+        n_states: resample to this many states (``None``: keep the planner's states).
+        clearance: plan for a robot inflated by this margin (units of the robot's geometry);
+            the result is still validated against the true model. Ignored when the start or
+            the goal lacks that clearance.
+        simplify_time: seconds for the simplifier.
+    """
+
+    planner: str = "rrt-connect"
+    time_limit: float = 1.0
+    simplify: bool = True
+    smooth: bool = True
+    n_states: int | None = 65
+    clearance: float = 0.0
+    simplify_time: float = 0.05
+
+    def __post_init__(self):
+        if self.planner not in PLANNERS and not self.planner.startswith("ompl:"):
+            raise ValueError(f"unknown OMPL planner {self.planner!r}; known: "
+                             f"{', '.join(PLANNERS)} or ompl:<ClassName>")
+        if self.time_limit <= 0:
+            raise ValueError("time_limit must be > 0")
+        if self.n_states is not None and self.n_states < 2:
+            raise ValueError("n_states must be >= 2")
+
+
+_OMPL = None
+
+
+def _ompl():
+    """Import OMPL once, lazily (``import cdmp`` stays light), with its logging off."""
+    global _OMPL
+    if _OMPL is None:
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)
+        _OMPL = (ob, og, ou)
+    return _OMPL
+
+
+def seed_ompl(seed: int) -> None:
+    """Seed OMPL's process-wide RNG (only effective before OMPL first samples)."""
+    _, _, ou = _ompl()
+    try:
+        ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
+    except Exception:  # already seeded in this process: OMPL refuses a second seed
+        pass
+
+
+def resample_uniform(path: np.ndarray, n: int) -> np.ndarray:
+    """``path (M, D)`` -> ``(n, D)`` evenly spaced by arc length along the polyline."""
+    path = np.asarray(path, dtype=np.float64)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return np.repeat(path[:1], n, axis=0)
+    t = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(t, s, path[:, d]) for d in range(path.shape[1])], axis=1)
+
+
+def resample_keep_vertices(path: np.ndarray, n: int) -> np.ndarray | None:
+    """``path (M, D)`` -> ``(n, D)`` keeping every vertex (so every motion stays on the
+    validated polyline); points are spread over segments by length. ``None`` if ``M > n``."""
+    path = np.asarray(path, dtype=np.float64)
+    m = len(path)
+    if m > n:
+        return None
+    if m == 1:
+        return np.repeat(path, n, axis=0)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    extra = n - m
+    # largest-remainder split of the extra points over segments, by length
+    share = seg / seg.sum() * extra if seg.sum() > 0 else np.full(len(seg), extra / len(seg))
+    k = np.floor(share).astype(int)
+    rest = extra - k.sum()
+    k[np.argsort(-(share - k))[:rest]] += 1
+    out = [path[:1]]
+    for i in range(m - 1):
+        t = np.linspace(0, 1, k[i] + 2)[1:, None]
+        out.append(path[i] + t * (path[i + 1] - path[i]))
+    return np.concatenate(out, axis=0)
+
+
+class OMPLExpert:
+    """Plans one problem with an OMPL planner; returns a validated trajectory or ``None``."""
+
+    def __init__(self, robot, config: ExpertConfig | None = None):
+        self.robot = robot
+        self.config = config or ExpertConfig()
+
+    def _setup(self, checker, start, goal):
+        ob, og, _ = _ompl()
+        d = self.robot.dof
+        space = ob.RealVectorStateSpace(d)
+        b = ob.RealVectorBounds(d)
+        for i in range(d):
+            b.setLow(i, float(self.robot.lower[i]))
+            b.setHigh(i, float(self.robot.upper[i]))
+        space.setBounds(b)
+        ss = og.SimpleSetup(space)
+        ss.setStateValidityChecker(checker.state_fn())
+        si = ss.getSpaceInformation()
+        motion = checker.motion_fn()
+
+        class _Motion(ob.MotionValidator):
+            # cdmp's own motion test (exact for disk2d), not OMPL's sampled one
+            def checkMotion(self, s1, s2, *rest):  # noqa: N802 (OMPL's name)
+                return bool(motion(s1, s2))
+
+        mv = _Motion(si)
+        si.setMotionValidator(mv)
+        s, g = space.allocState(), space.allocState()
+        for i in range(d):
+            s[i] = float(start[i])
+            g[i] = float(goal[i])
+        ss.setStartAndGoalStates(s, g)
+        name = self.config.planner
+        cls = PLANNERS.get(name, name.removeprefix("ompl:"))
+        if not hasattr(og, cls):
+            raise ValueError(f"OMPL has no geometric planner {cls!r}")
+        ss.setPlanner(getattr(og, cls)(si))
+        if cls in OPTIMIZING:
+            ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+        return ss, si, mv
+
+    @staticmethod
+    def _states(path, d: int) -> np.ndarray:
+        n = path.getStateCount()
+        out = np.empty((n, d))
+        for i in range(n):
+            st = path.getState(i)
+            for j in range(d):
+                out[i, j] = st[j]
+        return out
+
+    def plan(self, obstacles, start: np.ndarray, goal: np.ndarray,
+             time_limit: float | None = None) -> tuple[np.ndarray | None, dict]:
+        """-> ``(trajectory (H, D) or None, info)``. ``H = n_states`` when that is set."""
+        cfg = self.config
+        if time_limit is not None:
+            cfg = replace(cfg, time_limit=time_limit)
+        t0 = time.perf_counter()
+        truth = self.robot.bind(obstacles)
+        start = np.asarray(start, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        info: dict = {"planner": cfg.planner}
+        if not (truth.states_valid(start[None])[0] and truth.states_valid(goal[None])[0]):
+            info["error"] = "start or goal invalid"
+            return None, info
+        planning = truth
+        if cfg.clearance > 0 and hasattr(truth, "with_margin"):
+            inflated = truth.with_margin(cfg.clearance)
+            if inflated.states_valid(np.stack([start, goal])).all():
+                planning = inflated
+        ss, si, _mv = self._setup(planning, start, goal)
+        status = ss.solve(cfg.time_limit)
+        info["plan_time_s"] = time.perf_counter() - t0
+        if not ss.haveExactSolutionPath():
+            info["error"] = f"no exact solution ({status})"
+            return None, info
+        path = ss.getSolutionPath()
+        d = self.robot.dof
+        best = self._states(path, d)
+        if not path_valid(truth, best):
+            info["error"] = "planner path invalid under the true model"
+            return None, info
+        _, og, _ = _ompl()
+        ps = og.PathSimplifier(si)
+        if cfg.simplify:
+            ps.reduceVertices(path)
+            ps.partialShortcutPath(path)
+            ps.reduceVertices(path)
+            cand = self._states(path, d)
+            if path_valid(truth, cand):
+                best = cand
+        if cfg.smooth:
+            ps.smoothBSpline(path, 3)
+            cand = self._states(path, d)
+            if path_valid(truth, cand):
+                best = cand
+        if cfg.n_states is not None:
+            out = None
+            for cand in (resample_uniform(best, cfg.n_states),
+                         resample_keep_vertices(best, cfg.n_states)):
+                if cand is not None and path_valid(truth, cand):
+                    out = cand
+                    break
+            if out is None:
+                info["error"] = "no valid resampling to n_states"
+                return None, info
+            best = out
+        best[0] = start
+        best[-1] = goal
+        if not path_valid(truth, best):  # the last word: never return an invalid plan
+            info["error"] = "post-processed path invalid"
+            return None, info
+        info["total_time_s"] = time.perf_counter() - t0
+        return best, info
