@@ -72,19 +72,19 @@ def summarize(rows: Sequence[dict]) -> dict:
     valid = [r for r in rows if r.get("valid", True)]
     n = len(valid)
 
-    def rate(key):
-        return float(np.mean([bool(r[key]) for r in valid])) if n else float("nan")
+    def rate(key):  # None (JSON null) when no problem is valid: JSON has no NaN
+        return float(np.mean([bool(r[key]) for r in valid])) if n else None
 
-    times = np.array([r["time_s"] for r in valid]) if n else np.array([np.nan])
+    times = np.array([r["time_s"] for r in valid])
     lengths = [r["path_length"] for r in valid if r["success"] and r["path_length"] is not None]
     return {
         "n_valid": n,
         "success_rate": rate("success"),
         "collision_free_rate": rate("collision_free"),
         "goal_reached_rate": rate("goal_reached"),
-        "median_time_s": float(np.median(times)),
-        "mean_time_s": float(np.mean(times)),
-        "p95_time_s": float(np.percentile(times, 95)),
+        "median_time_s": float(np.median(times)) if n else None,
+        "mean_time_s": float(np.mean(times)) if n else None,
+        "p95_time_s": float(np.percentile(times, 95)) if n else None,
         "median_path_length": float(np.median(lengths)) if lengths else None,
     }
 
@@ -123,13 +123,17 @@ def results_table(results: dict, title: str | None = None):
         t.add_column(col, justify="right" if col != "planner" else "left")
     for name, r in results["planners"].items():
         ml = r.get("median_path_length")
-        t.add_row(name, f"{100 * r['success_rate']:.1f} %", f"{100 * r['collision_free_rate']:.1f} %",
-                  f"{100 * r['goal_reached_rate']:.1f} %", _fmt_time(r["median_time_s"]),
+        t.add_row(name, _pct(r["success_rate"]), _pct(r["collision_free_rate"]),
+                  _pct(r["goal_reached_rate"]), _fmt_time(r["median_time_s"]),
                   _fmt_time(r["p95_time_s"]), "-" if ml is None else f"{ml:.3f}")
     return t
 
 
-def _fmt_time(s: float) -> str:
-    if not np.isfinite(s):
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def _fmt_time(s: float | None) -> str:
+    if s is None or not np.isfinite(s):
         return "-"
     return f"{1000 * s:.1f} ms" if s < 1 else f"{s:.2f} s"

@@ -1,0 +1,21 @@
+import numpy as np
+import pytest
+
+from cdmp.types import Box2D, Circle
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
+
+
+def random_scene(rng, n=8):
+    obs = []
+    for _ in range(n):
+        c = tuple(rng.uniform(-0.8, 0.8, 2).tolist())
+        if rng.random() < 0.5:
+            obs.append(Circle(c, float(rng.uniform(0.04, 0.25))))
+        else:
+            obs.append(Box2D(c, tuple(rng.uniform(0.05, 0.5, 2).tolist()),
+                             float(rng.uniform(0, np.pi))))
+    return obs

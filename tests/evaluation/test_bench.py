@@ -1,0 +1,120 @@
+import json
+
+import numpy as np
+import pytest
+
+from cdmp.cli import main
+from cdmp.evaluation.bench import bench, summarize
+from cdmp.evaluation.metrics import score_trajectory
+from cdmp.io import load_problems
+from cdmp.planners import REGISTRY, PlannerOptions, make_planner
+from cdmp.robots import Disk2D
+from cdmp.types import Box2D, PlanResult, Problem
+
+# Another generator's layout: bounds [0, 10] x [0, 4], a big robot, a wall with a gap (a
+# corridor maze), circles only in one problem, no obstacles in another.
+FOREIGN = {
+    "format": "cdmp.problems/v1",
+    "robot": "disk2d",
+    "robot_params": {"radius": 0.2},
+    "bounds": [[0.0, 0.0], [10.0, 4.0]],
+    "problems": [
+        {"id": "maze", "tags": ["other-generator"],
+         "obstacles": [{"type": "box", "center": [3.0, 1.5], "size": [0.1, 3.0]},
+                       {"type": "box", "center": [6.0, 2.5], "size": [0.1, 3.0]},
+                       {"type": "box", "center": [8.0, 2.0], "size": [0.3, 0.3], "angle": 0.7}],
+         "start": [1.0, 1.0], "goal": [9.0, 3.0]},
+        {"id": "pillars", "obstacles": [{"type": "circle", "center": [5.0, y], "radius": 0.3}
+                                        for y in (0.5, 1.6, 2.7)],
+         "start": [4.0, 2.0], "goal": [6.0, 2.0]},
+        {"id": "empty", "obstacles": [], "start": [0.5, 0.5], "goal": [9.5, 3.5]},
+    ],
+}
+
+
+@pytest.fixture
+def foreign(tmp_path):
+    f = tmp_path / "foreign.json"
+    f.write_text(json.dumps(FOREIGN))
+    return f
+
+
+@pytest.mark.ompl
+def test_bench_on_a_foreign_problem_file(foreign, tmp_path):
+    out = tmp_path / "r.json"
+    assert main(["bench", "--problems", str(foreign), "--planner", "rrt-connect,rrt-star",
+                 "--time-limit", "0.3", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["format"] == "cdmp.results/v1" and r["n_problems"] == 3 and r["n_invalid"] == 0
+    for name in ("rrt-connect", "rrt-star"):
+        res = r["planners"][name]
+        assert res["success_rate"] == 1.0, res["per_problem"]
+        assert {"median_time_s", "p95_time_s", "median_path_length"} <= set(res)
+        row = res["per_problem"][0]
+        assert {"id", "success", "collision_free", "goal_reached", "within_limits", "time_s",
+                "path_length"} <= set(row)
+
+
+class Crasher:
+    name = "crasher"
+
+    def plan(self, problem, robot, rng):
+        raise RuntimeError("boom")
+
+
+class Teleporter:
+    """Jumps straight to the goal: must fail wherever a wall is in between."""
+
+    name = "teleport"
+
+    def plan(self, problem, robot, rng):
+        return PlanResult(np.stack([problem.start, problem.goal]))
+
+
+def test_crash_is_a_failure_and_straight_line_through_wall_fails(foreign):
+    ps = load_problems(foreign)
+    r, plans = bench(ps, {"crasher": Crasher(), "teleport": Teleporter()})
+    assert r["planners"]["crasher"]["success_rate"] == 0.0
+    assert "boom" in r["planners"]["crasher"]["per_problem"][0]["error"]
+    rows = {row["id"]: row for row in r["planners"]["teleport"]["per_problem"]}
+    assert not rows["maze"]["success"] and not rows["maze"]["collision_free"]
+    assert not rows["pillars"]["success"]
+    assert rows["empty"]["success"]
+
+
+def test_scoring_rules():
+    robot = Disk2D(0.03)
+    wall = [Box2D((0.0, 0.0), (0.002, 1.0))]
+    p = Problem("p", wall, np.array([-0.5, 0.0]), np.array([0.5, 0.0]))
+    # states all free, but the motion between them crosses the wall
+    s = score_trajectory(robot, p, np.array([[-0.5, 0.0], [0.5, 0.0]]))
+    assert not s.success and not s.collision_free and s.goal_reached and "motions" in s.reason
+    around = np.array([[-0.5, 0.0], [-0.5, 0.6], [0.5, 0.6], [0.5, 0.01]])
+    s = score_trajectory(robot, p, around)
+    assert s.success and s.path_length == pytest.approx(0.6 + 1.0 + 0.59)
+    s = score_trajectory(robot, p, around[:-1])
+    assert not s.success and not s.goal_reached
+    s = score_trajectory(robot, p, around[1:])
+    assert not s.starts_at_start and not s.success
+    out = np.array([[-0.5, 0.0], [-0.5, 0.99], [0.5, 0.99], [0.5, 0.0]])
+    s = score_trajectory(robot, p, out)
+    assert not s.within_limits and not s.success
+    assert not score_trajectory(robot, p, None).success
+
+
+def test_summary_over_valid_problems_only():
+    rows = [{"id": "a", "valid": False},
+            {"id": "b", "success": True, "collision_free": True, "goal_reached": True,
+             "time_s": 1.0, "path_length": 2.0},
+            {"id": "c", "success": False, "collision_free": False, "goal_reached": True,
+             "time_s": 3.0, "path_length": 9.0}]
+    s = summarize(rows)
+    assert s["n_valid"] == 2 and s["success_rate"] == 0.5 and s["median_time_s"] == 2.0
+    assert s["median_path_length"] == 2.0  # over successes
+
+
+def test_registry_and_unknown_planner(capsys, foreign):
+    assert "rrt-connect" in REGISTRY and "rrt-star" in REGISTRY
+    assert make_planner("rrt-connect", PlannerOptions()).name == "rrt-connect"
+    assert main(["bench", "--problems", str(foreign), "--planner", "nope"]) == 2
+    assert "unknown planner" in capsys.readouterr().err

@@ -1,0 +1,64 @@
+import numpy as np
+import pytest
+
+from cdmp.experts.ompl_planner import (
+    ExpertConfig,
+    OMPLExpert,
+    resample_keep_vertices,
+    resample_uniform,
+)
+from cdmp.robots import Disk2D, path_valid
+from cdmp.scenes.nav2d import make_problem_set
+from cdmp.types import Box2D
+
+pytestmark = pytest.mark.ompl
+
+
+def test_expert_returns_valid_fixed_length_plans():
+    robot = Disk2D(0.03)
+    ps = make_problem_set(30, seed=11)
+    for planner in ("rrt-connect", "rrt-star"):
+        expert = OMPLExpert(robot, ExpertConfig(planner=planner, time_limit=0.1, clearance=0.01))
+        solved = 0
+        for p in ps.problems:
+            traj, info = expert.plan(p.obstacles, p.start, p.goal)
+            if traj is None:
+                continue
+            solved += 1
+            assert traj.shape == (65, 2)
+            np.testing.assert_array_equal(traj[0], p.start)
+            np.testing.assert_array_equal(traj[-1], p.goal)
+            assert path_valid(robot.bind(p.obstacles), traj)
+        assert solved >= 27
+
+
+def test_unsolvable_gives_none():
+    robot = Disk2D(0.05)
+    # the goal is boxed in
+    walls = [Box2D((0.5, 0.7), (0.4, 0.05)), Box2D((0.5, 0.3), (0.4, 0.05)),
+             Box2D((0.3, 0.5), (0.05, 0.4)), Box2D((0.7, 0.5), (0.05, 0.4))]
+    traj, info = OMPLExpert(robot, ExpertConfig(time_limit=0.05)).plan(
+        walls, np.array([-0.5, -0.5]), np.array([0.5, 0.5]))
+    assert traj is None and "error" in info
+
+
+def test_named_and_raw_ompl_planners():
+    robot = Disk2D(0.03)
+    p = make_problem_set(1, seed=2).problems[0]
+    for name in ("bit-star", "ompl:LBKPIECE1"):
+        traj, _ = OMPLExpert(robot, ExpertConfig(planner=name, time_limit=0.2)).plan(
+            p.obstacles, p.start, p.goal)
+        assert traj is not None and path_valid(robot.bind(p.obstacles), traj)
+    with pytest.raises(ValueError):
+        ExpertConfig(planner="teleport")
+
+
+def test_resampling():
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 3.0]])
+    u = resample_uniform(path, 9)
+    assert u.shape == (9, 2)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(u, axis=0), axis=1), 0.5)
+    k = resample_keep_vertices(path, 9)
+    assert k.shape == (9, 2)
+    assert any(np.allclose(r, [1.0, 0.0]) for r in k)  # the corner survives
+    assert resample_keep_vertices(path, 2) is None
