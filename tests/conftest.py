@@ -16,6 +16,7 @@ def random_scene(rng, n=8):
         if rng.random() < 0.5:
             obs.append(Circle(c, float(rng.uniform(0.04, 0.25))))
         else:
-            obs.append(Box2D(c, tuple(rng.uniform(0.05, 0.5, 2).tolist()),
-                             float(rng.uniform(0, np.pi))))
+            obs.append(
+                Box2D(c, tuple(rng.uniform(0.05, 0.5, 2).tolist()), float(rng.uniform(0, np.pi)))
+            )
     return obs

@@ -9,18 +9,36 @@ pytestmark = pytest.mark.ompl
 
 def test_problems_plan_bench_show(tmp_path):
     probs = tmp_path / "p.json"
-    assert main(["problems", "--domain", "nav2d", "--num", "6", "--seed", "9",
-                 "--out", str(probs)]) == 0
+    assert (
+        main(["problems", "--domain", "nav2d", "--num", "6", "--seed", "9", "--out", str(probs)])
+        == 0
+    )
     data = json.loads(probs.read_text())
     assert data["format"] == "cdmp.problems/v1" and len(data["problems"]) == 6
     plans = tmp_path / "plans.json"
-    assert main(["plan", "--problems", str(probs), "--planner", "rrt-connect",
-                 "--out", str(plans)]) == 0
+    assert (
+        main(["plan", "--problems", str(probs), "--planner", "rrt-connect", "--out", str(plans)])
+        == 0
+    )
     pl = json.loads(plans.read_text())
     assert pl["format"] == "cdmp.plans/v1" and all(r["trajectory"] for r in pl["plans"])
     res = tmp_path / "r.json"
-    assert main(["bench", "--problems", str(probs), "--planner", "rrt-connect",
-                 "--out", str(res), "--plans-dir", str(tmp_path / "pd")]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "--problems",
+                str(probs),
+                "--planner",
+                "rrt-connect",
+                "--out",
+                str(res),
+                "--plans-dir",
+                str(tmp_path / "pd"),
+            ]
+        )
+        == 0
+    )
     assert json.loads(res.read_text())["planners"]["rrt-connect"]["success_rate"] == 1.0
     fig = tmp_path / "fig.png"
     assert main(["show", str(probs), "--plans", str(plans), "--out", str(fig)]) == 0

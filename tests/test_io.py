@@ -24,10 +24,15 @@ GOOD = {
     "robot_params": {"radius": 0.03},
     "bounds": [[-1.0, -1.0], [1.0, 1.0]],
     "problems": [
-        {"id": "p-0007",
-         "obstacles": [{"type": "box", "center": [0.1, -0.3], "size": [0.4, 0.05], "angle": 0.3},
-                       {"type": "circle", "center": [0.5, 0.5], "radius": 0.12}],
-         "start": [-0.8, -0.8], "goal": [0.8, 0.7]},
+        {
+            "id": "p-0007",
+            "obstacles": [
+                {"type": "box", "center": [0.1, -0.3], "size": [0.4, 0.05], "angle": 0.3},
+                {"type": "circle", "center": [0.5, 0.5], "radius": 0.12},
+            ],
+            "start": [-0.8, -0.8],
+            "goal": [0.8, 0.7],
+        },
     ],
 }
 
@@ -44,6 +49,7 @@ def _set(path, value):
         for k in path[:-1]:
             obj = obj[k]
         obj[path[-1]] = value
+
     return edit
 
 
@@ -53,6 +59,7 @@ def _del(path):
         for k in path[:-1]:
             obj = obj[k]
         del obj[path[-1]]
+
     return edit
 
 
@@ -61,15 +68,30 @@ BAD = [
     ("missing field", _del((*P, "goal")), "p-0007", "goal", "missing"),
     ("wrong length", _set((*P, "start"), [0.1, 0.2, 0.3]), "p-0007", "start", "expected 2"),
     ("NaN", _set((*P, "goal"), [float("nan"), 0.0]), "p-0007", "goal", "NaN"),
-    ("negative radius", _set((*P, "obstacles", 1, "radius"), -0.1), "p-0007",
-     "obstacles[1].radius", "must be > 0"),
-    ("unknown type", _set((*P, "obstacles", 0, "type"), "hexagon"), "p-0007",
-     "obstacles[0].type", "unknown obstacle type"),
+    (
+        "negative radius",
+        _set((*P, "obstacles", 1, "radius"), -0.1),
+        "p-0007",
+        "obstacles[1].radius",
+        "must be > 0",
+    ),
+    (
+        "unknown type",
+        _set((*P, "obstacles", 0, "type"), "hexagon"),
+        "p-0007",
+        "obstacles[0].type",
+        "unknown obstacle type",
+    ),
     ("unknown format", _set(("format",), "cdmp.problems/v9"), None, "format", "unknown format"),
     ("unknown robot", _set(("robot",), "r2d2"), None, "robot", "unknown robot"),
     ("bad bounds", _set(("bounds",), [[1, 1], [-1, -1]]), None, "bounds", "below"),
-    ("zero box size", _set((*P, "obstacles", 0, "size"), [0.0, 0.1]), "p-0007",
-     "obstacles[0].size", "> 0"),
+    (
+        "zero box size",
+        _set((*P, "obstacles", 0, "size"), [0.0, 0.1]),
+        "p-0007",
+        "obstacles[0].size",
+        "> 0",
+    ),
 ]
 
 
@@ -122,8 +144,12 @@ def test_start_in_collision_strict_and_lenient(tmp_path, capsys):
 def test_no_traceback_from_the_real_command(tmp_path):
     f = tmp_path / "bad.json"
     f.write_text(json.dumps(_variant(_del((*P, "start")))))
-    p = subprocess.run([sys.executable, "-m", "cdmp.cli", "check", str(f)], capture_output=True,
-                       text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "cdmp.cli", "check", str(f)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2
     assert "Traceback" not in p.stderr
     assert p.stderr.strip().count("\n") == 0 and "'start'" in p.stderr

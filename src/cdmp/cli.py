@@ -19,8 +19,14 @@ EXIT_BAD_INPUT = 2
 def _progress(total: int, desc: str):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, leave=False,
-                disable=None if not os.environ.get("CDMP_PROGRESS") else False)
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit="it",
+        dynamic_ncols=True,
+        leave=False,
+        disable=None if not os.environ.get("CDMP_PROGRESS") else False,
+    )
 
 
 def _bundled(name: str) -> Path:
@@ -67,8 +73,10 @@ def cmd_generate(a) -> int:
         man = generate(cfg, a.out, workers=a.workers, progress=bar.update, overwrite=a.overwrite)
     dt = time.perf_counter() - t0
     n = sum(s["range"][1] - s["range"][0] for s in man["shards"])
-    print(f"{a.out}: {n} trajectories in {len(man['shards'])} shards "
-          f"({'complete' if man['complete'] else 'incomplete'}); {dt:.1f} s this run")
+    print(
+        f"{a.out}: {n} trajectories in {len(man['shards'])} shards "
+        f"({'complete' if man['complete'] else 'incomplete'}); {dt:.1f} s this run"
+    )
     return 0
 
 
@@ -89,8 +97,11 @@ def _load_checked(path, strict: bool):
 def _planners(names: str, a):
     from cdmp.planners import PlannerOptions, make_planner
 
-    opts = PlannerOptions(time_limit=a.time_limit, checkpoint=getattr(a, "checkpoint", None),
-                          device=getattr(a, "device", None))
+    opts = PlannerOptions(
+        time_limit=a.time_limit,
+        checkpoint=getattr(a, "checkpoint", None),
+        device=getattr(a, "device", None),
+    )
     out = {}
     for name in [n.strip() for n in names.split(",") if n.strip()]:
         try:
@@ -119,8 +130,14 @@ def cmd_bench(a) -> int:
         bars.append(bar)
         return bar.update
 
-    results, plans = bench(ps, planners, problems_file=str(a.problems), seed=a.seed,
-                           timeout=a.timeout, progress_factory=factory)
+    results, plans = bench(
+        ps,
+        planners,
+        problems_file=str(a.problems),
+        seed=a.seed,
+        timeout=a.timeout,
+        progress_factory=factory,
+    )
     for b in bars:
         b.close()
     if a.out:
@@ -164,8 +181,10 @@ def cmd_show(a) -> int:
 
 def cmd_check(a) -> int:
     ps, _robot, bad = _load_checked(a.problems, a.strict)
-    print(f"{a.problems}: {len(ps)} {ps.robot} problems, well formed; "
-          f"{len(bad)} with an invalid start or goal")
+    print(
+        f"{a.problems}: {len(ps)} {ps.robot} problems, well formed; "
+        f"{len(bad)} with an invalid start or goal"
+    )
     for pid, why in list(bad.items())[:20]:
         print(f"  {pid}: {why}")
     return 0
@@ -203,8 +222,9 @@ def cmd_demo(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cdmp", description="Neural motion planning with cascaded "
-                                "diffusion models.")
+    p = argparse.ArgumentParser(
+        prog="cdmp", description="Neural motion planning with cascaded diffusion models."
+    )
     from cdmp import __version__
 
     p.add_argument("--version", action="version", version=f"cdmp {__version__}")
@@ -218,8 +238,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--domain", default="nav2d")
     s.add_argument("--num", type=int, required=True)
     s.add_argument("--out", required=True)
-    s.add_argument("--no-verify", action="store_true",
-                   help="skip the check that the expert solves each problem")
+    s.add_argument(
+        "--no-verify",
+        action="store_true",
+        help="skip the check that the expert solves each problem",
+    )
     s.add_argument("--verify-time", type=float, default=0.5)
     s.set_defaults(func=cmd_problems)
 
@@ -238,12 +261,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None)
     s.add_argument("--plans-dir", default=None, help="also write each planner's plans here")
     s.add_argument("--checkpoint", default=None)
-    s.add_argument("--time-limit", type=float, default=1.0,
-                   help="budget of classical planners, seconds")
-    s.add_argument("--timeout", type=float, default=None,
-                   help="a plan slower than this (s) counts as a failure")
-    s.add_argument("--strict", action="store_true",
-                   help="an invalid start/goal is an input error (exit 2), not skipped")
+    s.add_argument(
+        "--time-limit", type=float, default=1.0, help="budget of classical planners, seconds"
+    )
+    s.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="a plan slower than this (s) counts as a failure",
+    )
+    s.add_argument(
+        "--strict",
+        action="store_true",
+        help="an invalid start/goal is an input error (exit 2), not skipped",
+    )
     s.set_defaults(func=cmd_bench)
 
     s = common(sub.add_parser("plan", help="plan a problem set, write cdmp.plans/v1"))
@@ -252,8 +283,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--checkpoint", default=None)
     s.add_argument("--out", required=True)
     s.add_argument("--time-limit", type=float, default=1.0)
-    s.add_argument("--allow-invalid", action="store_true",
-                   help="skip problems with an invalid start/goal instead of failing")
+    s.add_argument(
+        "--allow-invalid",
+        action="store_true",
+        help="skip problems with an invalid start/goal instead of failing",
+    )
     s.set_defaults(func=cmd_plan)
 
     s = common(sub.add_parser("show", help="draw problems and plans"))

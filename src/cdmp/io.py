@@ -41,8 +41,13 @@ ROBOT_DOF = {"disk2d": 2, "panda": 7}
 class InputError(Exception):
     """A bad input file: which file, which problem, which field, and what is wrong."""
 
-    def __init__(self, path: str | os.PathLike | None, message: str,
-                 problem_id: str | None = None, field: str | None = None):
+    def __init__(
+        self,
+        path: str | os.PathLike | None,
+        message: str,
+        problem_id: str | None = None,
+        field: str | None = None,
+    ):
         self.path = None if path is None else str(path)
         self.problem_id = problem_id
         self.field = field
@@ -105,7 +110,9 @@ def _read_json(path: str | os.PathLike) -> Any:
     try:
         return json.loads(text, parse_constant=lambda c: float(c))
     except json.JSONDecodeError as e:
-        raise InputError(path, f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+        raise InputError(
+            path, f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})"
+        ) from None
 
 
 def _check_format(path, data: Any, expected: str) -> None:
@@ -115,7 +122,9 @@ def _check_format(path, data: Any, expected: str) -> None:
     if fmt is None:
         raise InputError(path, f"missing (expected {expected!r})", field="format")
     if fmt != expected:
-        raise InputError(path, f"unknown format tag {fmt!r} (expected {expected!r})", field="format")
+        raise InputError(
+            path, f"unknown format tag {fmt!r} (expected {expected!r})", field="format"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -133,8 +142,15 @@ class _Ctx:
     def err(self, field: str, msg: str) -> InputError:
         return InputError(self.path, msg, problem_id=self.pid, field=field)
 
-    def vector(self, obj: dict, key: str, n: int | None, prefix: str = "",
-               required: bool = True, default=None) -> np.ndarray | None:
+    def vector(
+        self,
+        obj: dict,
+        key: str,
+        n: int | None,
+        prefix: str = "",
+        required: bool = True,
+        default=None,
+    ) -> np.ndarray | None:
         field = f"{prefix}{key}"
         if key not in obj:
             if required:
@@ -152,8 +168,15 @@ class _Ctx:
             raise self.err(field, "contains NaN or infinity")
         return a
 
-    def number(self, obj: dict, key: str, prefix: str = "", required: bool = True,
-               default: float | None = None, positive: bool = False) -> float:
+    def number(
+        self,
+        obj: dict,
+        key: str,
+        prefix: str = "",
+        required: bool = True,
+        default: float | None = None,
+        positive: bool = False,
+    ) -> float:
         field = f"{prefix}{key}"
         if key not in obj:
             if required:
@@ -210,8 +233,10 @@ def _parse_obstacle(ctx: _Ctx, o: Any, i: int, dim: int) -> Obstacle:
     if t is None:
         raise ctx.err(prefix + "type", "missing")
     if t not in allowed:
-        raise ctx.err(prefix + "type",
-                      f"unknown obstacle type {t!r} for a {dim}D robot (known: {', '.join(allowed)})")
+        raise ctx.err(
+            prefix + "type",
+            f"unknown obstacle type {t!r} for a {dim}D robot (known: {', '.join(allowed)})",
+        )
     if t == "box":
         c = ctx.vector(o, "center", 2, prefix)
         s = ctx.vector(o, "size", 2, prefix)
@@ -228,8 +253,12 @@ def _parse_obstacle(ctx: _Ctx, o: Any, i: int, dim: int) -> Obstacle:
         return Cuboid(tuple(c.tolist()), tuple(s.tolist()), _quaternion(ctx, o, prefix))
     if t == "cylinder":
         c = ctx.vector(o, "center", 3, prefix)
-        return Cylinder(tuple(c.tolist()), ctx.number(o, "radius", prefix, positive=True),
-                        ctx.number(o, "height", prefix, positive=True), _quaternion(ctx, o, prefix))
+        return Cylinder(
+            tuple(c.tolist()),
+            ctx.number(o, "radius", prefix, positive=True),
+            ctx.number(o, "height", prefix, positive=True),
+            _quaternion(ctx, o, prefix),
+        )
     c = ctx.vector(o, "center", 3, prefix)
     return Sphere(tuple(c.tolist()), ctx.number(o, "radius", prefix, positive=True))
 
@@ -240,11 +269,20 @@ def obstacle_to_json(o: Obstacle) -> dict[str, Any]:
     if isinstance(o, Circle):
         return {"type": "circle", "center": list(o.center), "radius": o.radius}
     if isinstance(o, Cuboid):
-        return {"type": "cuboid", "center": list(o.center), "size": list(o.size),
-                "quaternion": list(o.quaternion)}
+        return {
+            "type": "cuboid",
+            "center": list(o.center),
+            "size": list(o.size),
+            "quaternion": list(o.quaternion),
+        }
     if isinstance(o, Cylinder):
-        return {"type": "cylinder", "center": list(o.center), "radius": o.radius,
-                "height": o.height, "quaternion": list(o.quaternion)}
+        return {
+            "type": "cylinder",
+            "center": list(o.center),
+            "radius": o.radius,
+            "height": o.height,
+            "quaternion": list(o.quaternion),
+        }
     return {"type": "sphere", "center": list(o.center), "radius": o.radius}
 
 
@@ -275,7 +313,9 @@ def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemS
         if "bounds" in data:
             bounds = ctx.matrix(data, "bounds", (2,))
             if bounds.shape != (2, 2):
-                raise ctx.err("bounds", f"expected [[xmin, ymin], [xmax, ymax]], got shape {bounds.shape}")
+                raise ctx.err(
+                    "bounds", f"expected [[xmin, ymin], [xmax, ymax]], got shape {bounds.shape}"
+                )
             if np.any(bounds[0] >= bounds[1]):
                 raise ctx.err("bounds", "each minimum must be below its maximum")
         else:
@@ -322,15 +362,21 @@ def load_problems(path: str | os.PathLike) -> ProblemSet:
 
 
 def problems_to_json(ps: ProblemSet) -> dict[str, Any]:
-    out: dict[str, Any] = {"format": PROBLEMS_FORMAT, "robot": ps.robot,
-                           "robot_params": ps.robot_params}
+    out: dict[str, Any] = {
+        "format": PROBLEMS_FORMAT,
+        "robot": ps.robot,
+        "robot_params": ps.robot_params,
+    }
     if ps.bounds is not None:
         out["bounds"] = np.asarray(ps.bounds).tolist()
     rows = []
     for p in ps.problems:
-        row: dict[str, Any] = {"id": p.id, "obstacles": [obstacle_to_json(o) for o in p.obstacles],
-                               "start": np.asarray(p.start).tolist(),
-                               "goal": np.asarray(p.goal).tolist()}
+        row: dict[str, Any] = {
+            "id": p.id,
+            "obstacles": [obstacle_to_json(o) for o in p.obstacles],
+            "start": np.asarray(p.start).tolist(),
+            "goal": np.asarray(p.goal).tolist(),
+        }
         if p.pointcloud is not None:
             row["pointcloud"] = np.asarray(p.pointcloud).tolist()
         if p.tags:
@@ -367,27 +413,40 @@ def invalid_endpoints(ps: ProblemSet, robot) -> dict[str, str]:
 # ---------------------------------------------------------------------------------------------
 
 
-def plans_to_json(planner: str, problems_file: str | None,
-                  plans: Iterable[tuple[str, PlanResult]]) -> dict[str, Any]:
+def plans_to_json(
+    planner: str, problems_file: str | None, plans: Iterable[tuple[str, PlanResult]]
+) -> dict[str, Any]:
     rows = []
     for pid, r in plans:
-        rows.append({"id": pid,
-                     "trajectory": None if r.trajectory is None else np.asarray(r.trajectory).tolist(),
-                     "time_s": float(r.time_s), "info": _jsonable(r.info)})
-    return {"format": PLANS_FORMAT, "planner": planner, "problems_file": problems_file,
-            "plans": rows}
+        rows.append(
+            {
+                "id": pid,
+                "trajectory": None if r.trajectory is None else np.asarray(r.trajectory).tolist(),
+                "time_s": float(r.time_s),
+                "info": _jsonable(r.info),
+            }
+        )
+    return {
+        "format": PLANS_FORMAT,
+        "planner": planner,
+        "problems_file": problems_file,
+        "plans": rows,
+    }
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(d, default=_json_default, allow_nan=True).replace("NaN", "null"))
 
 
-def save_plans(path, planner: str, problems_file: str | None,
-               plans: Iterable[tuple[str, PlanResult]]) -> None:
+def save_plans(
+    path, planner: str, problems_file: str | None, plans: Iterable[tuple[str, PlanResult]]
+) -> None:
     write_json(path, plans_to_json(planner, problems_file, plans))
 
 
-def load_plans(path: str | os.PathLike, dof: int | None = None) -> tuple[str, dict[str, PlanResult]]:
+def load_plans(
+    path: str | os.PathLike, dof: int | None = None
+) -> tuple[str, dict[str, PlanResult]]:
     """Read a ``cdmp.plans/v1`` file -> ``(planner, {id: PlanResult})``."""
     data = _read_json(path)
     _check_format(path, data, PLANS_FORMAT)

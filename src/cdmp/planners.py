@@ -55,8 +55,17 @@ def _ompl_factory(name: str) -> Callable[[PlannerOptions], Planner]:
 
 # name -> factory(options) -> Planner. Later parts of cdmp add their planners here.
 REGISTRY: dict[str, Callable[[PlannerOptions], Planner]] = {
-    name: _ompl_factory(name) for name in ("rrt-connect", "rrt-star", "rrt", "bit-star", "prm",
-                                           "informed-rrt-star", "kpiece", "fmt")
+    name: _ompl_factory(name)
+    for name in (
+        "rrt-connect",
+        "rrt-star",
+        "rrt",
+        "bit-star",
+        "prm",
+        "informed-rrt-star",
+        "kpiece",
+        "fmt",
+    )
 }
 
 

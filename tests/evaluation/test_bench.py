@@ -19,14 +19,25 @@ FOREIGN = {
     "robot_params": {"radius": 0.2},
     "bounds": [[0.0, 0.0], [10.0, 4.0]],
     "problems": [
-        {"id": "maze", "tags": ["other-generator"],
-         "obstacles": [{"type": "box", "center": [3.0, 1.5], "size": [0.1, 3.0]},
-                       {"type": "box", "center": [6.0, 2.5], "size": [0.1, 3.0]},
-                       {"type": "box", "center": [8.0, 2.0], "size": [0.3, 0.3], "angle": 0.7}],
-         "start": [1.0, 1.0], "goal": [9.0, 3.0]},
-        {"id": "pillars", "obstacles": [{"type": "circle", "center": [5.0, y], "radius": 0.3}
-                                        for y in (0.5, 1.6, 2.7)],
-         "start": [4.0, 2.0], "goal": [6.0, 2.0]},
+        {
+            "id": "maze",
+            "tags": ["other-generator"],
+            "obstacles": [
+                {"type": "box", "center": [3.0, 1.5], "size": [0.1, 3.0]},
+                {"type": "box", "center": [6.0, 2.5], "size": [0.1, 3.0]},
+                {"type": "box", "center": [8.0, 2.0], "size": [0.3, 0.3], "angle": 0.7},
+            ],
+            "start": [1.0, 1.0],
+            "goal": [9.0, 3.0],
+        },
+        {
+            "id": "pillars",
+            "obstacles": [
+                {"type": "circle", "center": [5.0, y], "radius": 0.3} for y in (0.5, 1.6, 2.7)
+            ],
+            "start": [4.0, 2.0],
+            "goal": [6.0, 2.0],
+        },
         {"id": "empty", "obstacles": [], "start": [0.5, 0.5], "goal": [9.5, 3.5]},
     ],
 }
@@ -42,8 +53,22 @@ def foreign(tmp_path):
 @pytest.mark.ompl
 def test_bench_on_a_foreign_problem_file(foreign, tmp_path):
     out = tmp_path / "r.json"
-    assert main(["bench", "--problems", str(foreign), "--planner", "rrt-connect,rrt-star",
-                 "--time-limit", "0.3", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "--problems",
+                str(foreign),
+                "--planner",
+                "rrt-connect,rrt-star",
+                "--time-limit",
+                "0.3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     assert r["format"] == "cdmp.results/v1" and r["n_problems"] == 3 and r["n_invalid"] == 0
     for name in ("rrt-connect", "rrt-star"):
@@ -51,8 +76,15 @@ def test_bench_on_a_foreign_problem_file(foreign, tmp_path):
         assert res["success_rate"] == 1.0, res["per_problem"]
         assert {"median_time_s", "p95_time_s", "median_path_length"} <= set(res)
         row = res["per_problem"][0]
-        assert {"id", "success", "collision_free", "goal_reached", "within_limits", "time_s",
-                "path_length"} <= set(row)
+        assert {
+            "id",
+            "success",
+            "collision_free",
+            "goal_reached",
+            "within_limits",
+            "time_s",
+            "path_length",
+        } <= set(row)
 
 
 class Crasher:
@@ -103,11 +135,25 @@ def test_scoring_rules():
 
 
 def test_summary_over_valid_problems_only():
-    rows = [{"id": "a", "valid": False},
-            {"id": "b", "success": True, "collision_free": True, "goal_reached": True,
-             "time_s": 1.0, "path_length": 2.0},
-            {"id": "c", "success": False, "collision_free": False, "goal_reached": True,
-             "time_s": 3.0, "path_length": 9.0}]
+    rows = [
+        {"id": "a", "valid": False},
+        {
+            "id": "b",
+            "success": True,
+            "collision_free": True,
+            "goal_reached": True,
+            "time_s": 1.0,
+            "path_length": 2.0,
+        },
+        {
+            "id": "c",
+            "success": False,
+            "collision_free": False,
+            "goal_reached": True,
+            "time_s": 3.0,
+            "path_length": 9.0,
+        },
+    ]
     s = summarize(rows)
     assert s["n_valid"] == 2 and s["success_rate"] == 0.5 and s["median_time_s"] == 2.0
     assert s["median_path_length"] == 2.0  # over successes

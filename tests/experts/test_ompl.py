@@ -35,10 +35,15 @@ def test_expert_returns_valid_fixed_length_plans():
 def test_unsolvable_gives_none():
     robot = Disk2D(0.05)
     # the goal is boxed in
-    walls = [Box2D((0.5, 0.7), (0.4, 0.05)), Box2D((0.5, 0.3), (0.4, 0.05)),
-             Box2D((0.3, 0.5), (0.05, 0.4)), Box2D((0.7, 0.5), (0.05, 0.4))]
+    walls = [
+        Box2D((0.5, 0.7), (0.4, 0.05)),
+        Box2D((0.5, 0.3), (0.4, 0.05)),
+        Box2D((0.3, 0.5), (0.05, 0.4)),
+        Box2D((0.7, 0.5), (0.05, 0.4)),
+    ]
     traj, info = OMPLExpert(robot, ExpertConfig(time_limit=0.05)).plan(
-        walls, np.array([-0.5, -0.5]), np.array([0.5, 0.5]))
+        walls, np.array([-0.5, -0.5]), np.array([0.5, 0.5])
+    )
     assert traj is None and "error" in info
 
 
@@ -47,7 +52,8 @@ def test_named_and_raw_ompl_planners():
     p = make_problem_set(1, seed=2).problems[0]
     for name in ("bit-star", "ompl:LBKPIECE1"):
         traj, _ = OMPLExpert(robot, ExpertConfig(planner=name, time_limit=0.2)).plan(
-            p.obstacles, p.start, p.goal)
+            p.obstacles, p.start, p.goal
+        )
         assert traj is not None and path_valid(robot.bind(p.obstacles), traj)
     with pytest.raises(ValueError):
         ExpertConfig(planner="teleport")

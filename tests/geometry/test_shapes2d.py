@@ -19,8 +19,9 @@ def _outline(o, n=4000):
         hx, hy = o.size[0] / 2, o.size[1] / 2
         t = np.linspace(0, 1, n // 4, endpoint=False)[:, None]
         corners = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
-        local = np.concatenate([corners[i] + t * (corners[(i + 1) % 4] - corners[i])
-                                for i in range(4)])
+        local = np.concatenate(
+            [corners[i] + t * (corners[(i + 1) % 4] - corners[i]) for i in range(4)]
+        )
         c, s = np.cos(o.angle), np.sin(o.angle)
         rot = np.array([[c, -s], [s, c]])
         pts = local @ rot.T + o.center
@@ -28,6 +29,7 @@ def _outline(o, n=4000):
         def inside(p):
             q = (p - o.center) @ rot
             return (np.abs(q[:, 0]) < hx) & (np.abs(q[:, 1]) < hy)
+
     return pts, inside
 
 
@@ -57,7 +59,9 @@ def test_sdf_matches_brute_force(rng):
 
 
 def test_sdf_exact_values():
-    scene = Scene2D.from_obstacles([Box2D((0.0, 0.0), (0.4, 0.2), np.pi / 2), Circle((0.8, 0.0), 0.1)])
+    scene = Scene2D.from_obstacles(
+        [Box2D((0.0, 0.0), (0.4, 0.2), np.pi / 2), Circle((0.8, 0.0), 0.1)]
+    )
     p = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.5], [0.8, 0.0], [0.5, 0.0]])
     # the box is rotated 90 degrees: half extents 0.1 along x, 0.2 along y
     np.testing.assert_allclose(sdf(scene, p), [-0.1, 0.2, 0.3, -0.1, 0.2], atol=1e-12)

@@ -42,8 +42,15 @@ def test_ranges_and_blocked_share():
         assert checker.states_valid(np.stack([p.start, p.goal])).all()
         assert np.linalg.norm(p.goal - p.start) >= 1.0
         scene = Scene2D.from_obstacles(p.obstacles)
-        blocked += not segments_free_nb(p.start[None], p.goal[None], scene.boxes, scene.circles,
-                                        cfg.radius, robot.lower, robot.upper)[0]
+        blocked += not segments_free_nb(
+            p.start[None],
+            p.goal[None],
+            scene.boxes,
+            scene.circles,
+            cfg.radius,
+            robot.lower,
+            robot.upper,
+        )[0]
     assert blocked / len(ps) >= 0.8
 
 

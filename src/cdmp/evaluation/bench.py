@@ -23,9 +23,14 @@ def machine_description() -> str:
     return f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus, {platform.system()}"
 
 
-def run_planner(planner: Planner, ps: ProblemSet, seed: int = 0, timeout: float | None = None,
-                skip: dict[str, str] | None = None, progress=None
-                ) -> tuple[list[dict], list[tuple[str, PlanResult]]]:
+def run_planner(
+    planner: Planner,
+    ps: ProblemSet,
+    seed: int = 0,
+    timeout: float | None = None,
+    skip: dict[str, str] | None = None,
+    progress=None,
+) -> tuple[list[dict], list[tuple[str, PlanResult]]]:
     """Plan and score every problem. A planner that raises, or overruns ``timeout`` seconds,
     fails that problem; it never stops the run.
 
@@ -50,8 +55,13 @@ def run_planner(planner: Planner, ps: ProblemSet, seed: int = 0, timeout: float 
             elapsed = time.perf_counter() - t0
         except Exception as e:  # a planner's crash is its failure, not the benchmark's
             elapsed = time.perf_counter() - t0
-            result = PlanResult(None, info={"error": f"{type(e).__name__}: {e}",
-                                            "traceback": traceback.format_exc(limit=3)})
+            result = PlanResult(
+                None,
+                info={
+                    "error": f"{type(e).__name__}: {e}",
+                    "traceback": traceback.format_exc(limit=3),
+                },
+            )
         result.time_s = elapsed
         score = score_trajectory(robot, p, result.trajectory)
         if timeout is not None and elapsed > timeout:
@@ -89,9 +99,14 @@ def summarize(rows: Sequence[dict]) -> dict:
     }
 
 
-def bench(ps: ProblemSet, planners: dict[str, Planner], problems_file: str | None = None,
-          seed: int = 0, timeout: float | None = None, progress_factory=None
-          ) -> tuple[dict, dict[str, list[tuple[str, PlanResult]]]]:
+def bench(
+    ps: ProblemSet,
+    planners: dict[str, Planner],
+    problems_file: str | None = None,
+    seed: int = 0,
+    timeout: float | None = None,
+    progress_factory=None,
+) -> tuple[dict, dict[str, list[tuple[str, PlanResult]]]]:
     """Run each planner on every problem -> ``(cdmp.results/v1 dict, {planner: plans})``."""
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
     skip = invalid_endpoints(ps, robot)
@@ -117,15 +132,23 @@ def results_table(results: dict, title: str | None = None):
     """A rich Table of one results dict."""
     from rich.table import Table
 
-    t = Table(title=title or f"{results.get('n_problems')} problems "
-              f"({results.get('n_invalid', 0)} invalid, left out)")
+    t = Table(
+        title=title
+        or f"{results.get('n_problems')} problems ({results.get('n_invalid', 0)} invalid, left out)"
+    )
     for col in ("planner", "success", "coll-free", "goal", "t median", "t p95", "length"):
         t.add_column(col, justify="right" if col != "planner" else "left")
     for name, r in results["planners"].items():
         ml = r.get("median_path_length")
-        t.add_row(name, _pct(r["success_rate"]), _pct(r["collision_free_rate"]),
-                  _pct(r["goal_reached_rate"]), _fmt_time(r["median_time_s"]),
-                  _fmt_time(r["p95_time_s"]), "-" if ml is None else f"{ml:.3f}")
+        t.add_row(
+            name,
+            _pct(r["success_rate"]),
+            _pct(r["collision_free_rate"]),
+            _pct(r["goal_reached_rate"]),
+            _fmt_time(r["median_time_s"]),
+            _fmt_time(r["p95_time_s"]),
+            "-" if ml is None else f"{ml:.3f}",
+        )
     return t
 
 

@@ -16,8 +16,9 @@ def path_length(traj: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()) if len(traj) > 1 else 0.0
 
 
-def score_trajectory(robot: Robot, problem: Problem, traj: np.ndarray | None,
-                     checker=None) -> PlanScore:
+def score_trajectory(
+    robot: Robot, problem: Problem, traj: np.ndarray | None, checker=None
+) -> PlanScore:
     """Success = starts at the start, ends within the goal tolerance, within limits, and every
     state and every straight motion between consecutive states (the motion from the true start
     to the first state included) is collision-free against the problem's true obstacles."""

@@ -20,9 +20,21 @@ def _mpl():
     return plt
 
 
-def draw_problem_2d(ax, problem, bounds, radius: float, plans: dict[str, PlanResult] | None = None,
-                    colors: Sequence[str] = ("tab:blue", "tab:orange", "tab:green", "tab:red",
-                                             "tab:purple", "tab:brown")) -> None:
+def draw_problem_2d(
+    ax,
+    problem,
+    bounds,
+    radius: float,
+    plans: dict[str, PlanResult] | None = None,
+    colors: Sequence[str] = (
+        "tab:blue",
+        "tab:orange",
+        "tab:green",
+        "tab:red",
+        "tab:purple",
+        "tab:brown",
+    ),
+) -> None:
     from matplotlib.patches import Circle as CirclePatch
     from matplotlib.patches import Polygon
 
@@ -30,8 +42,10 @@ def draw_problem_2d(ax, problem, bounds, radius: float, plans: dict[str, PlanRes
         if isinstance(o, Box2D):
             hx, hy = o.size[0] / 2, o.size[1] / 2
             c, s = math.cos(o.angle), math.sin(o.angle)
-            corners = [(o.center[0] + c * x - s * y, o.center[1] + s * x + c * y)
-                       for x, y in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
+            corners = [
+                (o.center[0] + c * x - s * y, o.center[1] + s * x + c * y)
+                for x, y in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
+            ]
             ax.add_patch(Polygon(corners, closed=True, color="0.35"))
         elif isinstance(o, Circle):
             ax.add_patch(CirclePatch(o.center, o.radius, color="0.35"))
@@ -56,9 +70,13 @@ def draw_problem_2d(ax, problem, bounds, radius: float, plans: dict[str, PlanRes
     ax.set_title(problem.id, fontsize=6)
 
 
-def show_problems(ps: ProblemSet, out: str | os.PathLike,
-                  plans: dict[str, dict[str, PlanResult]] | None = None, max_problems: int = 16,
-                  title: str | None = None) -> None:
+def show_problems(
+    ps: ProblemSet,
+    out: str | os.PathLike,
+    plans: dict[str, dict[str, PlanResult]] | None = None,
+    max_problems: int = 16,
+    title: str | None = None,
+) -> None:
     """A grid of up to ``max_problems`` problems, each with every planner's path."""
     if ps.robot != "disk2d":
         raise ValueError(f"cdmp show draws disk2d problems; {ps.robot!r} is not supported yet")

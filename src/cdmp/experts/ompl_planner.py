@@ -60,8 +60,10 @@ class ExpertConfig:
 
     def __post_init__(self):
         if self.planner not in PLANNERS and not self.planner.startswith("ompl:"):
-            raise ValueError(f"unknown OMPL planner {self.planner!r}; known: "
-                             f"{', '.join(PLANNERS)} or ompl:<ClassName>")
+            raise ValueError(
+                f"unknown OMPL planner {self.planner!r}; known: "
+                f"{', '.join(PLANNERS)} or ompl:<ClassName>"
+            )
         if self.time_limit <= 0:
             raise ValueError("time_limit must be > 0")
         if self.n_states is not None and self.n_states < 2:
@@ -179,8 +181,9 @@ class OMPLExpert:
                 out[i, j] = st[j]
         return out
 
-    def plan(self, obstacles, start: np.ndarray, goal: np.ndarray,
-             time_limit: float | None = None) -> tuple[np.ndarray | None, dict]:
+    def plan(
+        self, obstacles, start: np.ndarray, goal: np.ndarray, time_limit: float | None = None
+    ) -> tuple[np.ndarray | None, dict]:
         """-> ``(trajectory (H, D) or None, info)``. ``H = n_states`` when that is set."""
         cfg = self.config
         if time_limit is not None:
@@ -226,8 +229,10 @@ class OMPLExpert:
                 best = cand
         if cfg.n_states is not None:
             out = None
-            for cand in (resample_uniform(best, cfg.n_states),
-                         resample_keep_vertices(best, cfg.n_states)):
+            for cand in (
+                resample_uniform(best, cfg.n_states),
+                resample_keep_vertices(best, cfg.n_states),
+            ):
                 if cand is not None and path_valid(truth, cand):
                     out = cand
                     break

@@ -25,7 +25,14 @@ class Scene2D:
     @staticmethod
     def from_obstacles(obstacles: Sequence[Obstacle]) -> Scene2D:
         boxes = [
-            (o.center[0], o.center[1], o.size[0] / 2, o.size[1] / 2, np.cos(o.angle), np.sin(o.angle))
+            (
+                o.center[0],
+                o.center[1],
+                o.size[0] / 2,
+                o.size[1] / 2,
+                np.cos(o.angle),
+                np.sin(o.angle),
+            )
             for o in obstacles
             if isinstance(o, Box2D)
         ]
@@ -247,8 +254,12 @@ def segment_free(ax, ay, bx, by, boxes, circles, radius, lo, hi):
     The swept disk is a capsule, so the motion is free iff the segment's distance to every
     obstacle exceeds ``radius``. No sampling resolution: a wall of any thinness is caught.
     """
-    if not (lo[0] + radius <= min(ax, bx) and max(ax, bx) <= hi[0] - radius
-            and lo[1] + radius <= min(ay, by) and max(ay, by) <= hi[1] - radius):
+    if not (
+        lo[0] + radius <= min(ax, bx)
+        and max(ax, bx) <= hi[0] - radius
+        and lo[1] + radius <= min(ay, by)
+        and max(ay, by) <= hi[1] - radius
+    ):
         return False
     for j in range(boxes.shape[0]):
         if _segment_box_dist(ax, ay, bx, by, boxes[j]) <= radius:

@@ -5,9 +5,13 @@ from __future__ import annotations
 import torch
 
 
-def sdf_torch(points: torch.Tensor, boxes: torch.Tensor, circles: torch.Tensor,
-              box_mask: torch.Tensor | None = None,
-              circle_mask: torch.Tensor | None = None) -> torch.Tensor:
+def sdf_torch(
+    points: torch.Tensor,
+    boxes: torch.Tensor,
+    circles: torch.Tensor,
+    box_mask: torch.Tensor | None = None,
+    circle_mask: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Batched signed distance to a union of rotated boxes and circles.
 
     Args:

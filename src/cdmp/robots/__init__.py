@@ -12,8 +12,9 @@ from cdmp.robots.disk2d import Disk2D
 ROBOTS = ("disk2d",)
 
 
-def make_robot(name: str, params: dict[str, Any] | None = None,
-               bounds: np.ndarray | None = None) -> Robot:
+def make_robot(
+    name: str, params: dict[str, Any] | None = None, bounds: np.ndarray | None = None
+) -> Robot:
     """The robot of a problem set (``robot``, ``robot_params``, ``bounds`` of SPEC.md)."""
     params = params or {}
     if name == "disk2d":

@@ -29,15 +29,17 @@ class Disk2DChecker:
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
-        return points_free_nb(q, self.scene.boxes, self.scene.circles, self.radius,
-                              self.lower, self.upper)
+        return points_free_nb(
+            q, self.scene.boxes, self.scene.circles, self.radius, self.lower, self.upper
+        )
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         """Exact: the swept disk (a capsule) against every obstacle, no sampling resolution."""
         qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, 2)
         qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, 2)
-        return segments_free_nb(qa, qb, self.scene.boxes, self.scene.circles, self.radius,
-                                self.lower, self.upper)
+        return segments_free_nb(
+            qa, qb, self.scene.boxes, self.scene.circles, self.radius, self.lower, self.upper
+        )
 
     def with_margin(self, margin: float) -> Disk2DChecker:
         """The same scene for a disk ``margin`` larger (experts keep a little clearance)."""
@@ -64,8 +66,9 @@ class Disk2D:
     name = "disk2d"
     dof = 2
 
-    def __init__(self, radius: float = 0.03, bounds: np.ndarray | None = None,
-                 goal_tolerance: float = 0.02):
+    def __init__(
+        self, radius: float = 0.03, bounds: np.ndarray | None = None, goal_tolerance: float = 0.02
+    ):
         if not np.isfinite(radius) or radius < 0:
             raise ValueError(f"radius must be a finite number >= 0, got {radius}")
         self.radius = float(radius)

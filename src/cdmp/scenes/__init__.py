@@ -55,10 +55,14 @@ class Nav2DDomain:
     @staticmethod
     def unpack(arrays: dict[str, np.ndarray]) -> list:
         """One problem's packed arrays (``boxes (P, 5)``, ``n_boxes``, ...) -> obstacles."""
-        obs = [Box2D((float(b[0]), float(b[1])), (float(b[2]), float(b[3])), float(b[4]))
-               for b in arrays["boxes"][: int(arrays["n_boxes"])]]
-        obs += [Circle((float(c[0]), float(c[1])), float(c[2]))
-                for c in arrays["circles"][: int(arrays["n_circles"])]]
+        obs = [
+            Box2D((float(b[0]), float(b[1])), (float(b[2]), float(b[3])), float(b[4]))
+            for b in arrays["boxes"][: int(arrays["n_boxes"])]
+        ]
+        obs += [
+            Circle((float(c[0]), float(c[1])), float(c[2]))
+            for c in arrays["circles"][: int(arrays["n_circles"])]
+        ]
         return obs
 
 

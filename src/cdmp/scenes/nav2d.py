@@ -52,8 +52,7 @@ def _obstacles(cfg: Nav2DConfig, rng: np.random.Generator):
     return obs
 
 
-def sample_problem(cfg: Nav2DConfig, rng: np.random.Generator, pid: str,
-                   solvable=None) -> Problem:
+def sample_problem(cfg: Nav2DConfig, rng: np.random.Generator, pid: str, solvable=None) -> Problem:
     """One problem from ``rng``; ``solvable(problem) -> bool`` (e.g. an expert) may veto it.
 
     Whether this problem must have its straight line blocked is drawn first, so the share of
@@ -74,8 +73,15 @@ def sample_problem(cfg: Nav2DConfig, rng: np.random.Generator, pid: str,
         if not len(far):
             continue
         if want_blocked:
-            line_free = segments_free_nb(np.repeat(start[None], len(far), 0), far, scene.boxes,
-                                         scene.circles, cfg.radius, robot.lower, robot.upper)
+            line_free = segments_free_nb(
+                np.repeat(start[None], len(far), 0),
+                far,
+                scene.boxes,
+                scene.circles,
+                cfg.radius,
+                robot.lower,
+                robot.upper,
+            )
             far = far[~line_free]
             if not len(far):
                 continue
@@ -90,8 +96,14 @@ def problem_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
 
 
-def make_problem_set(num: int, seed: int, cfg: Nav2DConfig | None = None, solvable=None,
-                     start_index: int = 0, progress=None) -> ProblemSet:
+def make_problem_set(
+    num: int,
+    seed: int,
+    cfg: Nav2DConfig | None = None,
+    solvable=None,
+    start_index: int = 0,
+    progress=None,
+) -> ProblemSet:
     cfg = cfg or Nav2DConfig()
     probs = []
     for i in range(start_index, start_index + num):
