@@ -6,6 +6,7 @@ Bad input ends with exit code 2 and one line naming the file, the problem and th
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from importlib import resources
@@ -165,6 +166,62 @@ def cmd_plan(a) -> int:
     return 0
 
 
+def cmd_train(a) -> int:
+    import time
+
+    from cdmp.cascade.train import CascadeTrainConfig, train_cascade
+
+    if a.method != "cascade":
+        from cdmp.baselines.train import train_baseline
+
+        return train_baseline(a)
+    tcfg = CascadeTrainConfig(
+        levels=a.levels,
+        steps_per_level=a.steps,
+        batch_size=a.batch_size,
+        lr=a.lr,
+        seed=a.seed,
+        limit=a.limit,
+        snapshot_every=a.snapshot_every,
+    )
+    t0 = time.perf_counter()
+    train_cascade(a.data, a.out, tcfg, device=a.device)
+    print(f"trained a {a.levels}-level cascade into {a.out} in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def cmd_report(a) -> int:
+    from rich.console import Console
+
+    from cdmp.evaluation.bench import bench, results_table
+    from cdmp.evaluation.report import ALL, write_report
+    from cdmp.experts.ompl_planner import seed_ompl
+
+    ps, _robot, _bad = _load_checked(a.problems, False)
+    if a.max:
+        ps.problems = ps.problems[: a.max]
+    names = a.planner or ",".join(ALL)
+    planners = _planners(names, a)
+    seed_ompl(a.seed)
+    bars = []
+
+    def factory(name, n):
+        bar = _progress(n, f"report {name}")
+        bars.append(bar)
+        return bar.update
+
+    results, _plans = bench(
+        ps, planners, problems_file=str(a.problems), seed=a.seed, progress_factory=factory
+    )
+    for b in bars:
+        b.close()
+    curves = json.loads(Path(a.curves).read_text()) if a.curves else None
+    md = write_report(results, a.out, curves)
+    Console().print(results_table(results))
+    print(f"wrote {md}")
+    return 0
+
+
 def cmd_show(a) -> int:
     from cdmp.evaluation.plots import show_problems
     from cdmp.io import load_plans, load_problems
@@ -201,6 +258,7 @@ def cmd_demo(a) -> int:
     src = _bundled("nav2d-demo.json")
     ps = load_problems(src)
     a.time_limit = 0.5
+    a.checkpoint = None  # the bundled checkpoint
     planners = _planners(a.planner, a)
     seed_ompl(a.seed)
     out = Path(a.out)
@@ -219,6 +277,38 @@ def cmd_demo(a) -> int:
 # ---------------------------------------------------------------------------------------------
 # parser
 # ---------------------------------------------------------------------------------------------
+
+
+def _learned_options(s) -> None:
+    g = s.add_argument_group("learned diffusion planners")
+    g.add_argument("--device", default=None, help="default: cuda if present, else cpu")
+    g.add_argument(
+        "--candidates",
+        type=int,
+        default=None,
+        help="plans sampled per problem in one batch (best one kept)",
+    )
+    g.add_argument(
+        "--top-candidates",
+        type=int,
+        default=None,
+        help="top-level plans screened per problem before the best are refined",
+    )
+    g.add_argument("--sample-steps", type=int, default=None, help="DDIM steps per level")
+    g.add_argument("--repair-rounds", type=int, default=None)
+    g.add_argument(
+        "--guidance",
+        choices=("gt", "noisy"),
+        default=None,
+        help="cascade: guide the top level with the true geometry's collision "
+        "gradient (gt), or that gradient with strong noise (noisy)",
+    )
+    g.add_argument(
+        "--collision-check",
+        choices=("observed", "truth"),
+        default="observed",
+        help="what repair and candidate choice check against (default: what the robot observes)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -277,6 +367,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.set_defaults(func=cmd_bench)
 
+    s = common(sub.add_parser("train", help="train a cascade (or --method a learned baseline)"))
+    s.add_argument("--data", required=True, help="a `cdmp generate` folder")
+    s.add_argument("--out", required=True, help="run folder (resumes if it exists)")
+    s.add_argument(
+        "--method", default="cascade", choices=("cascade", "diffuser", "hdiffuser", "mpinets")
+    )
+    s.add_argument(
+        "--reuse-top",
+        default=None,
+        help="hdiffuser: start from this cascade run's trained top level (the two "
+        "are trained the same way, independently of the lower level)",
+    )
+    s.add_argument("--levels", type=int, default=2, choices=(2, 3))
+    s.add_argument("--steps", type=int, default=3000, help="training steps per level")
+    s.add_argument("--batch-size", type=int, default=256)
+    s.add_argument("--lr", type=float, default=5e-4)
+    s.add_argument("--limit", type=int, default=None, help="use only the first N trajectories")
+    s.add_argument(
+        "--snapshot-every",
+        type=int,
+        default=0,
+        help="keep EMA snapshots every N steps (learning curves)",
+    )
+    s.add_argument("--device", default=None, help="default: cuda if present, else cpu")
+    s.set_defaults(func=cmd_train)
+
     s = common(sub.add_parser("plan", help="plan a problem set, write cdmp.plans/v1"))
     s.add_argument("--problems", required=True)
     s.add_argument("--planner", default="rrt-connect")
@@ -289,6 +405,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip problems with an invalid start/goal instead of failing",
     )
     s.set_defaults(func=cmd_plan)
+
+    s = common(
+        sub.add_parser(
+            "report", help="all planners on the same problems: the paper's tables and figures"
+        )
+    )
+    s.add_argument("--problems", required=True)
+    s.add_argument("--out", required=True)
+    s.add_argument("--planner", default=None, help="default: every planner of the tables")
+    s.add_argument(
+        "--checkpoint",
+        default=None,
+        help="name=RUN,... per learned planner (default: the bundled checkpoints)",
+    )
+    s.add_argument("--time-limit", type=float, default=0.5)
+    s.add_argument("--max", type=int, default=None, help="only the first N problems")
+    s.add_argument("--curves", default=None, help="learning-curve JSON {name: [[step, rate]]}")
+    _learned_options(s)
+    s.set_defaults(func=cmd_report)
 
     s = common(sub.add_parser("show", help="draw problems and plans"))
     s.add_argument("problems")
@@ -304,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = common(sub.add_parser("demo", help="the main job on the bundled defaults"))
     s.add_argument("--out", default="demo-out")
-    s.add_argument("--planner", default="rrt-connect,rrt-star")
+    s.add_argument("--planner", default="cascade,cascade-norepair,rrt-connect")
     s.set_defaults(func=cmd_demo)
     return p
 

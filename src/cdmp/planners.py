@@ -29,6 +29,26 @@ class PlannerOptions:
     time_limit: float = 1.0  # seconds, for classical planners
     checkpoint: str | None = None  # learned planners: a run folder; None = bundled
     device: str | None = None  # None: picked automatically
+    # learned diffusion planners (None: the checkpoint's own setting)
+    candidates: int | None = None
+    top_candidates: int | None = None
+    sample_steps: int | None = None
+    repair_rounds: int | None = None
+    collision_check: str = "observed"  # or "truth": repair against the true obstacles
+    guidance: str | None = None  # cascade top level: None, "gt" or "noisy"
+
+    def checkpoint_for(self, *names: str) -> str | None:
+        """``--checkpoint RUN`` (one learned planner) or ``--checkpoint a=RUN1,b=RUN2``;
+        the first of ``names`` found wins."""
+        if not self.checkpoint:
+            return None
+        if "=" not in self.checkpoint:
+            return self.checkpoint
+        pairs = dict(p.split("=", 1) for p in self.checkpoint.split(",") if "=" in p)
+        for n in names:
+            if n in pairs:
+                return pairs[n]
+        return None
 
 
 class OMPLPlanner:
@@ -67,6 +87,77 @@ REGISTRY: dict[str, Callable[[PlannerOptions], Planner]] = {
         "fmt",
     )
 }
+
+
+def _diffusion(
+    name: str,
+    repair: bool,
+    family: str = "cascade",
+    check: str | None = None,
+    guidance: str | None = None,
+    edmp: bool = False,
+) -> Callable[[PlannerOptions], Planner]:
+    """Learned diffusion planners share one sampler (``CascadePlanner``): the same candidates,
+    batching and choice of the best candidate; they differ in checkpoint, repair, guidance."""
+
+    def make(o: PlannerOptions) -> Planner:
+        from cdmp.cascade.guidance import collision_guide, ensemble, guidance_factory
+        from cdmp.cascade.planner import CascadePlanner  # torch loads only when asked for
+
+        guide = None
+        kind = guidance or (o.guidance if family == "cascade" else None)
+        if kind:
+            guide = guidance_factory(kind)
+        if edmp:
+
+            def guide(problem, cascade, radius, gen):
+                clr, w, sm = ensemble(o.candidates or cascade.cfg.candidates)
+                return collision_guide(problem, cascade, radius, clr, w, sm, iters=2)
+
+        return CascadePlanner(
+            name,
+            o,
+            repair,
+            candidates=o.candidates,
+            sample_steps=o.sample_steps,
+            check=check or o.collision_check,
+            repair_rounds=o.repair_rounds,
+            family=family,
+            guide=guide,
+            top_candidates=o.top_candidates,
+        )
+
+    return make
+
+
+def _mpinets(o: PlannerOptions) -> Planner:
+    from cdmp.baselines.mpinets import MPiNetsPlanner
+
+    return MPiNetsPlanner(o)
+
+
+def _chomp(o: PlannerOptions) -> Planner:
+    from cdmp.baselines.chomp import CHOMPPlanner
+
+    return CHOMPPlanner()
+
+
+REGISTRY.update(
+    {
+        "cascade": _diffusion("cascade", True),
+        "cascade-norepair": _diffusion("cascade-norepair", False),
+        "cascade-gt": _diffusion("cascade-gt", True, guidance="gt"),
+        "cascade-noisy": _diffusion("cascade-noisy", True, guidance="noisy"),
+        "cascade-norepair-gt": _diffusion("cascade-norepair-gt", False, guidance="gt"),
+        "cascade-norepair-noisy": _diffusion("cascade-norepair-noisy", False, guidance="noisy"),
+        "diffuser": _diffusion("diffuser", False, family="diffuser"),
+        "hdiffuser": _diffusion("hdiffuser", False, family="hdiffuser"),
+        # EDMP uses the true geometry, for its guides and to pick the best sample
+        "edmp": _diffusion("edmp", False, family="diffuser", check="truth", edmp=True),
+        "mpinets": _mpinets,
+        "chomp": _chomp,
+    }
+)
 
 
 def make_planner(name: str, options: PlannerOptions | None = None) -> Planner:

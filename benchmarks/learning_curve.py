@@ -1,0 +1,84 @@
+"""Success vs training steps: the cascade assembled from each level's EMA snapshots at the
+same step, run on held-out problems; writes a CSV and a PNG.
+
+    python benchmarks/learning_curve.py RUN --problems F.json --out docs/learning-curve.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+
+def main() -> None:
+    from cdmp.cascade.model import Cascade, CascadeConfig
+    from cdmp.cascade.planner import CascadePlanner
+    from cdmp.evaluation.bench import bench
+    from cdmp.io import load_problems
+    from cdmp.models.denoiser import Denoiser
+    from cdmp.planners import PlannerOptions
+    from cdmp.training.loop import load_state
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run")
+    ap.add_argument("--problems", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--max", type=int, default=200)
+    a = ap.parse_args()
+    run = Path(a.run)
+    cfg = CascadeConfig(**json.loads((run / "cascade.json").read_text())["config"])
+    ps = load_problems(a.problems)
+    ps.problems = ps.problems[: a.max]
+    snaps = sorted((run / "train" / f"level-{cfg.levels}" / "snapshots").glob("step-*"))
+    rows = []
+    for snap in snaps:
+        step = int(snap.name.split("-")[1])
+        models = {}
+        for k in range(1, cfg.levels + 1):
+            d = run / "train" / f"level-{k}" / "snapshots" / snap.name
+            if not d.exists():
+                break
+            m = Denoiser(cfg.denoiser_config(k))
+            m.load_state_dict(load_state(d))
+            models[k] = m
+        if len(models) != cfg.levels:
+            continue
+        planners = {}
+        for name, rep in (("cascade", True), ("cascade-norepair", False)):
+            p = CascadePlanner(name, PlannerOptions(), rep)
+            p._cascades[None] = Cascade(cfg, models)
+            p.cascade_for = lambda robot, p=p: p._cascades[None]
+            planners[name] = p
+        res, _ = bench(ps, planners)
+        row = {"step": step, **{n: res["planners"][n]["success_rate"] for n in planners}}
+        print(row, flush=True)
+        rows.append(row)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    steps = [r["step"] for r in rows]
+    for name in ("cascade", "cascade-norepair"):
+        ax.plot(steps, [100 * r[name] for r in rows], "o-", label=name)
+    ax.set_xlabel("training steps per level")
+    ax.set_ylabel("success (%)")
+    ax.set_title(f"nav2d, {len(ps)} held-out problems")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    print(f"wrote {out} and {out.with_suffix('.csv')}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,210 @@
+"""An MπNets-style policy: observation encoder + configuration encoder + MLP that predicts the
+next normalised step Δq, rolled out until the goal is within tolerance or a step limit.
+Trained on expert transitions with an L2 loss plus a collision loss, and input noise on the
+current configuration, as MπNets does. All shapes ``(B, D)``, normalised to [-1, 1]."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from cdmp.cascade.objectives import TrainingData
+from cdmp.geometry.torch2d import sdf_torch
+from cdmp.models.encoders import ConfigEncoder, ImageEncoder
+from cdmp.models.layers import mlp
+from cdmp.types import PlanResult
+
+MPINETS_FORMAT = "cdmp.mpinets/v1"
+
+
+@dataclass
+class MPiNetsConfig:
+    state_dim: int = 2
+    image_size: int = 64
+    obs_dim: int = 256
+    cfg_dim: int = 128
+    hidden: int = 512
+    lower: tuple = (-1.0, -1.0)
+    upper: tuple = (1.0, 1.0)
+    radius: float = 0.03
+    input_noise: float = 0.02  # std of the noise on q_t in training (normalised units)
+    collision_weight: float = 0.5
+    collision_margin: float = 0.01
+    max_steps: int = 150
+    per_obs: int = 4
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["lower"], d["upper"] = list(self.lower), list(self.upper)
+        return d
+
+
+class MPiNetsPolicy(nn.Module):
+    """``(obs_feat (B, obs_dim), q (B, D), goal (B, D)) -> Δq (B, D)`` (normalised)."""
+
+    def __init__(self, cfg: MPiNetsConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.obs_encoder = ImageEncoder(cfg.image_size, cfg.obs_dim)
+        self.cfg_encoder = ConfigEncoder(2 * cfg.state_dim, cfg.cfg_dim)
+        self.head = mlp([cfg.obs_dim + cfg.cfg_dim, cfg.hidden, cfg.hidden, cfg.state_dim])
+
+    def encode_obs(self, img: torch.Tensor) -> torch.Tensor:
+        return self.obs_encoder(img)
+
+    def forward(self, feat: torch.Tensor, q: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return self.head(torch.cat([feat, self.cfg_encoder(torch.cat([q, goal], -1))], -1))
+
+
+class MPiNetsObjective:
+    def __init__(self, cfg: MPiNetsConfig, data: TrainingData):
+        self.cfg, self.data = cfg, data
+
+    def batch(self, rng, batch_size):
+        per = self.cfg.per_obs
+        obs_rows = rng.integers(0, len(self.data), max(1, batch_size // per))
+        rows = np.repeat(obs_rows, per)
+        t = rng.integers(0, self.data.traj.shape[1] - 1, len(rows))
+        tr = self.data.traj[rows]
+        ar = np.arange(len(rows))
+        q, nxt = tr[ar, t], tr[ar, t + 1]
+        return {
+            "obs": self.data.image(obs_rows),
+            "q": q,
+            "next": nxt,
+            "goal": tr[:, -1],
+            "rows": torch.from_numpy(rows),
+        }
+
+    def loss(self, model, batch, generator):
+        noise = self.cfg.input_noise * torch.randn(batch["q"].shape, generator=generator)
+        q = batch["q"] + noise
+        feat = model.encode_obs(batch["obs"]).repeat_interleave(self.cfg.per_obs, 0)
+        delta = model(feat, q, batch["goal"])
+        # target: from the noisy input back onto the expert's next state (MπNets' recovery)
+        target = batch["next"] - q
+        l2 = F.mse_loss(delta, target)
+        nxt = q + delta
+        x = (nxt + 1) / 2 * (self.data.hi - self.data.lo) + self.data.lo
+        r = batch["rows"]
+        d = sdf_torch(
+            x[:, None],
+            self.data.boxes[r],
+            self.data.circles[r],
+            self.data.box_mask[r],
+            self.data.circle_mask[r],
+        )[:, 0]
+        coll = F.relu(self.cfg.radius + self.cfg.collision_margin - d).mean()
+        return l2 + self.cfg.collision_weight * coll, {"l2": l2.item(), "collision": coll.item()}
+
+
+def save_mpinets(path, model: MPiNetsPolicy) -> None:
+    from cdmp.io import atomic_write_text
+    from cdmp.training.loop import save_model
+
+    path = Path(path)
+    save_model(path / "policy", model, model.cfg.to_dict())
+    atomic_write_text(
+        path / "mpinets.json", json.dumps({"format": MPINETS_FORMAT, "config": model.cfg.to_dict()})
+    )
+
+
+def load_mpinets(path, device="cpu") -> MPiNetsPolicy:
+    from cdmp.io import InputError
+    from cdmp.training.loop import load_state
+
+    f = Path(path) / "mpinets.json"
+    if not f.exists():
+        raise InputError(
+            f, "not an mpinets checkpoint (train one with `cdmp train --method mpinets`)"
+        )
+    cfg = MPiNetsConfig(**json.loads(f.read_text())["config"])
+    m = MPiNetsPolicy(cfg)
+    m.load_state_dict(load_state(Path(path) / "policy"))
+    return m.to(device).eval()
+
+
+class MPiNetsPlanner:
+    name = "mpinets"
+
+    def __init__(self, options):
+        self.options = options
+        self._model = None
+
+    def model(self, robot_name: str) -> MPiNetsPolicy:
+        if self._model is None:
+            from cdmp.cascade.planner import bundled_checkpoint
+
+            self._model = load_mpinets(
+                self.options.checkpoint_for("mpinets") or bundled_checkpoint(robot_name, "mpinets")
+            )
+        return self._model
+
+    @torch.no_grad()
+    def plan(self, problem, robot, rng):
+        from cdmp.cascade.observe import observe_image
+
+        m = self.model(robot.name)
+        cfg = m.cfg
+        lo, hi = torch.tensor(cfg.lower), torch.tensor(cfg.upper)
+
+        def norm(x):
+            return 2 * (torch.as_tensor(x, dtype=torch.float32) - lo) / (hi - lo) - 1
+
+        img = torch.as_tensor(observe_image(problem, robot.bounds, cfg.image_size))[None]
+        feat = m.encode_obs(img)
+        q, g = norm(problem.start)[None], norm(problem.goal)[None]
+        states = [np.asarray(problem.start, float)]
+        for _ in range(cfg.max_steps):
+            q = (q + m(feat, q, g)).clamp(-1, 1)
+            x = ((q[0] + 1) / 2 * (hi - lo) + lo).numpy().astype(np.float64)
+            states.append(x)
+            if robot.goal_error(x[None], problem.goal)[0] <= robot.goal_tolerance:
+                break
+        return PlanResult(np.stack(states), info={"steps": len(states) - 1})
+
+
+def train_mpinets(
+    data_dir,
+    out,
+    steps: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+    limit: int | None = None,
+    device=None,
+    snapshot_every: int = 0,
+    progress: bool = True,
+) -> MPiNetsPolicy:
+    from cdmp.cascade.model import CascadeConfig
+    from cdmp.data.dataset import ExpertDataset
+    from cdmp.training.loop import TrainConfig, pick_device, train
+
+    ds = ExpertDataset(data_dir)
+    robot = ds.domain.robot()
+    t = ds.column("trajectory").shape[1] - 1
+    ccfg = CascadeConfig(steps=(1,), T=t, lower=robot.lower.tolist(), upper=robot.upper.tolist())
+    rows = None if limit is None else np.arange(min(limit, len(ds)))
+    data = TrainingData(ds, ccfg, rows=rows)
+    cfg = MPiNetsConfig(lower=tuple(robot.lower), upper=tuple(robot.upper), radius=robot.radius)
+    model = MPiNetsPolicy(cfg)
+    tc = TrainConfig(
+        steps=steps, batch_size=batch_size, lr=lr, seed=seed, snapshot_every=snapshot_every
+    )
+    ema = train(
+        model,
+        MPiNetsObjective(cfg, data),
+        tc,
+        Path(out) / "train",
+        cfg.to_dict(),
+        pick_device(device),
+        progress=progress,
+    )
+    save_mpinets(out, ema)
+    return ema

@@ -1,0 +1,61 @@
+"""``cdmp train --method diffuser|hdiffuser|mpinets``: the learned baselines, on the same data
+and the same training loop as the cascade."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+
+def train_baseline(a) -> int:
+    from cdmp.cascade.train import CascadeTrainConfig, train_cascade
+    from cdmp.io import InputError
+
+    t0 = time.perf_counter()
+    if a.method == "diffuser":
+        # one diffusion model over the whole plan (T + 1 states), no hierarchy
+        tcfg = CascadeTrainConfig(
+            levels=1,
+            steps_per_level=a.steps,
+            batch_size=a.batch_size,
+            lr=a.lr,
+            seed=a.seed,
+            limit=a.limit,
+            snapshot_every=a.snapshot_every,
+        )
+        train_cascade(a.data, a.out, tcfg, device=a.device)
+    elif a.method == "hdiffuser":
+        # two levels trained independently; the lower one sees only the two sub-goals
+        if getattr(a, "reuse_top", None):
+            src = Path(a.reuse_top) / "train" / "level-2"
+            if not (src / "final" / "model.safetensors").exists():
+                raise InputError(src, "no trained top level to reuse", field="--reuse-top")
+            dst = Path(a.out) / "train" / "level-2"
+            if not dst.exists():
+                shutil.copytree(src, dst)
+        tcfg = CascadeTrainConfig(
+            levels=2,
+            steps_per_level=a.steps,
+            batch_size=a.batch_size,
+            lr=a.lr,
+            seed=a.seed,
+            limit=a.limit,
+            snapshot_every=a.snapshot_every,
+            lower_mode="subgoals",
+        )
+        train_cascade(a.data, a.out, tcfg, device=a.device)
+    elif a.method == "mpinets":
+        from cdmp.baselines.mpinets import train_mpinets
+
+        train_mpinets(
+            a.data, a.out, a.steps, a.batch_size, a.lr, a.seed, a.limit, a.device, a.snapshot_every
+        )
+    else:
+        raise InputError(
+            None,
+            f"unknown method {a.method!r} (cascade, diffuser, hdiffuser, mpinets)",
+            field="--method",
+        )
+    print(f"trained {a.method} into {a.out} in {time.perf_counter() - t0:.0f} s")
+    return 0

@@ -1,0 +1,90 @@
+"""Cost guidance of diffusion sampling with the true obstacle geometry (EDMP-style), used by
+the ``edmp`` baseline and by ``cascade --guidance gt|noisy`` on the top level only.
+
+A guide maps the predicted clean sample ``x0_hat (B, H, D)`` (normalised) to a corrected one
+by a gradient step on collision (hinge on the signed distance minus radius and clearance, at
+states and motion midpoints) plus smoothness costs. Per-row clearances and weights let one
+batch hold an ensemble of guides on separate sub-batches.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from cdmp.geometry.shapes2d import Scene2D
+from cdmp.geometry.torch2d import sdf_torch
+
+
+def collision_guide(
+    problem,
+    cascade,
+    radius: float,
+    clearance,
+    weight,
+    smooth=0.0,
+    noise: float = 0.0,
+    generator: torch.Generator | None = None,
+    iters: int = 1,
+):
+    """-> ``guide(x0_hat, t) -> x0_hat``. ``clearance``, ``weight``, ``smooth``: floats or
+    per-row ``(B,)`` tensors. ``noise``: relative std of a random perturbation added to the
+    gradient (the paper's "noisy guidance"; 1.0 = as large as the gradient itself)."""
+    scene = Scene2D.from_obstacles(problem.obstacles)
+    boxes = torch.tensor(scene.boxes, dtype=torch.float32)[None]
+    circles = torch.tensor(scene.circles, dtype=torch.float32)[None]
+
+    def col(v, b):
+        v = torch.as_tensor(v, dtype=torch.float32)
+        return (v.expand(b) if v.dim() == 0 else v).reshape(b, 1, 1)
+
+    def guide(x0: torch.Tensor, t: int) -> torch.Tensor:
+        b = x0.shape[0]
+        c, w, sm = col(clearance, b)[:, :, 0], col(weight, b), col(smooth, b)
+        x = x0.detach()
+        for _ in range(iters):
+            with torch.enable_grad():
+                x = x.requires_grad_(True)
+                wx = cascade.denorm(x)
+                pts = torch.cat([wx, (wx[:, 1:] + wx[:, :-1]) / 2], dim=1)
+                d = sdf_torch(pts, boxes.expand(b, -1, -1), circles.expand(b, -1, -1))
+                cost = torch.relu(radius + c - d).sum(dim=1)
+                cost = cost + sm[:, 0, 0] * ((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=(1, 2))
+                (g,) = torch.autograd.grad(cost.sum(), x)
+            if noise > 0:
+                scale = g.norm(dim=-1, keepdim=True).mean(dim=1, keepdim=True).clamp(min=1e-3)
+                g = g + noise * scale * torch.randn(g.shape, generator=generator)
+            x = (x - w * g).detach()
+            x[:, 0], x[:, -1] = x0[:, 0], x0[:, -1]
+        return x
+
+    return guide
+
+
+def guidance_factory(kind: str, weight: float = 0.02, clearance: float = 0.02, noise: float = 1.0):
+    """For ``cascade --guidance``: ``"gt"`` (true-geometry gradient) or ``"noisy"`` (the same
+    gradient with strong random perturbation)."""
+    if kind not in ("gt", "noisy"):
+        raise ValueError(f"guidance must be 'gt' or 'noisy', got {kind!r}")
+
+    def make(problem, cascade, radius, generator):
+        return collision_guide(
+            problem,
+            cascade,
+            radius,
+            clearance,
+            weight,
+            smooth=0.0,
+            noise=noise if kind == "noisy" else 0.0,
+            generator=generator,
+        )
+
+    return make
+
+
+def ensemble(n: int, specs=((0.0, 0.01, 0.0), (0.02, 0.02, 0.05), (0.05, 0.04, 0.1))):
+    """Per-row ``(clearance, weight, smooth)`` tensors for ``n`` candidates split into
+    ``len(specs)`` sub-batches (EDMP's ensemble of cost guides)."""
+    k = np.arange(n) % len(specs)
+    spec = torch.tensor([specs[i] for i in k], dtype=torch.float32)
+    return spec[:, 0], spec[:, 1], spec[:, 2]

@@ -1,0 +1,323 @@
+"""The cascade: K diffusion levels, coarse to fine, plus plan repair with the lowest level.
+
+Level K (top) plans ``H_K = T / n_K + 1`` states from (observation, start, goal). Each lower
+level k plans windows of ``2 r + 1`` states (``r = n_{k+1} / n_k``) running from one state of
+the level above to the one two steps ahead: the window's ends are sub-goals (inpainted), and
+the three states of the level above, linearly densified, are extra input channels (the
+reference trajectory). All windows of all candidates run as one batch, so a level costs one
+sampler call. Trajectories are ``(B, H, D)``, normalised to [-1, 1] by the robot's limits.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cdmp.data.hierarchy import coarse_windows, densify, resample_index, stitch
+from cdmp.diffusion.samplers import SAMPLERS
+from cdmp.models.denoiser import Denoiser, DenoiserConfig
+
+CASCADE_FORMAT = "cdmp.cascade/v1"
+
+
+@dataclass
+class CascadeConfig:
+    """Shape of a cascade and how it samples.
+
+    ``steps``: ``n_k`` for levels ``1..K`` (``n_1 = 1``: the dense plan); ``T`` = motions of
+    the expert plan (``T + 1`` states), divisible by every ``n_k``, with ``T / n_k`` even.
+    """
+
+    steps: tuple[int, ...] = (1, 8)
+    T: int = 64
+    state_dim: int = 2
+    lower: list[float] = field(default_factory=lambda: [-1.0, -1.0])
+    upper: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    obs: str = "image"
+    image_size: int = 64
+    robot: str = "disk2d"
+    robot_params: dict = field(default_factory=lambda: {"radius": 0.03})
+    n_train_steps: int = 100
+    schedule: str = "cosine"
+    prediction: str = "sample"
+    dims: tuple[int, ...] = (32, 64, 128)
+    obs_dim: int = 256
+    # sampling
+    sampler: str = "ddim"
+    sample_steps: int = 10
+    candidates: int = 4
+    top_candidates: int = 32  # top-level plans screened (cheaply) before the best are refined
+    repair_rounds: int = 1
+    repair_samples: int = 4
+    check_margin: float = 0.01
+    # "reference": the paper's cascade (windows of 2r + 1 states with reference channels);
+    # "subgoals": Hierarchical Diffuser (windows of r + 1 states between consecutive
+    # sub-goals, conditioned on the two sub-goals only)
+    lower_mode: str = "reference"
+
+    def __post_init__(self):
+        if self.lower_mode not in ("reference", "subgoals"):
+            raise ValueError(
+                f"lower_mode must be 'reference' or 'subgoals', got {self.lower_mode!r}"
+            )
+        self.steps = tuple(int(s) for s in self.steps)
+        self.dims = tuple(self.dims)
+        if self.steps[0] != 1 or any(b % a for a, b in zip(self.steps, self.steps[1:])):
+            raise ValueError(f"steps must start at 1 and each divide the next, got {self.steps}")
+        for n in self.steps:
+            if self.T % n or (n > 1 and (self.T // n) % 2):
+                raise ValueError(f"T = {self.T} must be divisible by {n} with T / n even")
+
+    @property
+    def levels(self) -> int:
+        return len(self.steps)
+
+    def horizon(self, k: int) -> int:
+        """States planned by level ``k`` (1-based) in one call."""
+        if k == self.levels:
+            return self.T // self.steps[-1] + 1
+        r = self.steps[k] // self.steps[k - 1]
+        return r + 1 if self.lower_mode == "subgoals" else 2 * r + 1
+
+    def denoiser_config(self, k: int) -> DenoiserConfig:
+        no_ref = k == self.levels or self.lower_mode == "subgoals"
+        return DenoiserConfig(
+            state_dim=self.state_dim,
+            horizon=self.horizon(k),
+            ref_dim=0 if no_ref else self.state_dim,
+            n_configs=2,
+            obs=self.obs,
+            image_size=self.image_size,
+            obs_dim=self.obs_dim,
+            dims=self.dims,
+        )
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["steps"], d["dims"] = list(self.steps), list(self.dims)
+        return d
+
+
+def make_scheduler(cfg: CascadeConfig, steps: int | None = None):
+    s = SAMPLERS[cfg.sampler](cfg.n_train_steps, cfg.schedule, cfg.prediction)
+    s.set_timesteps(steps or cfg.sample_steps)
+    return s
+
+
+class Cascade:
+    """The trained levels and the sampling procedure. ``models[k]`` is level ``k`` (1-based)."""
+
+    def __init__(
+        self,
+        cfg: CascadeConfig,
+        models: dict[int, Denoiser] | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.models = models or {
+            k: Denoiser(cfg.denoiser_config(k)) for k in range(1, cfg.levels + 1)
+        }
+        for m in self.models.values():
+            m.to(self.device).eval()
+        self.lo = torch.tensor(cfg.lower, dtype=torch.float32, device=self.device)
+        self.hi = torch.tensor(cfg.upper, dtype=torch.float32, device=self.device)
+
+    # normalisation to [-1, 1] by the robot's limits
+    def norm(self, q: torch.Tensor) -> torch.Tensor:
+        return 2 * (q - self.lo) / (self.hi - self.lo) - 1
+
+    def denorm(self, x: torch.Tensor) -> torch.Tensor:
+        return (x + 1) / 2 * (self.hi - self.lo) + self.lo
+
+    # -----------------------------------------------------------------------------------------
+    # sampling
+    # -----------------------------------------------------------------------------------------
+
+    def _sample(
+        self,
+        k: int,
+        feat: torch.Tensor,
+        q: torch.Tensor,
+        first: torch.Tensor,
+        last: torch.Tensor,
+        ref: torch.Tensor | None,
+        gen: torch.Generator,
+        steps: int | None = None,
+        guide=None,
+        intermediates: bool = False,
+    ):
+        from cdmp.diffusion.samplers import sample
+
+        model = self.models[k]
+        h = self.cfg.horizon(k)
+        b = q.shape[0]
+        mask = torch.zeros(b, h, self.cfg.state_dim, dtype=torch.bool, device=self.device)
+        mask[:, 0] = True
+        mask[:, -1] = True
+        values = torch.zeros(b, h, self.cfg.state_dim, device=self.device)
+        values[:, 0] = first
+        values[:, -1] = last
+        sched = make_scheduler(self.cfg, steps)
+        return sample(
+            lambda x, t: model(x, t, feat, q, ref),
+            sched,
+            (b, h, self.cfg.state_dim),
+            gen,
+            mask,
+            values,
+            self.device,
+            intermediates=intermediates,
+            guide=guide,
+        )
+
+    @torch.no_grad()
+    def encode(self, obs: torch.Tensor) -> dict[int, torch.Tensor]:
+        """Observation ``(P, S, S)`` -> per-level features ``{k: (P, obs_dim)}`` (once)."""
+        obs = obs.to(self.device)
+        return {k: m.encode_obs(obs) for k, m in self.models.items()}
+
+    def sample_top(
+        self,
+        feats: dict[int, torch.Tensor],
+        start: torch.Tensor,
+        goal: torch.Tensor,
+        n: int,
+        gen: torch.Generator,
+        guide=None,
+        steps: int | None = None,
+        intermediates: bool = False,
+    ):
+        """``start, goal (P, D)`` normalised -> ``(P * n, H_K, D)`` (``n`` candidates each)."""
+        k = self.cfg.levels
+        feat = feats[k].repeat_interleave(n, 0)
+        s, g = start.repeat_interleave(n, 0), goal.repeat_interleave(n, 0)
+        with torch.no_grad():  # a guide turns gradients on for itself
+            return self._sample(
+                k, feat, torch.cat([s, g], -1), s, g, None, gen, steps, guide, intermediates
+            )
+
+    @torch.no_grad()
+    def refine(
+        self, k: int, coarse: torch.Tensor, feat: torch.Tensor, gen: torch.Generator
+    ) -> torch.Tensor:
+        """Level ``k`` below the top: ``coarse (B, L, D)`` of level ``k + 1`` with per-row
+        features ``feat (B, obs_dim)`` -> ``(B, (L - 1) * r + 1, D)``."""
+        r = self.cfg.steps[k] // self.cfg.steps[k - 1]
+        if self.cfg.lower_mode == "subgoals":  # Hierarchical Diffuser: between sub-goals
+            b, n = coarse.shape[:2]
+            first = coarse[:, :-1].reshape(b * (n - 1), -1)
+            last = coarse[:, 1:].reshape(b * (n - 1), -1)
+            out = self._sample(
+                k,
+                feat.repeat_interleave(n - 1, 0),
+                torch.cat([first, last], -1),
+                first,
+                last,
+                None,
+                gen,
+            )
+            return stitch(out.reshape(b, n - 1, r + 1, -1))
+        win = coarse_windows(coarse)  # (B, W, 3, D)
+        b, w = win.shape[:2]
+        flat = win.reshape(b * w, 3, -1)
+        ref = densify(flat, r)
+        first, last = flat[:, 0], flat[:, 2]
+        out = self._sample(
+            k, feat.repeat_interleave(w, 0), torch.cat([first, last], -1), first, last, ref, gen
+        )
+        return stitch(out.reshape(b, w, 2 * r + 1, -1))
+
+    @torch.no_grad()
+    def refine_segments(
+        self,
+        feat: torch.Tensor,
+        first: torch.Tensor,
+        last: torch.Tensor,
+        ref: torch.Tensor,
+        gen: torch.Generator,
+    ) -> torch.Tensor:
+        """The lowest level on arbitrary windows (plan repair): sub-goals ``first, last (B, D)``
+        and a reference ``(B, H_1, D)`` -> ``(B, H_1, D)``."""
+        return self._sample(1, feat, torch.cat([first, last], -1), first, last, ref, gen)
+
+    def plan_normalised(
+        self,
+        feats,
+        start,
+        goal,
+        n: int,
+        gen: torch.Generator,
+        guide=None,
+        top_n: int | None = None,
+        screen=None,
+    ):
+        """All levels: ``(P * n, T + 1, D)`` normalised dense candidates.
+
+        With ``screen`` (``coarse (M, H_K, D) -> scores (M,)``, lower is better) and
+        ``top_n > n``, the top level samples ``top_n`` plans per problem (cheap: short
+        horizon) and only the ``n`` best-scored ones are refined by the lower levels.
+        """
+        p = start.shape[0]
+        m = top_n if (screen is not None and top_n and top_n > n) else n
+        x = self.sample_top(feats, start, goal, m, gen, guide)
+        if m > n:
+            scores = torch.as_tensor(screen(x), dtype=torch.float32).reshape(p, m)
+            keep = scores.argsort(dim=1, stable=True)[:, :n] + m * torch.arange(p)[:, None]
+            x = x[keep.reshape(-1)]
+        for k in range(self.cfg.levels - 1, 0, -1):
+            x = self.refine(k, x, feats[k].repeat_interleave(n, 0), gen)
+        return x
+
+    # -----------------------------------------------------------------------------------------
+    # files
+    # -----------------------------------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike) -> None:
+        """``path/cascade.json`` + ``path/level-k/{config.json, model.safetensors}``."""
+        from cdmp.io import atomic_write_text
+        from cdmp.training.loop import save_model
+
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        for k, m in self.models.items():
+            save_model(path / f"level-{k}", m, m.cfg.to_dict(), level=k)
+        atomic_write_text(
+            path / "cascade.json",
+            json.dumps({"format": CASCADE_FORMAT, "config": self.cfg.to_dict()}, indent=1),
+        )
+
+    @staticmethod
+    def load(path: str | os.PathLike, device: str | torch.device = "cpu") -> Cascade:
+        from cdmp.io import InputError
+        from cdmp.training.loop import load_state
+
+        path = Path(path)
+        f = path / "cascade.json"
+        if not f.exists():
+            raise InputError(
+                f, "not a cascade checkpoint (no cascade.json); train one with `cdmp train`"
+            )
+        meta = json.loads(f.read_text())
+        if meta.get("format") != CASCADE_FORMAT:
+            raise InputError(f, f"unknown format tag {meta.get('format')!r}", field="format")
+        cfg = CascadeConfig(**meta["config"])
+        models = {}
+        for k in range(1, cfg.levels + 1):
+            m = Denoiser(cfg.denoiser_config(k))
+            m.load_state_dict(load_state(path / f"level-{k}"))
+            models[k] = m
+        return Cascade(cfg, models, device)
+
+
+def to_tensor(a, device) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)
+
+
+def resample_window(traj: torch.Tensor, n: int) -> torch.Tensor:
+    return resample_index(traj, n)

@@ -1,0 +1,242 @@
+"""Training objectives of the cascade's levels (for the one training loop).
+
+* Top level: the expert plan sub-sampled every ``n_K`` states from a random start offset.
+* Lower levels: windows of the expert plan; the reference channels are the three states of
+  the level above, densified, either noise-augmented ground truth or (when a pool is given)
+  intermediate/final outputs of the pretrained level above.
+* Both: x0- (or eps-) denoising loss, and a collision loss (hinge on the differentiable
+  signed distance of the denoised states, robot radius and a margin included, against the true
+  training geometry) on diffusion steps near the end of the reverse process only.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from cdmp.cascade.model import CascadeConfig
+from cdmp.data.hierarchy import densify, subsample_offsets
+from cdmp.diffusion.samplers import DDIMScheduler
+from cdmp.geometry.torch2d import sdf_torch
+
+
+@dataclass
+class LossConfig:
+    collision_weight: float = 0.5
+    collision_margin: float = 0.01
+    collision_t_frac: float = 0.3  # collision loss only where t < frac * n_train_steps
+    ref_noise: float = 0.12  # max std of the noise on reference points (normalised units)
+    pool_fraction: float = 0.5  # share of lower-level batches whose reference is from the pool
+    per_obs: int = 4  # samples (offsets / windows) per observation in a batch
+
+
+class TrainingData:
+    """An expert dataset in memory, normalised, with rendered observations.
+
+    ``traj (N, T + 1, D)`` float32 in [-1, 1]; ``images (N, S, S)`` uint8; obstacle tensors
+    for the collision loss (world units): ``boxes (N, P, 6)``, ``circles (N, Q, 3)`` + masks.
+    """
+
+    def __init__(
+        self, dataset, cfg: CascadeConfig, limit: int | None = None, rows: np.ndarray | None = None
+    ):
+
+        n = len(dataset)
+        rows = np.arange(n if limit is None else min(n, limit)) if rows is None else rows
+        traj = dataset.column("trajectory")[rows]
+        if traj.shape[1] != cfg.T + 1:
+            raise ValueError(
+                f"dataset plans have {traj.shape[1]} states, the cascade expects "
+                f"T + 1 = {cfg.T + 1}"
+            )
+        lo, hi = np.asarray(cfg.lower), np.asarray(cfg.upper)
+        self.traj = torch.tensor(2 * (traj - lo) / (hi - lo) - 1, dtype=torch.float32)
+        self.rows = rows
+        self.images = torch.from_numpy(_images(dataset, cfg.image_size)[rows])
+        b = dataset.column("boxes")[rows]
+        nb = dataset.column("n_boxes")[rows]
+        c = dataset.column("circles")[rows]
+        nc = dataset.column("n_circles")[rows]
+        packed = np.zeros(b.shape[:2] + (6,))
+        packed[..., :2] = b[..., :2]
+        packed[..., 2:4] = b[..., 2:4] / 2
+        packed[..., 4] = np.cos(b[..., 4])
+        packed[..., 5] = np.sin(b[..., 4])
+        self.boxes = torch.tensor(packed, dtype=torch.float32)
+        self.box_mask = torch.from_numpy(np.arange(b.shape[1])[None] < nb[:, None])
+        self.circles = torch.tensor(c, dtype=torch.float32)
+        self.circle_mask = torch.from_numpy(np.arange(c.shape[1])[None] < nc[:, None])
+        self.lo = torch.tensor(lo, dtype=torch.float32)
+        self.hi = torch.tensor(hi, dtype=torch.float32)
+
+    def __len__(self) -> int:
+        return len(self.traj)
+
+    def image(self, idx) -> torch.Tensor:
+        return self.images[idx].float() / 255.0
+
+
+def _images(dataset, size: int) -> np.ndarray:
+    """Top-down images of every row, uint8, cached beside the dataset (rendering 40k scenes
+    takes a while; the cache is written atomically)."""
+    from cdmp.geometry import Scene2D, render_occupancy
+
+    cache = Path(dataset.path) / f"images-{size}.npy"
+    if cache.exists():
+        imgs = np.load(cache)
+        if len(imgs) == len(dataset):
+            return imgs
+    bounds = dataset.domain.config.bounds
+    boxes, nb = dataset.column("boxes"), dataset.column("n_boxes")
+    circles, nc = dataset.column("circles"), dataset.column("n_circles")
+    out = np.empty((len(dataset), size, size), np.uint8)
+    for i in range(len(dataset)):
+        b = boxes[i, : nb[i]]
+        packed = np.c_[b[:, :2], b[:, 2:4] / 2, np.cos(b[:, 4]), np.sin(b[:, 4])]
+        scene = Scene2D(packed.reshape(-1, 6), circles[i, : nc[i]].reshape(-1, 3))
+        out[i] = np.round(render_occupancy(scene, bounds, size) * 255)
+    tmp = cache.with_name(f".{cache.name}.{os.getpid()}.tmp.npy")
+    np.save(tmp, out)
+    os.replace(tmp, cache)
+    return out
+
+
+def collision_hinge(
+    x0_norm: torch.Tensor, data: TrainingData, rows: torch.Tensor, radius: float, margin: float
+) -> torch.Tensor:
+    """Mean hinge ``max(0, radius + margin - sdf)`` over states and motion midpoints of
+    ``x0_norm (B, H, D)`` (normalised) against rows' true obstacles -> ``(B,)``."""
+    x = (x0_norm + 1) / 2 * (data.hi - data.lo) + data.lo
+    pts = torch.cat([x, (x[:, 1:] + x[:, :-1]) / 2], dim=1)
+    d = sdf_torch(
+        pts, data.boxes[rows], data.circles[rows], data.box_mask[rows], data.circle_mask[rows]
+    )
+    return F.relu(radius + margin - d).mean(dim=1)
+
+
+class _LevelObjective:
+    def __init__(
+        self, cfg: CascadeConfig, data: TrainingData, level: int, loss: LossConfig | None = None
+    ):
+        self.cfg, self.data, self.level = cfg, data, level
+        self.loss_cfg = loss or LossConfig()
+        self.sched = DDIMScheduler(cfg.n_train_steps, cfg.schedule, cfg.prediction, clip=None)
+        self.radius = float(cfg.robot_params.get("radius", 0.0))
+
+    def _rows(self, rng, batch_size):
+        per = self.loss_cfg.per_obs
+        p = max(1, batch_size // per)
+        rows = rng.integers(0, len(self.data), p)
+        return rows, np.repeat(rows, per)
+
+    def loss(self, model, batch, generator):
+        x0, q, ref = batch["x0"], batch["q"], batch.get("ref")
+        b = x0.shape[0]
+        t = torch.randint(0, self.cfg.n_train_steps, (b,), generator=generator)
+        noise = torch.randn(x0.shape, generator=generator)
+        x_t = self.sched.add_noise(x0, noise, t)
+        x_t[:, 0], x_t[:, -1] = x0[:, 0], x0[:, -1]  # inpainted states are given, not noised
+        feat = model.encode_obs(batch["obs"]).repeat_interleave(self.loss_cfg.per_obs, 0)
+        out = model(x_t, t, feat, q, ref)
+        if self.cfg.prediction == "sample":
+            diff = F.mse_loss(out, x0)
+            x0_hat = out
+        else:
+            diff = F.mse_loss(out, noise)
+            x0_hat = self.sched.predict_x0(out, x_t, t)
+        late = (t < self.loss_cfg.collision_t_frac * self.cfg.n_train_steps).float()
+        hinge = collision_hinge(
+            x0_hat, self.data, batch["rows"], self.radius, self.loss_cfg.collision_margin
+        )
+        coll = (hinge * late).sum() / late.sum().clamp(min=1)
+        loss = diff + self.loss_cfg.collision_weight * coll
+        return loss, {"diffusion": diff.item(), "collision": coll.item()}
+
+
+class TopObjective(_LevelObjective):
+    """Level K: the plan every ``n_K`` states, from a random start offset."""
+
+    def __init__(self, cfg, data, loss=None):
+        super().__init__(cfg, data, cfg.levels, loss)
+
+    def batch(self, rng, batch_size):
+        obs_rows, rows = self._rows(rng, batch_size)
+        n = self.cfg.steps[-1]
+        offsets = rng.integers(0, n, len(rows))
+        x0 = torch.from_numpy(subsample_offsets(self.data.traj[rows].numpy(), n, offsets))
+        q = torch.cat([x0[:, 0], x0[:, -1]], dim=-1)
+        return {"x0": x0, "q": q, "obs": self.data.image(obs_rows), "rows": torch.from_numpy(rows)}
+
+
+class LowerObjective(_LevelObjective):
+    """Level k < K: windows of ``2r + 1`` states of the level-k plan; the reference is the
+    level-(k+1) states at the window's start, middle and end, densified, perturbed by noise or
+    taken from a pool of outputs of the pretrained level above."""
+
+    def __init__(self, cfg, data, level: int, loss=None, pool: dict | None = None):
+        super().__init__(cfg, data, level, loss)
+        self.pool = pool  # {"rows": (M,), "coarse": (M, H_K, D)} from the top level
+
+    def batch(self, rng, batch_size):
+        obs_rows, rows = self._rows(rng, batch_size)
+        nk = self.cfg.steps[self.level - 1]
+        r = self.cfg.steps[self.level] // nk
+        traj_k = self.data.traj[rows][:, ::nk]  # level-k version of the plan
+        length = traj_k.shape[1]
+        if self.cfg.lower_mode == "subgoals":  # Hierarchical Diffuser: r + 1 states, no ref
+            s = r * rng.integers(0, (length - 1) // r, len(rows))
+            idx = torch.from_numpy(s[:, None] + np.arange(r + 1)[None])
+            x0 = torch.gather(traj_k, 1, idx[:, :, None].expand(-1, -1, traj_k.shape[-1]))
+            return {
+                "x0": x0,
+                "q": torch.cat([x0[:, 0], x0[:, -1]], dim=-1),
+                "ref": None,
+                "obs": self.data.image(obs_rows),
+                "rows": torch.from_numpy(rows),
+            }
+        s = rng.integers(0, length - 2 * r, len(rows))
+        mids = {}
+        if self.pool is not None and self.level == self.cfg.levels - 1:
+            mids = self._pool_mids(rng, rows, s, r)  # may align s with the top level's grid
+        idx = torch.from_numpy(s[:, None] + np.arange(2 * r + 1)[None])
+        x0 = torch.gather(traj_k, 1, idx[:, :, None].expand(-1, -1, traj_k.shape[-1]))
+        c = x0[:, [0, r, 2 * r]].clone()
+        sigma = torch.from_numpy(rng.uniform(0, self.loss_cfg.ref_noise, (len(rows), 1, 1)))
+        sigma = sigma.float()
+        noise = torch.from_numpy(rng.standard_normal(c.shape)).float() * sigma
+        c[:, 1] = c[:, 1] + noise[:, 1]
+        for i, mid in mids.items():
+            if torch.linalg.norm(mid - x0[i, r]) < 0.3:  # same route as the expert's
+                c[i, 1] = mid
+        ref = densify(c, r)
+        ref = ref + 0.25 * sigma * torch.from_numpy(rng.standard_normal(ref.shape)).float()
+        ref[:, 0], ref[:, -1] = x0[:, 0], x0[:, -1]
+        q = torch.cat([x0[:, 0], x0[:, -1]], dim=-1)
+        return {
+            "x0": x0,
+            "q": q,
+            "ref": ref,
+            "obs": self.data.image(obs_rows),
+            "rows": torch.from_numpy(rows),
+        }
+
+    def _pool_mids(self, rng, rows, s, r) -> dict[int, torch.Tensor]:
+        """For a share of the rows, the middle reference state from the pretrained top level's
+        outputs (noisy intermediates and finals), the window aligned with its grid."""
+        by_row, coarse = self.pool["by_row"], self.pool["coarse"]
+        out = {}
+        use = rng.random(len(rows)) < self.loss_cfg.pool_fraction
+        for i in np.nonzero(use)[0]:
+            cand = by_row.get(int(rows[i]))
+            if not cand:
+                continue
+            j = cand[int(rng.integers(len(cand)))]
+            w = int(rng.integers((coarse.shape[1] - 1) // 2))
+            s[i] = 2 * r * w
+            out[int(i)] = coarse[j, 2 * w + 1]
+        return out

@@ -1,0 +1,123 @@
+"""What the robot sees, and collision checks against what it sees (not the true geometry).
+
+For ``disk2d`` the observation is a top-down occupancy image (the paper's 2D observation).
+A problem that carries its own ``pointcloud`` is rasterised into such an image (outlines
+filled), so a user's sensor data replaces cdmp's rendering.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdmp.geometry import Scene2D, render_occupancy
+from cdmp.types import Problem
+
+
+def observe_image(problem: Problem, bounds: np.ndarray, size: int = 64) -> np.ndarray:
+    """``(size, size)`` float32 occupancy in [0, 1] (row 0 = top)."""
+    if problem.pointcloud is not None:
+        return rasterize_points(np.asarray(problem.pointcloud)[:, :2], bounds, size)
+    return render_occupancy(Scene2D.from_obstacles(problem.obstacles), bounds, size)
+
+
+def rasterize_points(points: np.ndarray, bounds: np.ndarray, size: int = 64) -> np.ndarray:
+    from scipy.ndimage import binary_fill_holes
+
+    lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    px = (hi - lo) / size
+    col = np.clip(((points[:, 0] - lo[0]) / px[0]).astype(int), 0, size - 1)
+    row = np.clip(((hi[1] - points[:, 1]) / px[1]).astype(int), 0, size - 1)
+    img = np.zeros((size, size), bool)
+    img[row, col] = True
+    return binary_fill_holes(img).astype(np.float32)
+
+
+@dataclass
+class ImageChecker:
+    """Validity of disk states and motions against an occupancy image.
+
+    The image is anti-aliased (``render_occupancy``): a grey pixel's value ``v`` tells the
+    signed distance at its centre, ``(0.5 - v) * pixel``, and a full one lies at least half a
+    pixel inside. Since a signed distance is 1-Lipschitz, ``min_c |p - c| + sdf(c)`` over the
+    occupied pixel centres ``c`` near ``p`` estimates the distance from ``p`` to the obstacles
+    to within about a pixel's curvature error; a state is valid when that exceeds
+    ``radius + margin``. Motions are sampled at a quarter pixel. A binary image (no grey
+    levels, e.g. rasterised points) is treated the same way, conservatively.
+    """
+
+    tree: object  # scipy cKDTree of occupied pixel centres, or None
+    offset: np.ndarray  # (M,) signed distance at each occupied centre (<= 0.5 px)
+    bounds: np.ndarray
+    radius: float
+    margin: float
+    pixel: float
+    k: int = 12
+
+    @staticmethod
+    def from_image(
+        img: np.ndarray, bounds: np.ndarray, radius: float, margin: float = 0.0
+    ) -> ImageChecker:
+        from scipy.spatial import cKDTree
+
+        bounds = np.asarray(bounds, float)
+        size = img.shape[0]
+        px = (bounds[1] - bounds[0]) / size
+        rows, cols = np.nonzero(img > 0.0)
+        pix = float(px.mean())
+        if not len(rows):
+            return ImageChecker(None, np.zeros(0), bounds, radius, margin, pix)
+        centres = np.c_[bounds[0][0] + (cols + 0.5) * px[0], bounds[1][1] - (rows + 0.5) * px[1]]
+        v = img[rows, cols].astype(float)
+        off = np.where(v >= 1.0, -0.5, 0.5 - v) * pix
+        return ImageChecker(cKDTree(centres), off, bounds, radius, margin, pix)
+
+    def distance(self, q: np.ndarray) -> np.ndarray:
+        """Estimated distance from points ``q (N, 2)`` to the observed obstacles."""
+        if self.tree is None:
+            return np.full(len(q), np.inf)
+        k = min(self.k, len(self.offset))
+        d, i = self.tree.query(q, k=k)
+        if k == 1:
+            d, i = d[:, None], i[:, None]
+        return (d + self.offset[i]).min(axis=1)
+
+    def states_valid(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, float).reshape(-1, 2)
+        lo, hi = self.bounds
+        r = self.radius
+        inside = np.all((q >= lo + r) & (q <= hi - r), axis=1)
+        return inside & (self.distance(q) > r + self.margin)
+
+    def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        qa = np.asarray(qa, float).reshape(-1, 2)
+        qb = np.asarray(qb, float).reshape(-1, 2)
+        step = 0.25 * self.pixel
+        n = max(2, int(np.ceil(np.linalg.norm(qb - qa, axis=1).max(initial=0) / step)) + 1)
+        s = np.linspace(0, 1, n)
+        pts = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]
+        return self.states_valid(pts.reshape(-1, 2)).reshape(len(qa), n).all(axis=1)
+
+
+class TruthChecker:
+    """Ground truth, when the user asks for it (``--collision-check truth``)."""
+
+    def __init__(self, robot, problem: Problem):
+        self.c = robot.bind(problem.obstacles)
+
+    def states_valid(self, q):
+        return self.c.states_valid(q)
+
+    def motions_valid(self, qa, qb):
+        return self.c.motions_valid(qa, qb)
+
+
+def violations(checker, traj: np.ndarray) -> np.ndarray:
+    """``traj (H, D)`` -> ``(H,)`` bool: the state is invalid or a motion touching it is."""
+    bad = ~checker.states_valid(traj)
+    if len(traj) > 1:
+        m = ~checker.motions_valid(traj[:-1], traj[1:])
+        bad[:-1] |= m
+        bad[1:] |= m
+    return bad

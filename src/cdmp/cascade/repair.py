@@ -1,0 +1,98 @@
+"""Plan repair: find the states and motions in collision (against what the robot observes),
+group them into connected segments, widen each to the nearest valid states on both sides, and
+re-run the lowest level there with those valid states as sub-goals and the invalid states as
+the reference; splice the best of a few samples in. All windows go in one batch."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from cdmp.cascade.observe import violations
+from cdmp.data.hierarchy import resample_index
+
+
+def invalid_segments(bad: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs of ``True`` in ``bad (H,)`` -> ``[(first, last)]`` (inclusive)."""
+    runs, i, n = [], 0, len(bad)
+    while i < n:
+        if bad[i]:
+            j = i
+            while j + 1 < n and bad[j + 1]:
+                j += 1
+            runs.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return runs
+
+
+def repair_windows(bad: np.ndarray, min_len: int) -> list[tuple[int, int]]:
+    """Windows ``(a, b)`` whose ends are the nearest valid states around each invalid run
+    (or the plan's own ends), at least ``min_len`` states long, overlapping ones merged."""
+    n = len(bad)
+    out: list[tuple[int, int]] = []
+    for i0, i1 in invalid_segments(bad):
+        a, b = max(0, i0 - 1), min(n - 1, i1 + 1)
+        while b - a + 1 < min_len and (a > 0 or b < n - 1):
+            if a > 0:
+                a -= 1
+            if b - a + 1 < min_len and b < n - 1:
+                b += 1
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(b, out[-1][1]))
+        else:
+            out.append((a, b))
+    return out
+
+
+def repair(
+    cascade,
+    traj: np.ndarray,
+    checker,
+    feat: torch.Tensor,
+    gen: torch.Generator,
+    samples: int = 4,
+    rounds: int = 1,
+) -> tuple[np.ndarray, dict]:
+    """Repair ``traj (T + 1, D)`` (world units) -> ``(repaired (T + 1, D), info)``.
+
+    ``feat (1, obs_dim)``: the lowest level's observation features of this problem.
+    """
+    h1 = cascade.cfg.horizon(1)
+    info = {"rounds": 0, "windows": 0}
+    traj = np.asarray(traj, dtype=np.float64).copy()
+    for _ in range(rounds):
+        bad = violations(checker, traj)
+        if not bad.any():
+            break
+        wins = repair_windows(bad, h1)
+        info["rounds"] += 1
+        info["windows"] += len(wins)
+        x = cascade.norm(torch.as_tensor(traj, dtype=torch.float32, device=cascade.device))
+        firsts, lasts, refs = [], [], []
+        for a, b in wins:
+            firsts.append(x[a])
+            lasts.append(x[b])
+            refs.append(resample_index(x[None, a : b + 1], h1)[0])
+        first = torch.stack(firsts).repeat_interleave(samples, 0)
+        last = torch.stack(lasts).repeat_interleave(samples, 0)
+        ref = torch.stack(refs).repeat_interleave(samples, 0)
+        out = cascade.refine_segments(feat.expand(len(first), -1), first, last, ref, gen)
+        out = cascade.denorm(out).cpu().numpy().astype(np.float64)
+        for w, (a, b) in enumerate(wins):
+            best, best_bad = None, None
+            for s in range(samples):
+                seg = resample_index(torch.as_tensor(out[w * samples + s][None]), b - a + 1)[0]
+                seg = seg.numpy()
+                seg[0], seg[-1] = traj[a], traj[b]
+                nb = int(violations(checker, seg).sum())
+                length = float(np.linalg.norm(np.diff(seg, axis=0), axis=1).sum())
+                key = (nb, length)
+                if best is None or key < best_bad:
+                    best, best_bad = seg, key
+            old = int(violations(checker, traj[a : b + 1]).sum())
+            if best_bad[0] <= old:
+                traj[a : b + 1] = best
+    info["violations_after"] = int(violations(checker, traj).sum())
+    return traj, info

@@ -1,0 +1,180 @@
+"""Training a whole cascade: the top level first, then a pool of its outputs, then each lower
+level in turn, all with the one training loop. Resumable level by level."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cdmp.cascade.model import Cascade, CascadeConfig
+from cdmp.cascade.objectives import LossConfig, LowerObjective, TopObjective, TrainingData
+from cdmp.models.denoiser import Denoiser
+from cdmp.training.loop import TrainConfig, load_state, pick_device, train
+
+
+@dataclass
+class CascadeTrainConfig:
+    levels: int = 2
+    steps_per_level: int = 3000
+    batch_size: int = 256
+    lr: float = 5e-4
+    seed: int = 0
+    limit: int | None = None  # use only the first rows of the dataset
+    pool_problems: int = 2000
+    pool_samples: int = 2  # top-level samples per pool problem (each: one noisy + final)
+    snapshot_every: int = 0
+    checkpoint_every: int = 250
+    loss: LossConfig = field(default_factory=LossConfig)
+    dims: tuple[int, ...] = (32, 64, 128)
+    sample_steps: int = 10
+    lower_mode: str = "reference"  # "subgoals": Hierarchical Diffuser's lower level
+
+    def steps(self) -> tuple[int, ...]:
+        """Sub-sampling steps n_k per level for T = 64."""
+        return {1: (1,), 2: (1, 8), 3: (1, 4, 16)}[self.levels]
+
+
+def cascade_config_for(dataset, tcfg: CascadeTrainConfig) -> CascadeConfig:
+    d = dataset.domain
+    robot = d.robot()
+    t = dataset.column("trajectory").shape[1] - 1 if len(dataset) else 64
+    return CascadeConfig(
+        steps=tcfg.steps(),
+        T=t,
+        state_dim=robot.dof,
+        lower=robot.lower.tolist(),
+        upper=robot.upper.tolist(),
+        robot=robot.name,
+        robot_params={"radius": robot.radius},
+        dims=tcfg.dims,
+        sample_steps=tcfg.sample_steps,
+        lower_mode=tcfg.lower_mode,
+    )
+
+
+@torch.no_grad()
+def build_pool(
+    cascade: Cascade,
+    data: TrainingData,
+    n_problems: int,
+    samples: int,
+    rng: np.random.Generator,
+    batch: int = 128,
+) -> dict:
+    """Outputs of the pretrained top level on training problems: for each sample one state of
+    its reverse process at a random intermediate step (noisy) and its final output (clean).
+    -> ``{"rows": (M,), "coarse": (M, H_K, D)}`` (normalised)."""
+    rows = rng.choice(len(data), size=min(n_problems, len(data)), replace=False)
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    k = cascade.cfg.levels
+    out_rows, out = [], []
+    for i in range(0, len(rows), batch):
+        r = rows[i : i + batch]
+        feats = {k: cascade.models[k].encode_obs(data.image(r).to(cascade.device))}
+        x0 = data.traj[r]
+        final, trace = cascade.sample_top(
+            feats, x0[:, 0], x0[:, -1], samples, gen, intermediates=True
+        )
+        j = int(rng.integers(0, max(1, len(trace) - 1)))
+        noisy = trace[j][1]
+        out += [noisy.cpu(), final.cpu()]
+        rr = np.repeat(r, samples)
+        out_rows += [rr, rr]
+    return {"rows": np.concatenate(out_rows), "coarse": torch.cat(out)}
+
+
+def _pool_index(pool: dict) -> dict:
+    by_row: dict[int, list[int]] = {}
+    for j, r in enumerate(pool["rows"].tolist()):
+        by_row.setdefault(int(r), []).append(j)
+    return {"by_row": by_row, "coarse": pool["coarse"]}
+
+
+def train_cascade(
+    data_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    tcfg: CascadeTrainConfig,
+    device: str | None = None,
+    progress: bool = True,
+) -> Cascade:
+    """``cdmp train``: trains every level of a cascade into ``out`` (resumable)."""
+    from safetensors.torch import load_file, save_file
+
+    from cdmp.data.dataset import ExpertDataset
+
+    out = Path(out)
+    dev = pick_device(device)
+    ds = ExpertDataset(data_dir)
+    cfg = cascade_config_for(ds, tcfg)
+    rows = None if tcfg.limit is None else np.arange(min(tcfg.limit, len(ds)))
+    data = TrainingData(ds, cfg, rows=rows)
+    (out / "train").mkdir(parents=True, exist_ok=True)
+    (out / "train" / "config.json").write_text(
+        json.dumps(
+            {
+                "cascade": cfg.to_dict(),
+                "train": asdict(tcfg),
+                "data": str(data_dir),
+                "n_rows": len(data),
+            },
+            indent=1,
+            default=str,
+        )
+    )
+    models: dict[int, Denoiser] = {}
+    rng = np.random.default_rng(np.random.SeedSequence([tcfg.seed, 99]))
+    pool = None
+    for k in range(cfg.levels, 0, -1):
+        model = Denoiser(cfg.denoiser_config(k))
+        lvl_dir = out / "train" / f"level-{k}"
+        final = lvl_dir / "final"
+        if (final / "model.safetensors").exists():
+            model.load_state_dict(load_state(final))
+        else:
+            if k == cfg.levels:
+                obj = TopObjective(cfg, data, tcfg.loss)
+            else:
+                obj = LowerObjective(
+                    cfg, data, k, tcfg.loss, _pool_index(pool) if pool is not None else None
+                )
+            tc = TrainConfig(
+                steps=tcfg.steps_per_level,
+                batch_size=tcfg.batch_size,
+                lr=tcfg.lr,
+                seed=tcfg.seed + k,
+                snapshot_every=tcfg.snapshot_every,
+                checkpoint_every=tcfg.checkpoint_every,
+            )
+            model = train(
+                model,
+                obj,
+                tc,
+                lvl_dir,
+                model.cfg.to_dict(),
+                dev,
+                extra={"level": k},
+                progress=progress,
+            )
+        models[k] = model
+        if k == cfg.levels and cfg.levels > 1 and cfg.lower_mode == "reference":
+            pool_file = out / "train" / "pool.safetensors"
+            if pool_file.exists():
+                p = load_file(str(pool_file))
+                pool = {"rows": p["rows"].numpy(), "coarse": p["coarse"]}
+            else:
+                part = Cascade(cfg, {k: model}, dev)
+                pool = build_pool(part, data, tcfg.pool_problems, tcfg.pool_samples, rng)
+                tmp = pool_file.with_name(".pool.tmp.safetensors")
+                save_file(
+                    {"rows": torch.as_tensor(pool["rows"]), "coarse": pool["coarse"].contiguous()},
+                    str(tmp),
+                )
+                os.replace(tmp, pool_file)
+    cascade = Cascade(cfg, models, dev)
+    cascade.save(out)
+    return cascade

@@ -1,0 +1,140 @@
+"""Observation encoders (top-down image CNN, PointNet++) and the configuration encoder."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from cdmp.models.layers import mlp
+
+
+class ImageEncoder(nn.Module):
+    """Top-down occupancy image ``(B, 1, S, S)`` -> ``(B, out_dim)``.
+
+    Strided convolutions, then a linear layer over the flattened map, which keeps *where*
+    obstacles are (a global pool would throw that away). CoordConv channels make the position
+    explicit to the first layer.
+    """
+
+    def __init__(self, size: int = 64, out_dim: int = 256, width: int = 16):
+        super().__init__()
+        # no normalisation layers: GroupNorm on 2D maps costs more than the convolutions on a CPU
+        chans = [3, width, 2 * width, 4 * width, 4 * width]
+        layers: list[nn.Module] = []
+        for i in range(4):
+            layers += [nn.Conv2d(chans[i], chans[i + 1], 3, stride=2, padding=1), nn.Mish()]
+        self.conv = nn.Sequential(*layers)
+        s = size // 16
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(chans[-1] * s * s, out_dim), nn.Mish())
+        ys, xs = torch.meshgrid(
+            torch.linspace(1, -1, size), torch.linspace(-1, 1, size), indexing="ij"
+        )
+        self.register_buffer("coords", torch.stack([xs, ys])[None], persistent=False)
+        self.out_dim = out_dim
+
+    def forward(self, img: torch.Tensor) -> torch.Tensor:
+        if img.dim() == 3:
+            img = img[:, None]
+        x = torch.cat([img, self.coords.expand(img.shape[0], -1, -1, -1)], dim=1)
+        return self.head(self.conv(x))
+
+
+# ---------------------------------------------------------------------------------------------
+# PointNet++ (pure torch)
+# ---------------------------------------------------------------------------------------------
+
+
+def farthest_point_sample(
+    xyz: torch.Tensor, m: int, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Indices ``(B, m)`` of ``m`` points of ``xyz (B, N, C)`` spread by farthest-point
+    sampling; the first point is random (from ``generator``) or index 0 when none is given."""
+    b, n, _ = xyz.shape
+    idx = torch.zeros(b, m, dtype=torch.long, device=xyz.device)
+    dist = torch.full((b, n), float("inf"), device=xyz.device)
+    if generator is None:
+        far = torch.zeros(b, dtype=torch.long, device=xyz.device)
+    else:
+        far = torch.randint(0, n, (b,), generator=generator).to(xyz.device)
+    ar = torch.arange(b, device=xyz.device)
+    for i in range(m):
+        idx[:, i] = far
+        d = ((xyz - xyz[ar, far][:, None]) ** 2).sum(-1)
+        dist = torch.minimum(dist, d)
+        far = dist.argmax(-1)
+    return idx
+
+
+def ball_query(xyz: torch.Tensor, centers: torch.Tensor, radius: float, k: int) -> torch.Tensor:
+    """For each of ``centers (B, M, C)``, ``k`` indices into ``xyz (B, N, C)`` within ``radius``
+    (the nearest first; short neighbourhoods repeat their nearest point) -> ``(B, M, k)``."""
+    d = torch.cdist(centers, xyz)  # (B, M, N)
+    k = min(k, xyz.shape[1])
+    dk, ik = d.topk(k, dim=-1, largest=False)
+    nearest = ik[..., :1].expand_as(ik)
+    return torch.where(dk <= radius, ik, nearest)
+
+
+def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``x (B, N, C)``, ``idx (B, ...)`` -> ``(B, ..., C)``."""
+    b = x.shape[0]
+    flat = idx.reshape(b, -1)
+    out = torch.gather(x, 1, flat[..., None].expand(-1, -1, x.shape[-1]))
+    return out.reshape(*idx.shape, x.shape[-1])
+
+
+class SetAbstraction(nn.Module):
+    """Sample centres (FPS), group neighbours (ball query), shared MLP, max-pool."""
+
+    def __init__(
+        self, n_centers: int, radius: float, k: int, cin: int, widths: list[int], dim: int
+    ):
+        super().__init__()
+        self.m, self.r, self.k, self.dim = n_centers, radius, k, dim
+        self.mlp = mlp([cin + dim, *widths], last_act=True)
+
+    def forward(self, xyz: torch.Tensor, feat: torch.Tensor | None):
+        centers = _gather(xyz, farthest_point_sample(xyz, min(self.m, xyz.shape[1])))
+        idx = ball_query(xyz, centers, self.r, self.k)
+        local = _gather(xyz, idx) - centers[:, :, None]  # (B, M, k, dim)
+        if feat is not None:
+            local = torch.cat([local, _gather(feat, idx)], dim=-1)
+        return centers, self.mlp(local).max(dim=2).values
+
+
+class PointNet2Encoder(nn.Module):
+    """Point cloud ``(B, N, dim)`` (+ per-point features ``(B, N, F)``, e.g. robot/obstacle
+    labels) -> ``(B, out_dim)``: two set-abstraction layers and a global one."""
+
+    def __init__(
+        self,
+        dim: int = 3,
+        feat_dim: int = 0,
+        out_dim: int = 256,
+        centers: tuple[int, int] = (256, 64),
+        radii: tuple[float, float] = (0.1, 0.3),
+        k: int = 32,
+        width: int = 64,
+    ):
+        super().__init__()
+        self.sa1 = SetAbstraction(centers[0], radii[0], k, feat_dim, [width, width], dim)
+        self.sa2 = SetAbstraction(centers[1], radii[1], k, width, [2 * width, 2 * width], dim)
+        self.glob = mlp([2 * width + dim, 4 * width, out_dim], last_act=True)
+        self.out_dim = out_dim
+
+    def forward(self, xyz: torch.Tensor, feat: torch.Tensor | None = None) -> torch.Tensor:
+        c1, f1 = self.sa1(xyz, feat)
+        c2, f2 = self.sa2(c1, f1)
+        return self.glob(torch.cat([c2, f2], dim=-1)).max(dim=1).values
+
+
+class ConfigEncoder(nn.Module):
+    """Configurations (start, goal, sub-goals) ``(B, n * D)`` -> ``(B, out_dim)``."""
+
+    def __init__(self, in_dim: int, out_dim: int = 128):
+        super().__init__()
+        self.net = mlp([in_dim, 256, out_dim], last_act=True)
+        self.out_dim = out_dim
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        return self.net(q)

@@ -1,0 +1,337 @@
+"""The one training loop, for every cascade level and every learned baseline.
+
+AdamW, EMA, warm-up + cosine learning rate, gradient clipping, a progress bar with the loss,
+a CSV log, checkpoints (``config.json`` + ``model.safetensors`` + ``ema.safetensors`` +
+optimiser state, no pickles) and resume after a kill. Ready for DDP under ``torchrun``: no
+global state, each rank draws its own batches from ``(seed, rank)``, only rank 0 writes.
+
+An *objective* is anything with ``batch(rng, batch_size) -> dict`` and
+``loss(model, batch, generator) -> (loss, {name: float})``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from torch import nn
+
+CHECKPOINT_FORMAT = "cdmp.checkpoint/v1"
+
+
+class Objective(Protocol):
+    def batch(self, rng: np.random.Generator, batch_size: int) -> dict[str, Any]: ...
+
+    def loss(
+        self, model: nn.Module, batch: dict[str, Any], generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, float]]: ...
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 2000
+    batch_size: int = 256
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    ema_decay: float = 0.995
+    grad_clip: float = 1.0
+    log_every: int = 25
+    checkpoint_every: int = 250
+    snapshot_every: int = 0  # keep EMA snapshots (learning curves); 0: none
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.steps <= 0 or self.batch_size <= 0:
+            raise ValueError("steps and batch_size must be > 0")
+
+
+def pick_device(requested: str | None = None) -> torch.device:
+    """CUDA when present (or as asked), else CPU."""
+    if requested:
+        return torch.device(requested)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _dist():
+    """(rank, world size); DDP only when torchrun set it up."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+class EMA:
+    """Exponential moving average of a model's parameters (and buffers copied)."""
+
+    def __init__(self, model: nn.Module, decay: float):
+        self.decay = decay
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module, step: int) -> None:
+        d = min(self.decay, (1 + step) / (10 + step))  # short warm-up of the average
+        for e, p in zip(self.model.parameters(), model.parameters()):
+            e.mul_(d).add_(p.detach(), alpha=1 - d)
+        for e, b in zip(self.model.buffers(), model.buffers()):
+            e.copy_(b)
+
+
+def lr_at(cfg: TrainConfig, step: int) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    p = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, p))))
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoints: safetensors + JSON, written to a temporary folder and renamed
+# ---------------------------------------------------------------------------------------------
+
+
+def _flatten_optimizer(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    sd = opt.state_dict()
+    tensors, meta = {}, {"param_groups": sd["param_groups"], "state": {}}
+    for pid, st in sd["state"].items():
+        meta["state"][str(pid)] = {}
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"{pid}.{k}"] = v.detach().cpu().contiguous()
+                meta["state"][str(pid)][k] = "tensor"
+            else:
+                meta["state"][str(pid)][k] = v
+    return tensors, meta
+
+
+def _unflatten_optimizer(opt: torch.optim.Optimizer, tensors: dict, meta: dict) -> None:
+    state = {}
+    for pid, st in meta["state"].items():
+        state[int(pid)] = {
+            k: (tensors[f"{pid}.{k}"] if v == "tensor" else v) for k, v in st.items()
+        }
+    opt.load_state_dict({"param_groups": meta["param_groups"], "state": state})
+
+
+def save_model(path: str | os.PathLike, model: nn.Module, config: dict, **extra) -> None:
+    """A model folder: ``config.json`` + ``model.safetensors`` (atomic)."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_file(
+        {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
+        tmp / "model.safetensors",
+    )
+    (tmp / "config.json").write_text(
+        json.dumps({"format": CHECKPOINT_FORMAT, "model": config, **extra}, indent=1)
+    )
+    _swap(tmp, path)
+
+
+def _swap(tmp: Path, path: Path) -> None:
+    old = path.with_name(f".{path.name}.old{os.getpid()}")
+    if path.exists():
+        os.replace(path, old)
+    os.replace(tmp, path)
+    if old.exists():
+        shutil.rmtree(old)
+
+
+def load_state(path: str | os.PathLike, file: str = "model.safetensors") -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(str(Path(path) / file))
+
+
+def _save_checkpoint(
+    path: Path,
+    model,
+    ema: EMA,
+    opt,
+    step: int,
+    model_config: dict,
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    gen: torch.Generator,
+    extra: dict,
+) -> None:
+    from safetensors.torch import save_file
+
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_file(
+        {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
+        tmp / "model.safetensors",
+    )
+    save_file(
+        {k: v.detach().cpu().contiguous() for k, v in ema.model.state_dict().items()},
+        tmp / "ema.safetensors",
+    )
+    ot, om = _flatten_optimizer(opt)
+    save_file(ot, tmp / "optimizer.safetensors")
+    save_file({"torch_rng": gen.get_state()}, tmp / "rng.safetensors")
+    (tmp / "config.json").write_text(
+        json.dumps(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "model": model_config,
+                "train": asdict(cfg),
+                "step": step,
+                "optimizer": om,
+                "numpy_rng": rng.bit_generator.state,
+                **extra,
+            },
+            indent=1,
+            default=str,
+        )
+    )
+    _swap(tmp, path)
+
+
+def train(
+    model: nn.Module,
+    objective: Objective,
+    cfg: TrainConfig,
+    out: str | os.PathLike,
+    model_config: dict,
+    device: torch.device | None = None,
+    extra: dict | None = None,
+    on_snapshot: Callable[[int, nn.Module], None] | None = None,
+    progress: bool = True,
+    stop_after: int | None = None,
+) -> nn.Module:
+    """Train ``model`` on ``objective``; returns the EMA model. Resumes from ``out/checkpoint``
+    when one exists. Writes ``out/log.csv``, ``out/checkpoint/`` and, at the end,
+    ``out/final/`` (the EMA weights as ``config.json`` + ``model.safetensors``).
+
+    ``stop_after``: stop (as if killed) after this many steps in this call; for tests.
+    """
+    out = Path(out)
+    rank, world = _dist()
+    device = device or pick_device()
+    model.to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    ema = EMA(model, cfg.ema_decay)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, rank]))
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    step = 0
+    ck = out / "checkpoint"
+    if (ck / "config.json").exists():
+        meta = json.loads((ck / "config.json").read_text())
+        model.load_state_dict(load_state(ck, "model.safetensors"))
+        ema.model.load_state_dict(load_state(ck, "ema.safetensors"))
+        _unflatten_optimizer(opt, load_state(ck, "optimizer.safetensors"), meta["optimizer"])
+        rng.bit_generator.state = meta["numpy_rng"]
+        gen.set_state(load_state(ck, "rng.safetensors")["torch_rng"])
+        step = int(meta["step"])
+    ddp_model = model
+    if world > 1:
+        ddp_model = torch.nn.parallel.DistributedDataParallel(model)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        _trim_log(out / "log.csv", step)
+    bar = None
+    if progress and rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=cfg.steps,
+            initial=step,
+            desc=f"train {out.name}",
+            dynamic_ncols=True,
+            leave=False,
+            disable=None if not os.environ.get("CDMP_PROGRESS") else False,
+        )
+    t0 = time.time()
+    done_here = 0
+    model.train()
+    while step < cfg.steps:
+        batch = objective.batch(rng, cfg.batch_size)
+        batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+        for g in opt.param_groups:
+            g["lr"] = lr_at(cfg, step)
+        loss, logs = objective.loss(ddp_model, batch, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        ema.update(model, step)
+        step += 1
+        done_here += 1
+        if rank == 0:
+            if bar is not None:
+                bar.update()
+                bar.set_postfix(loss=f"{loss.item():.4f}")
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                _log(
+                    out / "log.csv",
+                    {
+                        "step": step,
+                        "loss": loss.item(),
+                        "lr": lr_at(cfg, step),
+                        "grad_norm": float(gnorm),
+                        "time_s": time.time() - t0,
+                        **logs,
+                    },
+                )
+            if cfg.snapshot_every and step % cfg.snapshot_every == 0:
+                save_model(
+                    out / "snapshots" / f"step-{step:07d}", ema.model, model_config, step=step
+                )
+                if on_snapshot:
+                    on_snapshot(step, ema.model)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                _save_checkpoint(
+                    ck, model, ema, opt, step, model_config, cfg, rng, gen, extra or {}
+                )
+        if stop_after is not None and done_here >= stop_after:
+            break
+    if bar is not None:
+        bar.close()
+    if rank == 0 and step >= cfg.steps:
+        save_model(out / "final", ema.model, model_config, step=step, **(extra or {}))
+    return ema.model
+
+
+def _log(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def _trim_log(path: Path, step: int) -> None:
+    """After a resume, drop log rows newer than the checkpoint (they will be redone)."""
+    if not path.exists():
+        return
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    keep = [r for r in rows if int(r["step"]) <= step]
+    if len(keep) != len(rows):
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(keep)
+        os.replace(tmp, path)

@@ -1,0 +1,112 @@
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from cdmp.cascade.model import Cascade
+from cdmp.cascade.observe import ImageChecker, TruthChecker, observe_image, violations
+from cdmp.cascade.planner import CascadePlanner, bundled_checkpoint
+from cdmp.cascade.repair import invalid_segments, repair, repair_windows
+from cdmp.cascade.train import CascadeTrainConfig, train_cascade
+from cdmp.data.generate import GenerateConfig, generate
+from cdmp.evaluation.metrics import score_trajectory
+from cdmp.planners import PlannerOptions
+from cdmp.robots import Disk2D
+from cdmp.types import Circle, Problem
+
+pytestmark = pytest.mark.ompl
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tiny")
+    generate(GenerateConfig(num=120, seed=3, shard_size=60), d, workers=1)
+    return d
+
+
+@pytest.mark.parametrize("levels", [2, 3])
+def test_tiny_end_to_end(tiny_data, tmp_path, levels):
+    cfg = CascadeTrainConfig(
+        levels=levels,
+        steps_per_level=100,
+        batch_size=32,
+        lr=1e-3,
+        pool_problems=16,
+        checkpoint_every=50,
+        dims=(16, 32, 64),
+    )
+    train_cascade(tiny_data, tmp_path, cfg, progress=False)
+    for k in range(1, levels + 1):
+        rows = list(csv.DictReader(open(tmp_path / "train" / f"level-{k}" / "log.csv")))
+        first, last = float(rows[0]["diffusion"]), float(rows[-1]["diffusion"])
+        assert last < first, f"level {k}: loss {first} -> {last}"
+    planner = CascadePlanner(
+        "cascade", PlannerOptions(checkpoint=str(tmp_path)), True, candidates=2, sample_steps=3
+    )
+    robot = Disk2D(0.03)
+    p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.7, -0.6]), np.array([0.6, 0.7]))
+    r = planner.plan(p, robot, np.random.default_rng(0))
+    assert r.trajectory.shape == (65, 2)
+    np.testing.assert_allclose(r.trajectory[0], p.start)
+    np.testing.assert_allclose(r.trajectory[-1], p.goal)
+
+
+def test_save_load_gives_identical_samples(tmp_path):
+    from cdmp.cascade.model import CascadeConfig
+
+    c = Cascade(CascadeConfig(dims=(16, 32, 64), obs_dim=32, sample_steps=4))
+    c.save(tmp_path)
+    d = Cascade.load(tmp_path)
+    obs = torch.rand(1, 64, 64)
+    s, g = torch.tensor([[-0.5, -0.5]]), torch.tensor([[0.5, 0.5]])
+    a = c.plan_normalised(c.encode(obs), s, g, 3, torch.Generator().manual_seed(7))
+    b = d.plan_normalised(d.encode(obs), s, g, 3, torch.Generator().manual_seed(7))
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert a.shape == (3, 65, 2)
+
+
+def test_segments_and_windows():
+    bad = np.zeros(65, bool)
+    bad[[3, 4, 5, 30, 31, 33]] = True
+    assert invalid_segments(bad) == [(3, 5), (30, 31), (33, 33)]
+    wins = repair_windows(bad, 17)
+    assert wins[0][0] == 0 and wins[0][1] - wins[0][0] + 1 >= 17
+    # (30, 31) and (33, 33) widen into one window
+    assert len(wins) == 2 and wins[1][0] <= 29 and wins[1][1] >= 34
+    assert all(b - a + 1 >= 17 for a, b in wins)
+
+
+def test_image_checker_is_close_to_truth():
+    robot = Disk2D(0.03)
+    p = Problem("x", [Circle((0.0, 0.0), 0.3)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    img = observe_image(p, robot.bounds)
+    ic = ImageChecker.from_image(img, robot.bounds, 0.03, 0.0)
+    q = np.random.default_rng(0).uniform(-1, 1, (4000, 2))
+    truth = robot.bind(p.obstacles).states_valid(q)
+    seen = ic.states_valid(q)
+    assert np.mean(seen == truth) > 0.97
+    assert np.mean(seen & ~truth) < 0.005  # rarely calls a colliding state free
+    straight = np.linspace(p.start, p.goal, 65)
+    assert violations(ic, straight).any()
+
+
+@pytest.mark.skipif(
+    not __import__("os").path.exists(
+        __import__("cdmp").__path__[0] + "/assets/checkpoints/disk2d-cascade/cascade.json"
+    ),
+    reason="no bundled checkpoint",
+)
+def test_repair_fixes_one_colliding_segment_with_the_bundled_model():
+    robot = Disk2D(0.03)
+    p = Problem("x", [Circle((0.0, 0.05), 0.15)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    c = Cascade.load(bundled_checkpoint("disk2d"))
+    straight = np.linspace(p.start, p.goal, 65)
+    truth = TruthChecker(robot, p)
+    assert len(invalid_segments(violations(truth, straight))) == 1
+    feats = c.encode(torch.as_tensor(observe_image(p, robot.bounds))[None])
+    fixed, info = repair(
+        c, straight, truth, feats[1], torch.Generator().manual_seed(0), samples=8, rounds=2
+    )
+    assert info["rounds"] >= 1
+    assert score_trajectory(robot, p, fixed).success

@@ -1,0 +1,55 @@
+import csv
+import json
+
+import numpy as np
+import torch
+from torch import nn
+
+from cdmp.training.loop import TrainConfig, load_state, train
+
+
+class Line:
+    """Fit y = 3x - 1 with noise: a tiny objective for the loop."""
+
+    def batch(self, rng, batch_size):
+        x = torch.tensor(rng.uniform(-1, 1, (batch_size, 1)), dtype=torch.float32)
+        return {"x": x, "y": 3 * x - 1}
+
+    def loss(self, model, batch, generator):
+        noise = 0.01 * torch.randn(batch["y"].shape, generator=generator)
+        loss = ((model(batch["x"]) - batch["y"] - noise) ** 2).mean()
+        return loss, {"mse": loss.item()}
+
+
+def _model():
+    torch.manual_seed(0)
+    return nn.Sequential(nn.Linear(1, 16), nn.Tanh(), nn.Linear(16, 1))
+
+
+def test_loss_goes_down_and_files_are_written(tmp_path):
+    cfg = TrainConfig(
+        steps=200, batch_size=32, lr=1e-2, warmup=10, log_every=10, checkpoint_every=50
+    )
+    ema = train(_model(), Line(), cfg, tmp_path, {"kind": "mlp"}, progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "log.csv")))
+    assert float(rows[-1]["loss"]) < 0.2 * float(rows[0]["loss"])
+    meta = json.loads((tmp_path / "final" / "config.json").read_text())
+    assert meta["format"] == "cdmp.checkpoint/v1" and meta["model"] == {"kind": "mlp"}
+    sd = load_state(tmp_path / "final")
+    for k, v in ema.state_dict().items():
+        torch.testing.assert_close(sd[k], v)
+
+
+def test_killed_run_resumes_at_its_step_and_matches_an_unbroken_run(tmp_path):
+    cfg = TrainConfig(steps=40, batch_size=16, lr=1e-2, warmup=5, log_every=5, checkpoint_every=10)
+    ref = train(_model(), Line(), cfg, tmp_path / "ref", {}, progress=False)
+    # "killed" after 27 steps: the last checkpoint is at step 20
+    train(_model(), Line(), cfg, tmp_path / "run", {}, progress=False, stop_after=27)
+    meta = json.loads((tmp_path / "run" / "checkpoint" / "config.json").read_text())
+    assert meta["step"] == 20
+    again = train(_model(), Line(), cfg, tmp_path / "run", {}, progress=False)
+    for a, b in zip(again.state_dict().values(), ref.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    steps = [int(r["step"]) for r in csv.DictReader(open(tmp_path / "run" / "log.csv"))]
+    assert steps == sorted(set(steps)) and steps[-1] == 40
+    assert np.all(np.diff(steps) == 5)
