@@ -26,9 +26,15 @@ def main() -> None:
     ap.add_argument("--problems", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--max", type=int, default=200)
+    ap.add_argument("--candidates", type=int, default=4)
+    ap.add_argument("--top-candidates", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=5)
     a = ap.parse_args()
     run = Path(a.run)
     cfg = CascadeConfig(**json.loads((run / "cascade.json").read_text())["config"])
+    # the bundled checkpoint's sampling settings, so the curve ends where the model ships
+    cfg.candidates, cfg.top_candidates, cfg.sample_steps = a.candidates, a.top_candidates, a.steps
+    cfg.repair_samples = 8
     ps = load_problems(a.problems)
     ps.problems = ps.problems[: a.max]
     snaps = sorted((run / "train" / f"level-{cfg.levels}" / "snapshots").glob("step-*"))

@@ -50,3 +50,32 @@ def test_demo(tmp_path):
     assert (tmp_path / "demo.png").stat().st_size > 10_000
     r = json.loads((tmp_path / "results.json").read_text())
     assert r["planners"]["rrt-connect"]["success_rate"] == 1.0
+
+
+def test_learned_planner_options_reach_the_planner(tmp_path):
+    """`cdmp plan --planner cascade` with the bundled checkpoint and sampling options."""
+    src = tmp_path / "p.json"
+    assert main(["problems", "--num", "2", "--seed", "4", "--out", str(src)]) == 0
+    out = tmp_path / "plans.json"
+    assert (
+        main(
+            [
+                "plan",
+                "--problems",
+                str(src),
+                "--planner",
+                "cascade",
+                "--candidates",
+                "2",
+                "--top-candidates",
+                "4",
+                "--sample-steps",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    rows = json.loads(out.read_text())["plans"]
+    assert all(r["info"]["candidates"] == 2 and len(r["trajectory"]) == 65 for r in rows)

@@ -102,6 +102,12 @@ def _planners(names: str, a):
         time_limit=a.time_limit,
         checkpoint=getattr(a, "checkpoint", None),
         device=getattr(a, "device", None),
+        candidates=getattr(a, "candidates", None),
+        top_candidates=getattr(a, "top_candidates", None),
+        sample_steps=getattr(a, "sample_steps", None),
+        repair_rounds=getattr(a, "repair_rounds", None),
+        collision_check=getattr(a, "collision_check", "observed"),
+        guidance=getattr(a, "guidance", None),
     )
     out = {}
     for name in [n.strip() for n in names.split(",") if n.strip()]:
@@ -183,6 +189,7 @@ def cmd_train(a) -> int:
         seed=a.seed,
         limit=a.limit,
         snapshot_every=a.snapshot_every,
+        top_steps=a.top_steps,
     )
     t0 = time.perf_counter()
     train_cascade(a.data, a.out, tcfg, device=a.device)
@@ -365,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="an invalid start/goal is an input error (exit 2), not skipped",
     )
+    _learned_options(s)
     s.set_defaults(func=cmd_bench)
 
     s = common(sub.add_parser("train", help="train a cascade (or --method a learned baseline)"))
@@ -381,6 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--levels", type=int, default=2, choices=(2, 3))
     s.add_argument("--steps", type=int, default=3000, help="training steps per level")
+    s.add_argument(
+        "--top-steps",
+        type=int,
+        default=None,
+        help="steps of the top level (default: --steps); more than a finished run "
+        "had extends it from its checkpoint",
+    )
     s.add_argument("--batch-size", type=int, default=256)
     s.add_argument("--lr", type=float, default=5e-4)
     s.add_argument("--limit", type=int, default=None, help="use only the first N trajectories")
@@ -404,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip problems with an invalid start/goal instead of failing",
     )
+    _learned_options(s)
     s.set_defaults(func=cmd_plan)
 
     s = common(

@@ -7,7 +7,7 @@ import torch
 from cdmp.cascade.model import Cascade
 from cdmp.cascade.observe import ImageChecker, TruthChecker, observe_image, violations
 from cdmp.cascade.planner import CascadePlanner, bundled_checkpoint
-from cdmp.cascade.repair import invalid_segments, repair, repair_windows
+from cdmp.cascade.repair import invalid_segments, reference_variants, repair, repair_windows
 from cdmp.cascade.train import CascadeTrainConfig, train_cascade
 from cdmp.data.generate import GenerateConfig, generate
 from cdmp.evaluation.metrics import score_trajectory
@@ -75,6 +75,18 @@ def test_segments_and_windows():
     # (30, 31) and (33, 33) widen into one window
     assert len(wins) == 2 and wins[1][0] <= 29 and wins[1][1] >= 34
     assert all(b - a + 1 >= 17 for a, b in wins)
+
+
+def test_reference_variants_bend_but_keep_the_ends():
+    ref = torch.stack([torch.linspace(-0.5, 0.5, 17), torch.zeros(17)], dim=1)
+    v = reference_variants(ref, 7, 0.3)
+    assert v.shape == (7, 17, 2)
+    torch.testing.assert_close(v[0], ref)
+    torch.testing.assert_close(v[:, 0], ref[0].expand(7, 2))
+    torch.testing.assert_close(v[:, -1], ref[-1].expand(7, 2), atol=1e-6, rtol=0)
+    heights = v[:, 8, 1]
+    assert heights.abs().max() == pytest.approx(0.3, abs=1e-6)
+    assert (heights > 0).sum() == 3 and (heights < 0).sum() == 3
 
 
 def test_image_checker_is_close_to_truth():

@@ -49,11 +49,11 @@ class CascadeConfig:
     obs_dim: int = 256
     # sampling
     sampler: str = "ddim"
-    sample_steps: int = 10
+    sample_steps: int = 5
     candidates: int = 4
-    top_candidates: int = 32  # top-level plans screened (cheaply) before the best are refined
+    top_candidates: int = 64  # top-level plans screened (cheaply) before the best are refined
     repair_rounds: int = 1
-    repair_samples: int = 4
+    repair_samples: int = 8
     check_margin: float = 0.01
     # "reference": the paper's cascade (windows of 2r + 1 states with reference channels);
     # "subgoals": Hierarchical Diffuser (windows of r + 1 states between consecutive

@@ -74,6 +74,13 @@ class CascadePlanner:
             self._cascades[path] = c
         return self._cascades[path]
 
+    @staticmethod
+    def _clip(traj: np.ndarray, robot) -> np.ndarray:
+        """Project states onto the robot's known limits (the workspace box, shrunk by the
+        disk's radius): the network places states near a boundary only approximately."""
+        m = float(getattr(robot, "radius", 0.0)) + 1e-6
+        return np.clip(traj, robot.lower + m, robot.upper - m)
+
     def plan(self, problem, robot, rng: np.random.Generator):
         from cdmp.types import PlanResult
 
@@ -102,7 +109,7 @@ class CascadePlanner:
         if c.cfg.levels == 1:  # a single full-horizon model: nothing cheap to screen
             top_n = None
         x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen)
-        cands = c.denorm(x).detach().cpu().numpy().astype(np.float64)
+        cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
         cands[:, 0], cands[:, -1] = problem.start, problem.goal
         scores = [(int(violations(checker, t).sum()), _length(t)) for t in cands]
         best = min(range(n), key=lambda i: scores[i])

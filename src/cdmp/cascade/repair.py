@@ -46,18 +46,45 @@ def repair_windows(bad: np.ndarray, min_len: int) -> list[tuple[int, int]]:
     return out
 
 
+def reference_variants(ref: torch.Tensor, n: int, scale: float) -> torch.Tensor:
+    """``n`` versions of a window's reference ``(H, D)``: the invalid states themselves first,
+    then the same bent to either side by a smooth bump (zero at the ends) of growing height
+    (``scale`` normalised units at most). The lowest level trusts its reference; bent ones let
+    it find the way around an obstacle that the invalid states run through."""
+    h, d = ref.shape
+    out = [ref]
+    chord = ref[-1] - ref[0]
+    normal = torch.zeros(d, dtype=ref.dtype)
+    if d == 2 and float(chord.norm()) > 1e-9:
+        normal = torch.stack([-chord[1], chord[0]]) / chord.norm()
+    else:
+        normal[0] = 1.0
+    bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
+    k = 1
+    while len(out) < n:
+        amp = scale * ((k + 1) // 2) / max(1, n // 2)
+        sign = 1.0 if k % 2 else -1.0
+        out.append(ref + sign * amp * bump * normal)
+        k += 1
+    return torch.stack(out[:n])
+
+
 def repair(
     cascade,
     traj: np.ndarray,
     checker,
     feat: torch.Tensor,
     gen: torch.Generator,
-    samples: int = 4,
+    samples: int = 8,
     rounds: int = 1,
+    bend: float = 0.5,
 ) -> tuple[np.ndarray, dict]:
     """Repair ``traj (T + 1, D)`` (world units) -> ``(repaired (T + 1, D), info)``.
 
     ``feat (1, obs_dim)``: the lowest level's observation features of this problem.
+    ``samples`` lowest-level samples per window, with references bent by up to ``bend``
+    (normalised units); the one with the fewest violations, then the shortest, is spliced in
+    when it has fewer violations than what it replaces.
     """
     h1 = cascade.cfg.horizon(1)
     info = {"rounds": 0, "windows": 0}
@@ -77,7 +104,7 @@ def repair(
             refs.append(resample_index(x[None, a : b + 1], h1)[0])
         first = torch.stack(firsts).repeat_interleave(samples, 0)
         last = torch.stack(lasts).repeat_interleave(samples, 0)
-        ref = torch.stack(refs).repeat_interleave(samples, 0)
+        ref = torch.cat([reference_variants(r, samples, bend) for r in refs])
         out = cascade.refine_segments(feat.expand(len(first), -1), first, last, ref, gen)
         out = cascade.denorm(out).cpu().numpy().astype(np.float64)
         for w, (a, b) in enumerate(wins):
@@ -92,7 +119,7 @@ def repair(
                 if best is None or key < best_bad:
                     best, best_bad = seg, key
             old = int(violations(checker, traj[a : b + 1]).sum())
-            if best_bad[0] <= old:
+            if best_bad[0] < old:
                 traj[a : b + 1] = best
     info["violations_after"] = int(violations(checker, traj).sum())
     return traj, info

@@ -31,8 +31,9 @@ class CascadeTrainConfig:
     checkpoint_every: int = 250
     loss: LossConfig = field(default_factory=LossConfig)
     dims: tuple[int, ...] = (32, 64, 128)
-    sample_steps: int = 10
+    sample_steps: int = 5
     lower_mode: str = "reference"  # "subgoals": Hierarchical Diffuser's lower level
+    top_steps: int | None = None  # steps of the top level (default: steps_per_level)
 
     def steps(self) -> tuple[int, ...]:
         """Sub-sampling steps n_k per level for T = 64."""
@@ -95,6 +96,13 @@ def _pool_index(pool: dict) -> dict:
     return {"by_row": by_row, "coarse": pool["coarse"]}
 
 
+def _trained_steps(final: Path) -> int:
+    f = final / "config.json"
+    if not (final / "model.safetensors").exists() or not f.exists():
+        return 0
+    return int(json.loads(f.read_text()).get("step", 0))
+
+
 def train_cascade(
     data_dir: str | os.PathLike,
     out: str | os.PathLike,
@@ -133,9 +141,10 @@ def train_cascade(
         model = Denoiser(cfg.denoiser_config(k))
         lvl_dir = out / "train" / f"level-{k}"
         final = lvl_dir / "final"
-        if (final / "model.safetensors").exists():
+        steps = tcfg.top_steps if (k == cfg.levels and tcfg.top_steps) else tcfg.steps_per_level
+        if _trained_steps(final) >= steps:
             model.load_state_dict(load_state(final))
-        else:
+        else:  # new, interrupted, or asked for more steps: go on from the checkpoint
             if k == cfg.levels:
                 obj = TopObjective(cfg, data, tcfg.loss)
             else:
@@ -143,7 +152,7 @@ def train_cascade(
                     cfg, data, k, tcfg.loss, _pool_index(pool) if pool is not None else None
                 )
             tc = TrainConfig(
-                steps=tcfg.steps_per_level,
+                steps=steps,
                 batch_size=tcfg.batch_size,
                 lr=tcfg.lr,
                 seed=tcfg.seed + k,

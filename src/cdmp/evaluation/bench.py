@@ -136,7 +136,18 @@ def results_table(results: dict, title: str | None = None):
         title=title
         or f"{results.get('n_problems')} problems ({results.get('n_invalid', 0)} invalid, left out)"
     )
-    for col in ("planner", "success", "coll-free", "goal", "t median", "t p95", "length"):
+    errors = {
+        n: sum(
+            1
+            for r in v["per_problem"]
+            if r.get("error") and r.get("valid", True) and "Error" in str(r.get("error"))
+        )
+        for n, v in results["planners"].items()
+    }
+    cols = ["planner", "success", "coll-free", "goal", "t median", "t p95", "length"]
+    if any(errors.values()):
+        cols.append("crashed")
+    for col in cols:
         t.add_column(col, justify="right" if col != "planner" else "left")
     for name, r in results["planners"].items():
         ml = r.get("median_path_length")
