@@ -1,0 +1,1 @@
+"""Expert datasets: writing (sharded, resumable) and reading (lazy)."""

@@ -1,0 +1,216 @@
+"""Expert datasets: sharded, resumable, each shard a pure function of (config, seed, index).
+
+Layout of ``DIR``::
+
+    manifest.json         format, cdmp version, generator + expert config, seed, shard list
+    shard-00000.h5        start (N, D), goal (N, D), trajectory (N, H, D), ids (N,),
+    shard-00001.h5        problem_index (N,), and the domain's packed obstacle arrays
+    ...
+
+A shard is written to a temporary name and renamed when complete, so a killed run leaves only
+whole shards; rerunning the same command keeps them and makes the rest. Shards run in fresh
+worker processes (forkserver), each seeding OMPL from (seed, shard), so a shard's content does
+not depend on which process made it or in which order.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cdmp import __version__
+from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert, seed_ompl
+from cdmp.io import InputError, write_json
+from cdmp.scenes import make_domain
+
+DATASET_FORMAT = "cdmp.dataset/v1"
+
+
+def _default_expert() -> ExpertConfig:
+    # a little clearance makes labels that do not graze obstacles; short budget: in 2D a
+    # solvable problem is solved in milliseconds, and an unsolvable one is redrawn anyway
+    return ExpertConfig(planner="rrt-connect", time_limit=0.1, clearance=0.01, n_states=65)
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What ``cdmp generate`` makes. Shard ``k`` holds problems ``k*shard_size ...``."""
+
+    domain: str = "nav2d"
+    num: int = 1000
+    seed: int = 0
+    shard_size: int = 500
+    expert: ExpertConfig = field(default_factory=_default_expert)
+    max_redraws: int = 50  # per problem index, when the expert fails
+
+    def __post_init__(self):
+        if self.num <= 0:
+            raise ValueError("num must be > 0")
+        if self.shard_size <= 0:
+            raise ValueError("shard_size must be > 0")
+
+    @property
+    def n_shards(self) -> int:
+        return (self.num + self.shard_size - 1) // self.shard_size
+
+    def shard_range(self, k: int) -> tuple[int, int]:
+        return k * self.shard_size, min(self.num, (k + 1) * self.shard_size)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> GenerateConfig:
+        d = dict(d)
+        d["expert"] = ExpertConfig(**d["expert"])
+        return GenerateConfig(**d)
+
+    def fingerprint(self) -> str:
+        """Identifies what the shards contain (``num`` excluded: a dataset can be extended)."""
+        d = self.to_dict()
+        d.pop("num")
+        d["domain_config"] = make_domain(self.domain).config_dict()
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def ompl_seed(seed: int, k: int) -> int:
+    """OMPL's process-wide seed for shard ``k`` (each shard runs in a fresh process)."""
+    return int(np.random.SeedSequence([int(seed), int(k), 0x0E]).generate_state(1)[0]) & 0x7FFFFFFF
+
+
+def shard_path(out: Path, k: int) -> Path:
+    return out / f"shard-{k:05d}.h5"
+
+
+def make_shard(cfg: GenerateConfig, k: int) -> dict[str, np.ndarray]:
+    """Shard ``k`` as arrays: a pure function of ``cfg`` and ``k``.
+
+    Problem ``i`` is drawn from ``rng(seed, i)``; when the expert cannot solve it (an enclosed
+    start, say), the next problem is drawn from the same stream, up to ``max_redraws`` times.
+    """
+    from cdmp.scenes.nav2d import problem_rng
+
+    domain = make_domain(cfg.domain)
+    seed_ompl(ompl_seed(cfg.seed, k))
+    robot = domain.robot()
+    expert = OMPLExpert(robot, cfg.expert)
+    lo, hi = cfg.shard_range(k)
+    problems, trajs, index = [], [], []
+    for i in range(lo, hi):
+        rng = problem_rng(cfg.seed, i)
+        for _ in range(cfg.max_redraws):
+            p = domain.sample(cfg.seed, i, rng=rng)
+            traj, _info = expert.plan(p.obstacles, p.start, p.goal)
+            if traj is not None:
+                problems.append(p)
+                trajs.append(traj)
+                index.append(i)
+                break
+        else:
+            raise RuntimeError(f"problem {i}: expert failed {cfg.max_redraws} times in a row")
+    arrays = domain.pack(problems)
+    arrays.update({
+        "start": np.stack([p.start for p in problems]),
+        "goal": np.stack([p.goal for p in problems]),
+        "trajectory": np.stack(trajs),
+        "problem_index": np.asarray(index, dtype=np.int64),
+    })
+    return arrays
+
+
+def write_shard(path: Path, arrays: dict[str, np.ndarray], attrs: dict) -> None:
+    import h5py
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with h5py.File(tmp, "w") as f:
+        for key, a in arrays.items():
+            f.create_dataset(key, data=a, compression="gzip", compression_opts=4, shuffle=True)
+        for key, v in attrs.items():
+            f.attrs[key] = v
+    os.replace(tmp, path)
+
+
+def _worker(args) -> tuple[int, int]:
+    cfg_dict, k, out = args
+    cfg = GenerateConfig.from_dict(cfg_dict)
+    arrays = make_shard(cfg, k)
+    write_shard(shard_path(Path(out), k), arrays,
+                {"fingerprint": cfg.fingerprint(), "shard": k, "seed": cfg.seed,
+                 "cdmp_version": __version__})
+    return k, len(arrays["start"])
+
+
+def _shard_ok(path: Path, fingerprint: str, expected: int) -> bool:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("fingerprint") == fingerprint and len(f["start"]) == expected
+    except (OSError, KeyError):
+        return False
+
+
+def _manifest(cfg: GenerateConfig, done: list[int]) -> dict:
+    domain = make_domain(cfg.domain)
+    return {
+        "format": DATASET_FORMAT,
+        "cdmp_version": __version__,
+        "config": cfg.to_dict(),
+        "domain_config": domain.config_dict(),
+        "fingerprint": cfg.fingerprint(),
+        "robot": domain.problem_set([]).robot,
+        "robot_params": domain.problem_set([]).robot_params,
+        "seeds": {"seed": cfg.seed, "problem_rng": "SeedSequence([seed, index])",
+                  "ompl_rng": "SeedSequence([seed, shard, 14]) per shard process"},
+        "n_shards": cfg.n_shards,
+        "shards": [{"file": shard_path(Path("."), k).name, "range": list(cfg.shard_range(k))}
+                   for k in sorted(done)],
+        "complete": len(done) == cfg.n_shards,
+    }
+
+
+def generate(cfg: GenerateConfig, out: str | os.PathLike, workers: int | None = None,
+             progress=None, overwrite: bool = False) -> dict:
+    """Make (or finish) the dataset ``cfg`` in ``out``; returns the manifest.
+
+    ``progress(n)`` is called with the number of trajectories of each finished shard.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    man_path = out / "manifest.json"
+    if man_path.exists() and not overwrite:
+        try:
+            old = json.loads(man_path.read_text())
+        except json.JSONDecodeError:
+            old = None
+        if old is None or old.get("fingerprint") != cfg.fingerprint():
+            raise InputError(man_path, "this folder holds a dataset made with another "
+                             "configuration; choose another --out or pass --overwrite",
+                             field="fingerprint")
+    fp = cfg.fingerprint()
+    done = [k for k in range(cfg.n_shards)
+            if shard_path(out, k).exists()
+            and _shard_ok(shard_path(out, k), fp, len(range(*cfg.shard_range(k))))]
+    write_json(man_path, _manifest(cfg, done))
+    todo = [k for k in range(cfg.n_shards) if k not in done]
+    if progress:
+        progress(sum(len(range(*cfg.shard_range(k))) for k in done))
+    workers = workers or os.cpu_count() or 1
+    jobs = [(cfg.to_dict(), k, str(out)) for k in todo]
+    if jobs:
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["cdmp.data.generate"])
+        # maxtasksperchild=1: a fresh process per shard, so OMPL's seed is the shard's own
+        with ctx.Pool(min(workers, len(jobs)), maxtasksperchild=1) as pool:
+            for k, n in pool.imap_unordered(_worker, jobs):
+                done.append(k)
+                write_json(man_path, _manifest(cfg, done))
+                if progress:
+                    progress(n)
+    return _manifest(cfg, done)

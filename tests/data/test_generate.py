@@ -1,0 +1,90 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from cdmp.data.dataset import ExpertDataset
+from cdmp.data.generate import GenerateConfig, generate, shard_path
+from cdmp.robots import path_valid
+
+pytestmark = pytest.mark.ompl
+
+
+def _arrays(d):
+    ds = ExpertDataset(d)
+    return {k: ds.column(k) for k in ("start", "goal", "trajectory", "boxes", "problem_index")}
+
+
+def test_generation_is_deterministic_and_valid(tmp_path):
+    cfg = GenerateConfig(num=60, seed=7, shard_size=20)
+    generate(cfg, tmp_path / "a", workers=2)
+    generate(cfg, tmp_path / "b", workers=1)
+    a, b = _arrays(tmp_path / "a"), _arrays(tmp_path / "b")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    ds = ExpertDataset(tmp_path / "a")
+    assert len(ds) == 60
+    assert a["trajectory"].shape == (60, 65, 2)
+    np.testing.assert_array_equal(a["problem_index"], np.arange(60))
+    robot = ds.domain.robot()
+    for i in range(0, 60, 7):
+        p = ds.problem(i)
+        assert path_valid(robot.bind(p.obstacles), ds[i]["trajectory"])
+    assert ds.manifest["complete"] and ds.manifest["cdmp_version"]
+
+
+def test_other_config_in_same_folder_is_refused(tmp_path):
+    from cdmp.io import InputError
+
+    generate(GenerateConfig(num=10, seed=1, shard_size=10), tmp_path, workers=1)
+    with pytest.raises(InputError):
+        generate(GenerateConfig(num=10, seed=2, shard_size=10), tmp_path, workers=1)
+
+
+def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "cdmp.cli", "generate", "--num", "400", "--shard-size", "40",
+           "--seed", "3", "--workers", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(out.glob("shard-*.h5"))) < 2:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    kept = sorted(out.glob("shard-*.h5"))
+    assert 2 <= len(kept) < 10, "the run should have been killed part-way"
+    before = {p.name: p.stat().st_mtime_ns for p in kept}
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   timeout=300)
+    shards = sorted(out.glob("shard-*.h5"))
+    assert len(shards) == 10
+    for p in kept:  # finished shards were kept, not redone
+        assert p.stat().st_mtime_ns == before[p.name]
+    assert not list(out.glob(".*tmp"))
+    ds = ExpertDataset(out)
+    idx = ds.column("problem_index")
+    np.testing.assert_array_equal(np.sort(idx), np.arange(400))
+    # and the resumed dataset equals one made in a single run
+    ref = tmp_path / "ref"
+    generate(GenerateConfig(num=400, seed=3, shard_size=40), ref, workers=2)
+    np.testing.assert_array_equal(ExpertDataset(ref).column("trajectory"), ds.column("trajectory"))
+
+
+def test_missing_shard_is_refused_then_remade(tmp_path):
+    from cdmp.io import InputError
+
+    generate(GenerateConfig(num=20, seed=1, shard_size=10), tmp_path, workers=1)
+    shard_path(Path(tmp_path), 1).unlink()
+    with pytest.raises(InputError, match="missing"):
+        ExpertDataset(tmp_path)
+    generate(GenerateConfig(num=20, seed=1, shard_size=10), tmp_path, workers=1)  # heals
+    assert ExpertDataset(tmp_path).manifest["complete"]
+    with h5py.File(shard_path(Path(tmp_path), 0), "r") as f:
+        assert f.attrs["shard"] == 0
