@@ -53,7 +53,8 @@ def draw_problem_2d(
         if r is None or r.trajectory is None:
             continue
         t = np.asarray(r.trajectory)
-        ax.plot(t[:, 0], t[:, 1], "-", color=colors[k % len(colors)], lw=1.2, label=name)
+        lw = max(0.8, 2.4 - 0.6 * k)  # the first planner drawn widest, so none hides another
+        ax.plot(t[:, 0], t[:, 1], "-", color=colors[k % len(colors)], lw=lw, label=name)
         ax.plot(t[:, 0], t[:, 1], ".", color=colors[k % len(colors)], ms=2)
     ax.add_patch(CirclePatch(problem.start, radius, color="tab:green", zorder=5))
     ax.add_patch(CirclePatch(problem.goal, radius, fill=False, ec="tab:red", lw=1.5, zorder=5))
