@@ -31,7 +31,7 @@ def _pct(x):
 
 
 def _sec(x):
-    return "–" if x is None else f"{x:.3f}"
+    return "–" if x is None else (f"{x:.3f}" if x >= 0.01 else f"{x:.5f}")
 
 
 def write_tables(results: dict, out: Path) -> str:
