@@ -49,10 +49,25 @@ def test_other_config_in_same_folder_is_refused(tmp_path):
 
 def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path):
     out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "cdmp.cli", "generate", "--num", "400", "--shard-size", "40",
-           "--seed", "3", "--workers", "1", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "cdmp.cli",
+        "generate",
+        "--num",
+        "400",
+        "--shard-size",
+        "40",
+        "--seed",
+        "3",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     deadline = time.time() + 120
     while time.time() < deadline and len(list(out.glob("shard-*.h5"))) < 2:
         time.sleep(0.05)
@@ -61,8 +76,9 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path):
     kept = sorted(out.glob("shard-*.h5"))
     assert 2 <= len(kept) < 10, "the run should have been killed part-way"
     before = {p.name: p.stat().st_mtime_ns for p in kept}
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                   timeout=300)
+    subprocess.run(
+        cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300
+    )
     shards = sorted(out.glob("shard-*.h5"))
     assert len(shards) == 10
     for p in kept:  # finished shards were kept, not redone

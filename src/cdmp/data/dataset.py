@@ -32,11 +32,17 @@ class ExpertDataset:
         except json.JSONDecodeError as e:
             raise InputError(man, f"not valid JSON ({e.msg})") from None
         if self.manifest.get("format") != DATASET_FORMAT:
-            raise InputError(man, f"unknown format tag {self.manifest.get('format')!r} "
-                             f"(expected {DATASET_FORMAT!r})", field="format")
+            raise InputError(
+                man,
+                f"unknown format tag {self.manifest.get('format')!r} (expected {DATASET_FORMAT!r})",
+                field="format",
+            )
         if require_complete and not self.manifest.get("complete"):
-            raise InputError(man, "dataset is incomplete; rerun the same `cdmp generate` "
-                             "command to finish it", field="complete")
+            raise InputError(
+                man,
+                "dataset is incomplete; rerun the same `cdmp generate` command to finish it",
+                field="complete",
+            )
         self.domain = make_domain(self.manifest["config"]["domain"])
         self.files = [self.path / s["file"] for s in self.manifest["shards"]]
         self.files.sort()
@@ -46,8 +52,11 @@ class ExpertDataset:
 
         for f in self.files:
             if not f.exists():
-                raise InputError(f, "shard listed in the manifest is missing; rerun the same "
-                                 "`cdmp generate` command to remake it")
+                raise InputError(
+                    f,
+                    "shard listed in the manifest is missing; rerun the same "
+                    "`cdmp generate` command to remake it",
+                )
             with h5py.File(f, "r") as h:
                 self._sizes.append(len(h["start"]))
         self._offsets = np.concatenate([[0], np.cumsum(self._sizes)]).astype(int)
@@ -82,8 +91,12 @@ class ExpertDataset:
 
     def problem(self, i: int) -> Problem:
         row = self[i]
-        return Problem(f"{self.manifest['config']['domain']}-row{i}", self.domain.unpack(row),
-                       row["start"], row["goal"])
+        return Problem(
+            f"{self.manifest['config']['domain']}-row{i}",
+            self.domain.unpack(row),
+            row["start"],
+            row["goal"],
+        )
 
     def close(self) -> None:
         for h in self._handles.values():

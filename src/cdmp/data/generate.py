@@ -115,12 +115,14 @@ def make_shard(cfg: GenerateConfig, k: int) -> dict[str, np.ndarray]:
         else:
             raise RuntimeError(f"problem {i}: expert failed {cfg.max_redraws} times in a row")
     arrays = domain.pack(problems)
-    arrays.update({
-        "start": np.stack([p.start for p in problems]),
-        "goal": np.stack([p.goal for p in problems]),
-        "trajectory": np.stack(trajs),
-        "problem_index": np.asarray(index, dtype=np.int64),
-    })
+    arrays.update(
+        {
+            "start": np.stack([p.start for p in problems]),
+            "goal": np.stack([p.goal for p in problems]),
+            "trajectory": np.stack(trajs),
+            "problem_index": np.asarray(index, dtype=np.int64),
+        }
+    )
     return arrays
 
 
@@ -140,9 +142,16 @@ def _worker(args) -> tuple[int, int]:
     cfg_dict, k, out = args
     cfg = GenerateConfig.from_dict(cfg_dict)
     arrays = make_shard(cfg, k)
-    write_shard(shard_path(Path(out), k), arrays,
-                {"fingerprint": cfg.fingerprint(), "shard": k, "seed": cfg.seed,
-                 "cdmp_version": __version__})
+    write_shard(
+        shard_path(Path(out), k),
+        arrays,
+        {
+            "fingerprint": cfg.fingerprint(),
+            "shard": k,
+            "seed": cfg.seed,
+            "cdmp_version": __version__,
+        },
+    )
     return k, len(arrays["start"])
 
 
@@ -166,17 +175,27 @@ def _manifest(cfg: GenerateConfig, done: list[int]) -> dict:
         "fingerprint": cfg.fingerprint(),
         "robot": domain.problem_set([]).robot,
         "robot_params": domain.problem_set([]).robot_params,
-        "seeds": {"seed": cfg.seed, "problem_rng": "SeedSequence([seed, index])",
-                  "ompl_rng": "SeedSequence([seed, shard, 14]) per shard process"},
+        "seeds": {
+            "seed": cfg.seed,
+            "problem_rng": "SeedSequence([seed, index])",
+            "ompl_rng": "SeedSequence([seed, shard, 14]) per shard process",
+        },
         "n_shards": cfg.n_shards,
-        "shards": [{"file": shard_path(Path("."), k).name, "range": list(cfg.shard_range(k))}
-                   for k in sorted(done)],
+        "shards": [
+            {"file": shard_path(Path("."), k).name, "range": list(cfg.shard_range(k))}
+            for k in sorted(done)
+        ],
         "complete": len(done) == cfg.n_shards,
     }
 
 
-def generate(cfg: GenerateConfig, out: str | os.PathLike, workers: int | None = None,
-             progress=None, overwrite: bool = False) -> dict:
+def generate(
+    cfg: GenerateConfig,
+    out: str | os.PathLike,
+    workers: int | None = None,
+    progress=None,
+    overwrite: bool = False,
+) -> dict:
     """Make (or finish) the dataset ``cfg`` in ``out``; returns the manifest.
 
     ``progress(n)`` is called with the number of trajectories of each finished shard.
@@ -190,13 +209,19 @@ def generate(cfg: GenerateConfig, out: str | os.PathLike, workers: int | None = 
         except json.JSONDecodeError:
             old = None
         if old is None or old.get("fingerprint") != cfg.fingerprint():
-            raise InputError(man_path, "this folder holds a dataset made with another "
-                             "configuration; choose another --out or pass --overwrite",
-                             field="fingerprint")
+            raise InputError(
+                man_path,
+                "this folder holds a dataset made with another "
+                "configuration; choose another --out or pass --overwrite",
+                field="fingerprint",
+            )
     fp = cfg.fingerprint()
-    done = [k for k in range(cfg.n_shards)
-            if shard_path(out, k).exists()
-            and _shard_ok(shard_path(out, k), fp, len(range(*cfg.shard_range(k))))]
+    done = [
+        k
+        for k in range(cfg.n_shards)
+        if shard_path(out, k).exists()
+        and _shard_ok(shard_path(out, k), fp, len(range(*cfg.shard_range(k))))
+    ]
     write_json(man_path, _manifest(cfg, done))
     todo = [k for k in range(cfg.n_shards) if k not in done]
     if progress:
