@@ -30,6 +30,17 @@ def _progress(total: int, desc: str):
     )
 
 
+def _bar_factory(bars: list, prefix: str):
+    """``factory(planner, n) -> update``: one progress bar per planner (kept in ``bars``)."""
+
+    def factory(name, n):
+        bar = _progress(n, f"{prefix} {name}")
+        bars.append(bar)
+        return bar.update
+
+    return factory
+
+
 def _bundled(name: str) -> Path:
     return Path(str(resources.files("cdmp") / "assets" / name))
 
@@ -130,13 +141,8 @@ def cmd_bench(a) -> int:
     ps, _robot, _bad = _load_checked(a.problems, a.strict)
     planners = _planners(a.planner, a)
     seed_ompl(a.seed)
-    bars = []
-
-    def factory(name, n):
-        bar = _progress(n, f"bench {name}")
-        bars.append(bar)
-        return bar.update
-
+    bars: list = []
+    factory = _bar_factory(bars, "bench")
     results, plans = bench(
         ps,
         planners,
@@ -175,22 +181,13 @@ def cmd_plan(a) -> int:
 def cmd_train(a) -> int:
     import time
 
-    from cdmp.cascade.train import CascadeTrainConfig, train_cascade
+    from cdmp.cascade.train import train_cascade, train_config_from_args
 
     if a.method != "cascade":
         from cdmp.baselines.train import train_baseline
 
         return train_baseline(a)
-    tcfg = CascadeTrainConfig(
-        levels=a.levels,
-        steps_per_level=a.steps,
-        batch_size=a.batch_size,
-        lr=a.lr,
-        seed=a.seed,
-        limit=a.limit,
-        snapshot_every=a.snapshot_every,
-        top_steps=a.top_steps,
-    )
+    tcfg = train_config_from_args(a)
     t0 = time.perf_counter()
     train_cascade(a.data, a.out, tcfg, device=a.device)
     print(f"trained a {a.levels}-level cascade into {a.out} in {time.perf_counter() - t0:.0f} s")
@@ -210,13 +207,8 @@ def cmd_report(a) -> int:
     names = a.planner or ",".join(ALL)
     planners = _planners(names, a)
     seed_ompl(a.seed)
-    bars = []
-
-    def factory(name, n):
-        bar = _progress(n, f"report {name}")
-        bars.append(bar)
-        return bar.update
-
+    bars: list = []
+    factory = _bar_factory(bars, "report")
     results, _plans = bench(
         ps, planners, problems_file=str(a.problems), seed=a.seed, progress_factory=factory
     )

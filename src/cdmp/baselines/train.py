@@ -9,21 +9,13 @@ from pathlib import Path
 
 
 def train_baseline(a) -> int:
-    from cdmp.cascade.train import CascadeTrainConfig, train_cascade
+    from cdmp.cascade.train import train_cascade, train_config_from_args
     from cdmp.io import InputError
 
     t0 = time.perf_counter()
     if a.method == "diffuser":
         # one diffusion model over the whole plan (T + 1 states), no hierarchy
-        tcfg = CascadeTrainConfig(
-            levels=1,
-            steps_per_level=a.steps,
-            batch_size=a.batch_size,
-            lr=a.lr,
-            seed=a.seed,
-            limit=a.limit,
-            snapshot_every=a.snapshot_every,
-        )
+        tcfg = train_config_from_args(a, levels=1, top_steps=None)
         train_cascade(a.data, a.out, tcfg, device=a.device)
     elif a.method == "hdiffuser":
         # two levels trained independently; the lower one sees only the two sub-goals
@@ -34,16 +26,7 @@ def train_baseline(a) -> int:
             dst = Path(a.out) / "train" / "level-2"
             if not dst.exists():
                 shutil.copytree(src, dst)
-        tcfg = CascadeTrainConfig(
-            levels=2,
-            steps_per_level=a.steps,
-            batch_size=a.batch_size,
-            lr=a.lr,
-            seed=a.seed,
-            limit=a.limit,
-            snapshot_every=a.snapshot_every,
-            lower_mode="subgoals",
-        )
+        tcfg = train_config_from_args(a, levels=2, lower_mode="subgoals")
         train_cascade(a.data, a.out, tcfg, device=a.device)
     elif a.method == "mpinets":
         from cdmp.baselines.mpinets import train_mpinets

@@ -40,6 +40,22 @@ class CascadeTrainConfig:
         return {1: (1,), 2: (1, 8), 3: (1, 4, 16)}[self.levels]
 
 
+def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
+    """The ``cdmp train`` options as a config (one place for the cascade and the baselines)."""
+    kw = dict(
+        levels=getattr(a, "levels", 2),
+        steps_per_level=a.steps,
+        batch_size=a.batch_size,
+        lr=a.lr,
+        seed=a.seed,
+        limit=a.limit,
+        snapshot_every=a.snapshot_every,
+        top_steps=getattr(a, "top_steps", None),
+    )
+    kw.update(overrides)
+    return CascadeTrainConfig(**kw)
+
+
 def cascade_config_for(dataset, tcfg: CascadeTrainConfig) -> CascadeConfig:
     d = dataset.domain
     robot = d.robot()
