@@ -15,10 +15,9 @@ import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from cdmp.data.hierarchy import coarse_windows, densify, resample_index, stitch
+from cdmp.data.hierarchy import coarse_windows, densify, stitch
 from cdmp.diffusion.samplers import SAMPLERS
 from cdmp.models.denoiser import Denoiser, DenoiserConfig
 
@@ -313,11 +312,3 @@ class Cascade:
             m.load_state_dict(load_state(path / f"level-{k}"))
             models[k] = m
         return Cascade(cfg, models, device)
-
-
-def to_tensor(a, device) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)
-
-
-def resample_window(traj: torch.Tensor, n: int) -> torch.Tensor:
-    return resample_index(traj, n)

@@ -56,6 +56,11 @@ class _Scheduler:
         ts = torch.linspace(self.n_train_steps - 1, 0, n).round().long()
         self.timesteps = torch.unique_consecutive(ts)
 
+    def _terms(self, out: torch.Tensor, t: int, x_t: torch.Tensor):
+        """What every sampler's step needs: ``(prev step, x0, ab_t, ab_prev)``."""
+        prev = self.prev_timestep(t)
+        return prev, self.predict_x0(out, x_t, t), self._ab(t, x_t), self._ab(prev, x_t)
+
     def prev_timestep(self, t: int) -> int:
         ts = self.timesteps.tolist()
         i = ts.index(int(t))
@@ -68,9 +73,7 @@ class DDPMScheduler(_Scheduler):
     def step(
         self, out: torch.Tensor, t: int, x_t: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        prev = self.prev_timestep(t)
-        x0 = self.predict_x0(out, x_t, t)
-        ab_t, ab_p = self._ab(t, x_t), self._ab(prev, x_t)
+        prev, x0, ab_t, ab_p = self._terms(out, t, x_t)
         beta = 1 - ab_t / ab_p
         mean = (ab_p.sqrt() * beta / (1 - ab_t)) * x0 + (
             (1 - beta).sqrt() * (1 - ab_p) / (1 - ab_t)
@@ -78,8 +81,7 @@ class DDPMScheduler(_Scheduler):
         if prev < 0:
             return mean
         var = beta * (1 - ab_p) / (1 - ab_t)
-        z = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype).to(x_t.device)
-        return mean + var.sqrt() * z
+        return mean + var.sqrt() * _noise(x_t, generator)
 
 
 class DDIMScheduler(_Scheduler):
@@ -92,16 +94,17 @@ class DDIMScheduler(_Scheduler):
     def step(
         self, out: torch.Tensor, t: int, x_t: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        prev = self.prev_timestep(t)
-        x0 = self.predict_x0(out, x_t, t)
-        ab_t, ab_p = self._ab(t, x_t), self._ab(prev, x_t)
+        prev, x0, ab_t, ab_p = self._terms(out, t, x_t)
         eps = (x_t - ab_t.sqrt() * x0) / (1 - ab_t).sqrt()
         sigma = self.eta * ((1 - ab_p) / (1 - ab_t) * (1 - ab_t / ab_p)).clamp(min=0).sqrt()
         x = ab_p.sqrt() * x0 + (1 - ab_p - sigma**2).clamp(min=0).sqrt() * eps
         if self.eta > 0 and prev >= 0:
-            z = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype).to(x_t.device)
-            x = x + sigma * z
+            x = x + sigma * _noise(x_t, generator)
         return x
+
+
+def _noise(x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    return torch.randn(x.shape, generator=generator, dtype=x.dtype).to(x.device)
 
 
 SAMPLERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}

@@ -30,13 +30,14 @@ def run_planner(
     timeout: float | None = None,
     skip: dict[str, str] | None = None,
     progress=None,
+    robot=None,
 ) -> tuple[list[dict], list[tuple[str, PlanResult]]]:
     """Plan and score every problem. A planner that raises, or overruns ``timeout`` seconds,
     fails that problem; it never stops the run.
 
     Returns ``(per_problem rows, [(id, PlanResult)])``.
     """
-    robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
+    robot = robot or make_robot(ps.robot, ps.robot_params, ps.bounds)
     skip = skip or {}
     rows, plans = [], []
     for k, p in enumerate(ps.problems):
@@ -122,7 +123,7 @@ def bench(
     all_plans = {}
     for name, planner in planners.items():
         progress = progress_factory(name, len(ps)) if progress_factory else None
-        rows, plans = run_planner(planner, ps, seed, timeout, skip, progress)
+        rows, plans = run_planner(planner, ps, seed, timeout, skip, progress, robot)
         results["planners"][name] = {**summarize(rows), "per_problem": rows}
         all_plans[name] = plans
     return results, all_plans

@@ -129,18 +129,25 @@ def save_model(path: str | os.PathLike, model: nn.Module, config: dict, **extra)
     from safetensors.torch import save_file
 
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    save_file(
-        {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
-        tmp / "model.safetensors",
-    )
+    tmp = _fresh_tmp(path)
+    save_file(_tensors(model), tmp / "model.safetensors")
     (tmp / "config.json").write_text(
         json.dumps({"format": CHECKPOINT_FORMAT, "model": config, **extra}, indent=1)
     )
     _swap(tmp, path)
+
+
+def _fresh_tmp(path: Path) -> Path:
+    """An empty temporary folder beside ``path``; :func:`_swap` then renames it into place."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    return tmp
+
+
+def _tensors(model: nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
 
 
 def _swap(tmp: Path, path: Path) -> None:
@@ -172,18 +179,9 @@ def _save_checkpoint(
 ) -> None:
     from safetensors.torch import save_file
 
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    save_file(
-        {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
-        tmp / "model.safetensors",
-    )
-    save_file(
-        {k: v.detach().cpu().contiguous() for k, v in ema.model.state_dict().items()},
-        tmp / "ema.safetensors",
-    )
+    tmp = _fresh_tmp(path)
+    save_file(_tensors(model), tmp / "model.safetensors")
+    save_file(_tensors(ema.model), tmp / "ema.safetensors")
     ot, om = _flatten_optimizer(opt)
     save_file(ot, tmp / "optimizer.safetensors")
     save_file({"torch_rng": gen.get_state()}, tmp / "rng.safetensors")
