@@ -117,6 +117,7 @@ def _planners(names: str, a):
         top_candidates=getattr(a, "top_candidates", None),
         sample_steps=getattr(a, "sample_steps", None),
         repair_rounds=getattr(a, "repair_rounds", None),
+        attempts=getattr(a, "attempts", None),
         collision_check=getattr(a, "collision_check", "observed"),
         guidance=getattr(a, "guidance", None),
     )
@@ -295,6 +296,13 @@ def _learned_options(s) -> None:
     )
     g.add_argument("--sample-steps", type=int, default=None, help="DDIM steps per level")
     g.add_argument("--repair-rounds", type=int, default=None)
+    g.add_argument(
+        "--attempts",
+        type=int,
+        default=None,
+        help="fresh samples while the repaired plan still fails the observation check "
+        "(default: the checkpoint's setting; planners without repair make one)",
+    )
     g.add_argument(
         "--guidance",
         choices=("gt", "noisy"),

@@ -34,6 +34,7 @@ class PlannerOptions:
     top_candidates: int | None = None
     sample_steps: int | None = None
     repair_rounds: int | None = None
+    attempts: int | None = None  # fresh draws while the plan fails the observation check
     collision_check: str = "observed"  # or "truth": repair against the true obstacles
     guidance: str | None = None  # cascade top level: None, "gt" or "noisy"
 
@@ -96,6 +97,7 @@ def _diffusion(
     check: str | None = None,
     guidance: str | None = None,
     edmp: bool = False,
+    fallback: bool = False,
 ) -> Callable[[PlannerOptions], Planner]:
     """Learned diffusion planners share one sampler (``CascadePlanner``): the same candidates,
     batching and choice of the best candidate; they differ in checkpoint, repair, guidance."""
@@ -122,6 +124,8 @@ def _diffusion(
             sample_steps=o.sample_steps,
             check=check or o.collision_check,
             repair_rounds=o.repair_rounds,
+            attempts=o.attempts,
+            fallback=fallback,
             family=family,
             guide=guide,
             top_candidates=o.top_candidates,
@@ -146,6 +150,8 @@ REGISTRY.update(
     {
         "cascade": _diffusion("cascade", True),
         "cascade-norepair": _diffusion("cascade-norepair", False),
+        # beyond the paper: what repair leaves invalid is re-planned by RRT-Connect locally
+        "cascade-fallback": _diffusion("cascade-fallback", True, fallback=True),
         "cascade-gt": _diffusion("cascade-gt", True, guidance="gt"),
         "cascade-noisy": _diffusion("cascade-noisy", True, guidance="noisy"),
         "cascade-norepair-gt": _diffusion("cascade-norepair-gt", False, guidance="gt"),

@@ -122,3 +122,44 @@ def test_repair_fixes_one_colliding_segment_with_the_bundled_model():
     )
     assert info["rounds"] >= 1
     assert score_trajectory(robot, p, fixed).success
+
+
+def test_seeded_fallback_replans_only_the_invalid_run():
+    from cdmp.cascade.planner import seeded_fallback
+    from cdmp.experts.ompl_planner import seed_ompl
+
+    seed_ompl(0)
+    robot = Disk2D(0.03)
+    p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    img = observe_image(p, robot.bounds)
+    seen = ImageChecker.from_image(img, robot.bounds, 0.03, 0.01)
+    straight = np.linspace(p.start, p.goal, 65)
+    bad = violations(seen, straight)
+    assert bad.any()
+    out, how = seeded_fallback(straight, seen, robot, time_limit=1.0)
+    assert how == "segments"
+    assert out.shape == straight.shape
+    # the states that were valid (and not next to the run) are kept as they were
+    keep = ~np.convolve(bad, np.ones(3), "same").astype(bool)
+    np.testing.assert_array_equal(out[keep], straight[keep])
+    assert score_trajectory(robot, p, out).success  # against the true obstacles
+
+
+def test_seeded_fallback_reports_failure_when_the_goal_is_walled_in():
+    from cdmp.cascade.planner import seeded_fallback
+    from cdmp.types import Box2D
+
+    robot = Disk2D(0.03)
+    # the goal sits inside a closed square of walls: nothing can reach it
+    walls = [
+        Box2D((0.3, 0.3), (0.04, 0.54)),
+        Box2D((0.7, 0.3), (0.04, 0.54)),
+        Box2D((0.5, 0.55), (0.44, 0.04)),
+        Box2D((0.5, 0.05), (0.44, 0.04)),
+    ]
+    p = Problem("x", walls, np.array([-0.8, 0.0]), np.array([0.5, 0.3]))
+    truth = TruthChecker(robot, p)
+    straight = np.linspace(p.start, p.goal, 65)
+    out, how = seeded_fallback(straight, truth, robot, time_limit=0.2)
+    assert how == "failed"
+    np.testing.assert_array_equal(out, straight)

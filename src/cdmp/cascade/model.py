@@ -53,6 +53,8 @@ class CascadeConfig:
     top_candidates: int = 64  # top-level plans screened (cheaply) before the best are refined
     repair_rounds: int = 1
     repair_samples: int = 8
+    # fresh draws while the plan still fails the observation check (planners with repair)
+    attempts: int = 1
     check_margin: float = 0.01
     # "reference": the paper's cascade (windows of 2r + 1 states with reference channels);
     # "subgoals": Hierarchical Diffuser (windows of r + 1 states between consecutive

@@ -45,6 +45,8 @@ class CascadePlanner:
         repair_rounds: int | None = None,
         family: str = "cascade",
         top_candidates: int | None = None,
+        attempts: int | None = None,
+        fallback: bool = False,
     ):
         from cdmp.training.loop import pick_device
 
@@ -61,6 +63,8 @@ class CascadePlanner:
             raise ValueError(f"collision check must be 'observed' or 'truth', got {check!r}")
         self.check = check
         self.repair_rounds = repair_rounds
+        self.attempts = attempts
+        self.fallback = fallback  # classical re-planning of what is left invalid
         self.guide = guide  # optional factory(problem, cascade) -> guide fn (top level only)
 
     def cascade_for(self, robot_name: str) -> Cascade:
@@ -108,6 +112,27 @@ class CascadePlanner:
         top_n = self.top_candidates or c.cfg.top_candidates
         if c.cfg.levels == 1:  # a single full-horizon model: nothing cheap to screen
             top_n = None
+        # without repair the planner is the paper's one-shot ablation: a single draw
+        attempts = max(1, self.attempts or c.cfg.attempts) if self.do_repair else 1
+        best_traj, best_info = None, None
+        for attempt in range(attempts):
+            traj, info = self._draw(
+                c, feats, s, g, n, gen, guide, top_n, screen, checker, robot, problem
+            )
+            info["attempts"] = attempt + 1
+            if best_info is None or info["remaining"] < best_info["remaining"]:
+                best_traj, best_info = traj, info
+            if best_info["remaining"] == 0:
+                break
+        if self.fallback and best_info["remaining"] > 0:
+            best_traj, best_info["fallback"] = seeded_fallback(
+                best_traj, checker, robot, self.options.time_limit
+            )
+        return PlanResult(best_traj, info=best_info)
+
+    def _draw(self, c, feats, s, g, n, gen, guide, top_n, screen, checker, robot, problem):
+        """One batch of candidates, the best of them repaired: ``(trajectory (H, D), info)``;
+        ``info["remaining"]`` counts the violations left under the planner's check."""
         x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen)
         cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
         cands[:, 0], cands[:, -1] = problem.start, problem.goal
@@ -126,7 +151,46 @@ class CascadePlanner:
                 self.repair_rounds or c.cfg.repair_rounds,
             )
             info.update(rinfo)
-        return PlanResult(traj, info=info)
+        info["remaining"] = info.get("violations_after", info["violations"])
+        return traj, info
+
+
+def seeded_fallback(
+    traj: np.ndarray, checker, robot, time_limit: float
+) -> tuple[np.ndarray | None, str]:
+    """Classical re-planning seeded by a learned plan ``traj (H, D)``: each run of states left
+    invalid under ``checker`` is re-planned by RRT-Connect (shortcut, smoothed) between the
+    valid states around it and resampled to the same number of states (a tenth of the budget
+    each); when a local plan fails, one RRT-Connect plan from start to goal replaces the whole. Every result is
+    validated against ``checker`` (what the robot observes). -> ``(trajectory or None, how)``:
+    ``"segments"``, ``"whole"`` or ``"failed"``."""
+    import time
+
+    from cdmp.cascade.repair import repair_windows
+    from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert
+    from cdmp.robots.base import path_valid
+
+    t_end = time.perf_counter() + time_limit
+    out = traj.copy()
+    ok = True
+    for a, b in repair_windows(violations(checker, traj), min_len=2):
+        # a local problem may have no solution (an anchor in a dead end): spend little on it
+        left = min(t_end - time.perf_counter(), 0.1 * time_limit)
+        expert = OMPLExpert(robot, ExpertConfig("rrt-connect", max(left, 1e-3), n_states=b - a + 1))
+        seg, _ = expert.plan_checked(checker, out[a], out[b]) if left > 0 else (None, {})
+        if seg is None:
+            ok = False
+            break
+        out[a : b + 1] = seg
+    if ok and path_valid(checker, out):
+        return out, "segments"
+    left = t_end - time.perf_counter()
+    if left > 0:
+        expert = OMPLExpert(robot, ExpertConfig("rrt-connect", left, n_states=len(traj)))
+        whole, _ = expert.plan_checked(checker, traj[0], traj[-1])
+        if whole is not None:
+            return whole, "whole"
+    return traj, "failed"
 
 
 def _length(traj: np.ndarray) -> float:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cdmp.robots.base import path_valid
+from cdmp.robots.base import path_valid, scalar_fns
 
 # Name -> OMPL geometric planner class name. Any other OMPL planner is reachable by its
 # class name with the ``ompl:`` prefix (e.g. ``ompl:LBKPIECE1``).
@@ -146,9 +146,9 @@ class OMPLExpert:
             b.setHigh(i, float(self.robot.upper[i]))
         space.setBounds(b)
         ss = og.SimpleSetup(space)
-        ss.setStateValidityChecker(checker.state_fn())
+        state, motion = scalar_fns(checker, d)
+        ss.setStateValidityChecker(state)
         si = ss.getSpaceInformation()
-        motion = checker.motion_fn()
 
         class _Motion(ob.MotionValidator):
             # cdmp's own motion test (exact for disk2d), not OMPL's sampled one
@@ -185,11 +185,17 @@ class OMPLExpert:
         self, obstacles, start: np.ndarray, goal: np.ndarray, time_limit: float | None = None
     ) -> tuple[np.ndarray | None, dict]:
         """-> ``(trajectory (H, D) or None, info)``. ``H = n_states`` when that is set."""
+        return self.plan_checked(self.robot.bind(obstacles), start, goal, time_limit)
+
+    def plan_checked(
+        self, truth, start: np.ndarray, goal: np.ndarray, time_limit: float | None = None
+    ) -> tuple[np.ndarray | None, dict]:
+        """:meth:`plan` against any :class:`~cdmp.robots.base.SceneChecker` ``truth`` (e.g.
+        what the robot observes); every step is validated against it."""
         cfg = self.config
         if time_limit is not None:
             cfg = replace(cfg, time_limit=time_limit)
         t0 = time.perf_counter()
-        truth = self.robot.bind(obstacles)
         start = np.asarray(start, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
         info: dict = {"planner": cfg.planner}

@@ -44,6 +44,24 @@ class Robot(Protocol):
         ...
 
 
+def scalar_fns(checker: SceneChecker, dof: int):
+    """``(state_fn, motion_fn)`` for a planner's inner loop (an indexable state in, a bool
+    out): the checker's own when it has them (compiled), else wrappers of its batched calls."""
+    if hasattr(checker, "state_fn") and hasattr(checker, "motion_fn"):
+        return checker.state_fn(), checker.motion_fn()
+
+    def vec(s) -> np.ndarray:
+        return np.array([[s[i] for i in range(dof)]], dtype=np.float64)
+
+    def state_fn(s) -> bool:
+        return bool(checker.states_valid(vec(s))[0])
+
+    def motion_fn(s1, s2) -> bool:
+        return bool(checker.motions_valid(vec(s1), vec(s2))[0])
+
+    return state_fn, motion_fn
+
+
 def path_valid(checker: SceneChecker, traj: np.ndarray) -> bool:
     """Every state of ``traj (H, D)`` and every motion between consecutive states is valid."""
     traj = np.asarray(traj, dtype=np.float64)
