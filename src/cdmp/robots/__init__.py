@@ -9,7 +9,7 @@ import numpy as np
 from cdmp.robots.base import Robot, SceneChecker, path_valid
 from cdmp.robots.disk2d import Disk2D
 
-ROBOTS = ("disk2d",)
+ROBOTS = ("disk2d", "panda")
 
 
 def make_robot(
@@ -19,6 +19,10 @@ def make_robot(
     params = params or {}
     if name == "disk2d":
         return Disk2D(radius=float(params.get("radius", 0.03)), bounds=bounds)
+    if name == "panda":
+        from cdmp.robots.panda.robot import Panda  # numba kernels compile on first use
+
+        return Panda()
     raise ValueError(f"unknown robot {name!r}; known: {', '.join(ROBOTS)}")
 
 

@@ -1,0 +1,175 @@
+"""3D scenes as packed arrays and their signed distances: numpy reference, numba fast path,
+torch (differentiable). Negative inside.
+
+Packed scene: ``cuboids (B, 15)``: centre (3), rotation matrix rows (9, world <- local),
+half sizes (3); ``cylinders (C, 14)``: centre (3), rotation (9), radius, half height (axis =
+local z); ``spheres (S, 4)``: centre, radius.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+import torch
+
+from cdmp.types import Cuboid, Cylinder, Obstacle, Sphere
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """``[w, x, y, z]`` (any length > 0) -> rotation matrix ``(3, 3)``."""
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(m: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix ``(3, 3)`` -> ``[w, x, y, z]`` (w >= 0)."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(m).as_quat()
+    s = 1.0 if w >= 0 else -1.0
+    return (s * w, s * x, s * y, s * z)
+
+
+@dataclass(frozen=True)
+class Scene3D:
+    cuboids: np.ndarray  # (B, 15)
+    cylinders: np.ndarray  # (C, 14)
+    spheres: np.ndarray  # (S, 4)
+
+    @staticmethod
+    def from_obstacles(obstacles: Sequence[Obstacle]) -> Scene3D:
+        cub, cyl, sph = [], [], []
+        for o in obstacles:
+            if isinstance(o, Cuboid):
+                r = quat_to_matrix(o.quaternion)
+                cub.append([*o.center, *r.ravel(), *(np.asarray(o.size) / 2)])
+            elif isinstance(o, Cylinder):
+                r = quat_to_matrix(o.quaternion)
+                cyl.append([*o.center, *r.ravel(), o.radius, o.height / 2])
+            elif isinstance(o, Sphere):
+                sph.append([*o.center, o.radius])
+            else:
+                raise ValueError(f"not a 3D obstacle: {o.type}")
+        return Scene3D(
+            np.asarray(cub, dtype=np.float64).reshape(-1, 15),
+            np.asarray(cyl, dtype=np.float64).reshape(-1, 14),
+            np.asarray(sph, dtype=np.float64).reshape(-1, 4),
+        )
+
+    @property
+    def n_obstacles(self) -> int:
+        return len(self.cuboids) + len(self.cylinders) + len(self.spheres)
+
+
+# --------------------------------------------------------------------------------------------
+# numpy reference
+# --------------------------------------------------------------------------------------------
+
+
+def sdf_np(scene: Scene3D, p: np.ndarray) -> np.ndarray:
+    """Signed distance of points ``p (N, 3)`` to the scene -> ``(N,)`` (``inf`` if empty)."""
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+    d = np.full(len(p), np.inf)
+    for b in scene.cuboids:
+        loc = (p - b[:3]) @ b[3:12].reshape(3, 3)
+        q = np.abs(loc) - b[12:15]
+        out = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+        d = np.minimum(d, out)
+    for c in scene.cylinders:
+        loc = (p - c[:3]) @ c[3:12].reshape(3, 3)
+        rad = np.hypot(loc[:, 0], loc[:, 1]) - c[12]
+        ax = np.abs(loc[:, 2]) - c[13]
+        out = np.hypot(np.maximum(rad, 0), np.maximum(ax, 0)) + np.minimum(np.maximum(rad, ax), 0)
+        d = np.minimum(d, out)
+    for s in scene.spheres:
+        d = np.minimum(d, np.linalg.norm(p - s[:3], axis=1) - s[3])
+    return d
+
+
+# --------------------------------------------------------------------------------------------
+# numba: one point against the scene, with an early exit below ``stop``
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True, fastmath=False)
+def point_sdf(px, py, pz, cub, cyl, sph, stop):
+    """Signed distance of one point, returning early once it is below ``stop``."""
+    best = np.inf
+    for i in range(cub.shape[0]):
+        b = cub[i]
+        dx, dy, dz = px - b[0], py - b[1], pz - b[2]
+        # local = R^T (p - c): column j of R is (b[3+j], b[6+j], b[9+j])
+        lx = abs(dx * b[3] + dy * b[6] + dz * b[9]) - b[12]
+        ly = abs(dx * b[4] + dy * b[7] + dz * b[10]) - b[13]
+        lz = abs(dx * b[5] + dy * b[8] + dz * b[11]) - b[14]
+        ox, oy, oz = max(lx, 0.0), max(ly, 0.0), max(lz, 0.0)
+        d = np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(lx, max(ly, lz)), 0.0)
+        if d < best:
+            best = d
+            if best < stop:
+                return best
+    for i in range(cyl.shape[0]):
+        c = cyl[i]
+        dx, dy, dz = px - c[0], py - c[1], pz - c[2]
+        lx = dx * c[3] + dy * c[6] + dz * c[9]
+        ly = dx * c[4] + dy * c[7] + dz * c[10]
+        lz = dx * c[5] + dy * c[8] + dz * c[11]
+        rad = np.sqrt(lx * lx + ly * ly) - c[12]
+        ax = abs(lz) - c[13]
+        orr, oa = max(rad, 0.0), max(ax, 0.0)
+        d = np.sqrt(orr * orr + oa * oa) + min(max(rad, ax), 0.0)
+        if d < best:
+            best = d
+            if best < stop:
+                return best
+    for i in range(sph.shape[0]):
+        s = sph[i]
+        dx, dy, dz = px - s[0], py - s[1], pz - s[2]
+        d = np.sqrt(dx * dx + dy * dy + dz * dz) - s[3]
+        if d < best:
+            best = d
+            if best < stop:
+                return best
+    return best
+
+
+# --------------------------------------------------------------------------------------------
+# torch (differentiable)
+# --------------------------------------------------------------------------------------------
+
+
+def sdf_torch(scene: Scene3D, p: torch.Tensor) -> torch.Tensor:
+    """Signed distance of ``p (..., 3)`` -> ``(...,)``; differentiable in ``p``."""
+    parts = []
+    dt, dev = p.dtype, p.device
+    if len(scene.cuboids):
+        b = torch.as_tensor(scene.cuboids, dtype=dt, device=dev)
+        loc = torch.einsum(
+            "...bi,bij->...bj", p[..., None, :] - b[:, :3], b[:, 3:12].reshape(-1, 3, 3)
+        )
+        q = loc.abs() - b[:, 12:15]
+        parts.append(q.clamp(min=0).norm(dim=-1) + q.max(dim=-1).values.clamp(max=0))
+    if len(scene.cylinders):
+        c = torch.as_tensor(scene.cylinders, dtype=dt, device=dev)
+        loc = torch.einsum(
+            "...bi,bij->...bj", p[..., None, :] - c[:, :3], c[:, 3:12].reshape(-1, 3, 3)
+        )
+        rad = torch.sqrt(loc[..., 0] ** 2 + loc[..., 1] ** 2 + 1e-12) - c[:, 12]
+        ax = loc[..., 2].abs() - c[:, 13]
+        out = torch.sqrt(rad.clamp(min=0) ** 2 + ax.clamp(min=0) ** 2 + 1e-12)
+        parts.append(out + torch.maximum(rad, ax).clamp(max=0))
+    if len(scene.spheres):
+        s = torch.as_tensor(scene.spheres, dtype=dt, device=dev)
+        parts.append((p[..., None, :] - s[:, :3]).norm(dim=-1) - s[:, 3])
+    if not parts:
+        return torch.full(p.shape[:-1], float("inf"), dtype=dt, device=dev)
+    return torch.cat(parts, dim=-1).min(dim=-1).values

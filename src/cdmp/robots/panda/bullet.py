@@ -1,0 +1,142 @@
+"""pybullet's mesh collision for the same URDF: the independent check of the sphere model
+(too slow for planning: ~100 µs per configuration)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from cdmp.robots.panda.kinematics import LINKS, urdf_path
+from cdmp.types import Cuboid, Cylinder, Obstacle, Sphere
+
+
+class MeshChecker:
+    """A DIRECT pybullet world with the Panda (fingers open) and a scene's primitives."""
+
+    def __init__(self, obstacles: Sequence[Obstacle] = ()):
+        import pybullet as pb
+
+        self.pb = pb
+        self.cid = pb.connect(pb.DIRECT)
+        self.robot = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=self.cid)
+        n = pb.getNumJoints(self.robot, physicsClientId=self.cid)
+        info = [pb.getJointInfo(self.robot, i, physicsClientId=self.cid) for i in range(n)]
+        jname = [i[1].decode() for i in info]
+        self.link_of = {-1: 0} | {
+            i: LINKS.index(info[i][12].decode()) for i in range(n) if info[i][12].decode() in LINKS
+        }
+        self.arm = [jname.index(f"panda_joint{k}") for k in range(1, 8)]
+        for f in ("panda_finger_joint1", "panda_finger_joint2"):
+            pb.resetJointState(self.robot, jname.index(f), 0.04, physicsClientId=self.cid)
+        self.bodies: list[int] = []
+        self.set_scene(obstacles)
+
+    def set_scene(self, obstacles: Sequence[Obstacle]) -> None:
+        pb, cid = self.pb, self.cid
+        for b in self.bodies:
+            pb.removeBody(b, physicsClientId=cid)
+        self.bodies = []
+        for o in obstacles:
+            q = (1.0, 0.0, 0.0, 0.0) if isinstance(o, Sphere) else o.quaternion
+            orn = [q[1], q[2], q[3], q[0]]  # pybullet: [x, y, z, w]
+            if isinstance(o, Cuboid):
+                shape = pb.createCollisionShape(
+                    pb.GEOM_BOX, halfExtents=[s / 2 for s in o.size], physicsClientId=cid
+                )
+            elif isinstance(o, Cylinder):
+                shape = pb.createCollisionShape(
+                    pb.GEOM_CYLINDER, radius=o.radius, height=o.height, physicsClientId=cid
+                )
+            elif isinstance(o, Sphere):
+                shape = pb.createCollisionShape(
+                    pb.GEOM_SPHERE, radius=o.radius, physicsClientId=cid
+                )
+            else:
+                raise ValueError(f"not a 3D obstacle: {o.type}")
+            self.bodies.append(
+                pb.createMultiBody(0, shape, -1, list(o.center), orn, physicsClientId=cid)
+            )
+
+    def set_config(self, q: np.ndarray) -> None:
+        for j, v in zip(self.arm, q):
+            self.pb.resetJointState(self.robot, j, float(v), physicsClientId=self.cid)
+        self.pb.performCollisionDetection(physicsClientId=self.cid)
+
+    def env_collision(self, q: np.ndarray) -> bool:
+        """Any link touches or penetrates an obstacle (distance <= 0)."""
+        self.set_config(q)
+        pb = self.pb
+        return any(
+            pb.getClosestPoints(self.robot, b, 0.0, physicsClientId=self.cid) for b in self.bodies
+        )
+
+    def self_pairs(self, q: np.ndarray) -> set[tuple[int, int]]:
+        """Link pairs ``(a, b)`` (ids of :data:`LINKS`, a < b) whose meshes touch."""
+        self.set_config(q)
+        out = set()
+        for c in self.pb.getClosestPoints(self.robot, self.robot, 0.0, physicsClientId=self.cid):
+            a, b = self.link_of.get(c[3]), self.link_of.get(c[4])
+            if a is not None and b is not None and a != b:
+                out.add((min(a, b), max(a, b)))
+        return out
+
+    def close(self) -> None:
+        self.pb.disconnect(self.cid)
+
+
+def random_primitives(rng: np.random.Generator, n: int = 20) -> list[Obstacle]:
+    """``n`` random cuboids, cylinders and spheres around the arm (not over its base)."""
+    out: list[Obstacle] = []
+    while len(out) < n:
+        c = rng.uniform([-0.9, -0.9, -0.1], [0.9, 0.9, 1.1])
+        if np.linalg.norm(c[:2]) < 0.25:
+            continue
+        quat = tuple(rng.normal(size=4))
+        k = len(out) % 3
+        if k == 0:
+            out.append(Cuboid(tuple(c), tuple(rng.uniform(0.03, 0.3, 3)), quat))
+        elif k == 1:
+            out.append(
+                Cylinder(
+                    tuple(c), float(rng.uniform(0.02, 0.12)), float(rng.uniform(0.05, 0.4)), quat
+                )
+            )
+        else:
+            out.append(Sphere(tuple(c), float(rng.uniform(0.03, 0.12))))
+    return out
+
+
+def compare(n_configs: int, n_scenes: int, seed: int) -> dict:
+    """The sphere model against pybullet's meshes on random configurations in random scenes.
+    -> counts: ``missed`` (meshes collide, spheres say free: must be 0), ``extra`` (meshes
+    free, spheres say colliding), for the scene and for self-collision separately."""
+    from cdmp.robots.panda.robot import Panda
+
+    rng = np.random.default_rng(seed)
+    robot = Panda()
+    out = dict(
+        configs=0, env_hits=0, env_missed=0, env_extra=0, self_hits=0, self_missed=0, self_extra=0
+    )
+    mc = MeshChecker()
+    par = robot.model.parent
+    adjacent = {(min(a, int(par[a])), max(a, int(par[a]))) for a in range(len(par)) if par[a] >= 0}
+    per = max(1, n_configs // n_scenes)
+    for _ in range(n_scenes):
+        obs = random_primitives(rng)
+        mc.set_scene(obs)
+        q = rng.uniform(robot.lower, robot.upper, (per, 7))
+        self_free = robot.bind([]).states_valid(q)
+        env_free = robot.bind(obs, self_collision=False).states_valid(q)
+        for i in range(per):
+            mesh_env = mc.env_collision(q[i])
+            mesh_self = bool(mc.self_pairs(q[i]) - adjacent)
+            out["env_hits"] += mesh_env
+            out["env_missed"] += mesh_env and env_free[i]
+            out["env_extra"] += (not mesh_env) and not env_free[i]
+            out["self_hits"] += mesh_self
+            out["self_missed"] += mesh_self and self_free[i]
+            out["self_extra"] += (not mesh_self) and not self_free[i]
+        out["configs"] += per
+    mc.close()
+    return out

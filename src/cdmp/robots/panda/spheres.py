@@ -1,0 +1,163 @@
+"""The Panda's collision spheres, fitted to the convex hulls of the URDF's collision meshes.
+
+robofin's sphere table (the MπNets authors') does not install here (``ikfast-pybind`` fails to
+build), so cdmp fits its own: each link's hull is filled with points on a grid (spacing ``h``)
+plus its vertices and points on its faces, the points are split into ``k`` clusters (k-means,
+seeded), and each cluster gets the smallest ball about its mean that holds all its points,
+grown by ``h`` so that the hull between the points is covered too. pybullet collides the same
+hulls, so the model is conservative against it by construction; ``benchmarks/panda_spheres.py``
+measures it (tests/robots/test_panda.py on a small sample).
+
+``python -m cdmp.robots.panda.spheres`` refits and rewrites the asset.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from importlib import resources
+
+import numpy as np
+
+from cdmp.robots.panda.kinematics import LINKS, chain
+
+# spheres per link (link0 .. link7, hand, left finger, right finger)
+COUNTS = (4, 5, 5, 5, 5, 8, 5, 4, 6, 2, 2)
+ASSET = "panda-spheres.json"
+
+
+def obj_vertices(path: str) -> np.ndarray:
+    """The ``v x y z`` lines of a Wavefront OBJ file -> ``(V, 3)``."""
+    with open(path) as f:
+        return np.array([[float(t) for t in ln.split()[1:4]] for ln in f if ln.startswith("v ")])
+
+
+def link_hulls():
+    """Per link: its collision mesh's convex hull in the link frame (scipy ``ConvexHull``)."""
+    from scipy.spatial import ConvexHull
+
+    ch = chain()
+    out = []
+    for li in range(len(LINKS)):
+        v = obj_vertices(ch.mesh[li])
+        v = v @ ch.mesh_origin[li][:3, :3].T + ch.mesh_origin[li][:3, 3]
+        out.append(ConvexHull(v))
+    return out
+
+
+def hull_surface_points(hull, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` points on the hull's faces, uniformly by area -> ``(n, 3)``."""
+    tri = hull.points[hull.simplices]  # (F, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    f = rng.choice(len(tri), size=n, p=area / area.sum())
+    u, v = rng.random((2, n))
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[f]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+
+
+def fit(h: float = 0.004, seed: int = 0) -> list[list[list[float]]]:
+    """Per link ``[[x, y, z, r], ...]`` in the link frame."""
+    from scipy.cluster.vq import kmeans2
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for hull, k in zip(link_hulls(), COUNTS):
+        lo, hi = hull.points.min(0), hull.points.max(0)
+        g = np.stack(np.meshgrid(*[np.arange(a, b + h, h) for a, b in zip(lo, hi)]), -1)
+        g = g.reshape(-1, 3)
+        inside = (g @ hull.equations[:, :3].T + hull.equations[:, 3] <= 0).all(axis=1)
+        pts = np.concatenate(
+            [g[inside], hull.points[hull.vertices], hull_surface_points(hull, 20000, rng)]
+        )
+        centres, lab = kmeans2(pts, k, seed=int(rng.integers(2**31)), minit="++")
+        spheres = []
+        for c in range(k):
+            p = pts[lab == c]
+            if not len(p):
+                continue
+            m = p.mean(0)
+            spheres.append([*m.tolist(), float(np.linalg.norm(p - m, axis=1).max() + h)])
+        out.append(spheres)
+    return out
+
+
+def self_pairs(
+    link: np.ndarray, xyzr: np.ndarray, n: int = 5000, seed: int = 0, slack: float = 0.05
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Self-collision sphere pairs ``(P, 2)``, calibrated on ``n`` random configurations
+    against pybullet's mesh model (as MoveIt's setup assistant disables link pairs):
+    link pairs that are parent and child, or never touch in the sample, are not checked;
+    for the others, sphere pairs that overlap in more than ``slack`` of the configurations
+    where the meshes of their links are apart are dropped (they sit at the shared joint).
+    -> ``(pairs, checked link pairs)``."""
+    from cdmp.robots.panda.bullet import MeshChecker
+    from cdmp.robots.panda.kinematics import LOWER, UPPER, fk_numpy
+
+    ch = chain()
+    q = np.random.default_rng(seed).uniform(LOWER, UPPER, (n, 7))
+    mc = MeshChecker()
+    touching = [mc.self_pairs(x) for x in q]
+    mc.close()
+    f = fk_numpy(q, ch)[:, link]
+    w = np.einsum("nsij,sj->nsi", f[:, :, :3, :3], xyzr[:, :3]) + f[:, :, :3, 3]
+    out, links = [], set()
+    for la in range(len(LINKS)):
+        for lb in range(la + 1, len(LINKS)):
+            if ch.parent[la] == lb or ch.parent[lb] == la:
+                continue
+            hit = np.array([(la, lb) in t for t in touching])
+            if not hit.any():
+                continue
+            links.add((la, lb))
+            for a in np.nonzero(link == la)[0]:
+                for b in np.nonzero(link == lb)[0]:
+                    gap = np.linalg.norm(w[:, a] - w[:, b], axis=1) - xyzr[a, 3] - xyzr[b, 3]
+                    if (gap[~hit] < 0).mean() <= slack:
+                        out.append((int(a), int(b)))
+    return np.array(out, dtype=np.int64).reshape(-1, 2), sorted(links)
+
+
+@functools.cache
+def spheres() -> tuple[np.ndarray, np.ndarray]:
+    """The shipped spheres: ``(link (S,) int, xyzr (S, 4))`` in the link frames."""
+    data = json.loads((resources.files("cdmp") / "assets" / ASSET).read_text())
+    link, xyzr = [], []
+    for li, name in enumerate(LINKS):
+        for s in data["links"][name]:
+            link.append(li)
+            xyzr.append(s)
+    return np.array(link), np.array(xyzr, dtype=np.float64)
+
+
+@functools.cache
+def pairs() -> np.ndarray:
+    """The shipped self-collision sphere pairs ``(P, 2)`` (indices into :func:`spheres`)."""
+    data = json.loads((resources.files("cdmp") / "assets" / ASSET).read_text())
+    return np.array(data["self_pairs"], dtype=np.int64).reshape(-1, 2)
+
+
+def main() -> None:
+    from cdmp.io import atomic_write_text
+
+    links = fit()
+    data = {
+        "format": "cdmp.spheres/v1",
+        "robot": "panda",
+        "source": "fitted to the convex hulls of pybullet_data/franka_panda collision meshes "
+        "(cdmp.robots.panda.spheres.fit, h = 0.004, seed 0)",
+        "links": {name: s for name, s in zip(LINKS, links)},
+    }
+    link = np.array([li for li, s in enumerate(links) for _ in s])
+    xyzr = np.array([x for s in links for x in s])
+    prs, links_checked = self_pairs(link, xyzr)
+    data["self_pairs"] = prs.tolist()
+    data["self_link_pairs"] = [[LINKS[a], LINKS[b]] for a, b in links_checked]
+    path = resources.files("cdmp") / "assets" / ASSET
+    atomic_write_text(str(path), json.dumps(data, indent=1))
+    print(f"wrote {sum(map(len, links))} spheres to {path}")
+
+
+if __name__ == "__main__":
+    main()
