@@ -142,6 +142,63 @@ def point_sdf(px, py, pz, cub, cyl, sph, stop):
     return best
 
 
+@nb.njit(cache=True)
+def _cuboid_sdf(b, px, py, pz):
+    dx, dy, dz = px - b[0], py - b[1], pz - b[2]
+    lx = abs(dx * b[3] + dy * b[6] + dz * b[9]) - b[12]
+    ly = abs(dx * b[4] + dy * b[7] + dz * b[10]) - b[13]
+    lz = abs(dx * b[5] + dy * b[8] + dz * b[11]) - b[14]
+    ox, oy, oz = max(lx, 0.0), max(ly, 0.0), max(lz, 0.0)
+    return np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(lx, max(ly, lz)), 0.0)
+
+
+@nb.njit(cache=True)
+def _cylinder_sdf(c, px, py, pz):
+    dx, dy, dz = px - c[0], py - c[1], pz - c[2]
+    lx = dx * c[3] + dy * c[6] + dz * c[9]
+    ly = dx * c[4] + dy * c[7] + dz * c[10]
+    lz = dx * c[5] + dy * c[8] + dz * c[11]
+    rad = np.sqrt(lx * lx + ly * ly) - c[12]
+    ax = abs(lz) - c[13]
+    orr, oa = max(rad, 0.0), max(ax, 0.0)
+    return np.sqrt(orr * orr + oa * oa) + min(max(rad, ax), 0.0)
+
+
+@nb.njit(cache=True)
+def bounding_spheres(cub, cyl, sph):
+    """Every obstacle's bounding ball ``(B + C + S, 4)``: centre, radius (in pack order)."""
+    n = cub.shape[0] + cyl.shape[0] + sph.shape[0]
+    out = np.empty((n, 4))
+    k = 0
+    for i in range(cub.shape[0]):
+        b = cub[i]
+        out[k, :3] = b[:3]
+        out[k, 3] = np.sqrt(b[12] ** 2 + b[13] ** 2 + b[14] ** 2)
+        k += 1
+    for i in range(cyl.shape[0]):
+        c = cyl[i]
+        out[k, :3] = c[:3]
+        out[k, 3] = np.sqrt(c[12] ** 2 + c[13] ** 2)
+        k += 1
+    for i in range(sph.shape[0]):
+        out[k] = sph[i]
+        k += 1
+    return out
+
+
+@nb.njit(cache=True)
+def obstacle_sdf(k, cub, cyl, sph, px, py, pz):
+    """Signed distance of one point to obstacle ``k`` (pack order: cuboids, cylinders, spheres)."""
+    nb_, nc = cub.shape[0], cyl.shape[0]
+    if k < nb_:
+        return _cuboid_sdf(cub[k], px, py, pz)
+    if k < nb_ + nc:
+        return _cylinder_sdf(cyl[k - nb_], px, py, pz)
+    s = sph[k - nb_ - nc]
+    dx, dy, dz = px - s[0], py - s[1], pz - s[2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) - s[3]
+
+
 # --------------------------------------------------------------------------------------------
 # torch (differentiable)
 # --------------------------------------------------------------------------------------------

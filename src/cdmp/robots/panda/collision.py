@@ -11,7 +11,7 @@ import numba as nb
 import numpy as np
 import torch
 
-from cdmp.geometry.shapes3d import Scene3D, point_sdf, sdf_np, sdf_torch
+from cdmp.geometry.shapes3d import Scene3D, bounding_spheres, obstacle_sdf, sdf_np, sdf_torch
 from cdmp.robots.panda.kinematics import LOWER, UPPER, TorchFK, chain, fk_numpy
 from cdmp.robots.panda.spheres import pairs, spheres
 
@@ -53,31 +53,100 @@ def _sphere_centres(q, origin, parent, joint, s_link, s_local, frames, out):
 
 @nb.njit(cache=True)
 def _valid_one(
-    q, origin, parent, joint, s_link, s_local, prs, cub, cyl, sph, lo, hi, margin, frames, w
+    q,
+    origin,
+    parent,
+    joint,
+    s_link,
+    s_local,
+    link_ball,
+    prs,
+    prs_start,
+    cub,
+    cyl,
+    sph,
+    bound,
+    lo,
+    hi,
+    margin,
+    frames,
+    w,
+    lb,
 ):
     for j in range(7):
         if q[j] < lo[j] or q[j] > hi[j]:
             return False
     _sphere_centres(q, origin, parent, joint, s_link, s_local, frames, w)
-    for k in range(s_link.shape[0]):
-        r = s_local[k, 3] + margin
-        if point_sdf(w[k, 0], w[k, 1], w[k, 2], cub, cyl, sph, r) < r:
-            return False
-    for p in range(prs.shape[0]):
-        a, b = prs[p, 0], prs[p, 1]
-        dx, dy, dz = w[a, 0] - w[b, 0], w[a, 1] - w[b, 1], w[a, 2] - w[b, 2]
-        rr = s_local[a, 3] + s_local[b, 3]
-        if dx * dx + dy * dy + dz * dz < rr * rr:
-            return False
+    n_obs = bound.shape[0]
+    k0 = 0
+    for li in range(link_ball.shape[0]):
+        # the link's bounding ball (link frame) culls the obstacles far from all its spheres
+        f = frames[li]
+        bx, by, bz = link_ball[li, 0], link_ball[li, 1], link_ball[li, 2]
+        cx = f[0, 0] * bx + f[0, 1] * by + f[0, 2] * bz + f[0, 3]
+        cy = f[1, 0] * bx + f[1, 1] * by + f[1, 2] * bz + f[1, 3]
+        cz = f[2, 0] * bx + f[2, 1] * by + f[2, 2] * bz + f[2, 3]
+        lb[li, 0], lb[li, 1], lb[li, 2] = cx, cy, cz
+        k1 = k0
+        while k1 < s_link.shape[0] and s_link[k1] == li:
+            k1 += 1
+        for o in range(n_obs):
+            dx, dy, dz = cx - bound[o, 0], cy - bound[o, 1], cz - bound[o, 2]
+            rr = link_ball[li, 3] + bound[o, 3] + margin
+            if dx * dx + dy * dy + dz * dz > rr * rr:
+                continue
+            for k in range(k0, k1):
+                r = s_local[k, 3] + margin
+                ex, ey, ez = w[k, 0] - bound[o, 0], w[k, 1] - bound[o, 1], w[k, 2] - bound[o, 2]
+                rb = r + bound[o, 3]
+                if ex * ex + ey * ey + ez * ez > rb * rb:
+                    continue
+                if obstacle_sdf(o, cub, cyl, sph, w[k, 0], w[k, 1], w[k, 2]) < r:
+                    return False
+        k0 = k1
+    # self-collision: sphere pairs grouped by link pair, culled by the links' balls
+    for g in range(prs_start.shape[0] - 1):
+        p0 = prs_start[g]
+        if p0 == prs_start[g + 1]:
+            continue
+        la, lb_ = s_link[prs[p0, 0]], s_link[prs[p0, 1]]
+        dx, dy, dz = lb[la, 0] - lb[lb_, 0], lb[la, 1] - lb[lb_, 1], lb[la, 2] - lb[lb_, 2]
+        rr = link_ball[la, 3] + link_ball[lb_, 3]
+        if dx * dx + dy * dy + dz * dz > rr * rr:
+            continue
+        for p in range(p0, prs_start[g + 1]):
+            a, b = prs[p, 0], prs[p, 1]
+            dx, dy, dz = w[a, 0] - w[b, 0], w[a, 1] - w[b, 1], w[a, 2] - w[b, 2]
+            rr = s_local[a, 3] + s_local[b, 3]
+            if dx * dx + dy * dy + dz * dz < rr * rr:
+                return False
     return True
 
 
 @nb.njit(cache=True)
-def states_valid_nb(qs, origin, parent, joint, s_link, s_local, prs, cub, cyl, sph, lo, hi, margin):
+def states_valid_nb(
+    qs,
+    origin,
+    parent,
+    joint,
+    s_link,
+    s_local,
+    link_ball,
+    prs,
+    prs_start,
+    cub,
+    cyl,
+    sph,
+    lo,
+    hi,
+    margin,
+):
     n = qs.shape[0]
     out = np.empty(n, dtype=np.bool_)
     frames = np.empty((origin.shape[0], 3, 4))
     w = np.empty((s_link.shape[0], 3))
+    lb = np.empty((origin.shape[0], 3))
+    bound = bounding_spheres(cub, cyl, sph)
     for i in range(n):
         out[i] = _valid_one(
             qs[i],
@@ -86,28 +155,50 @@ def states_valid_nb(qs, origin, parent, joint, s_link, s_local, prs, cub, cyl, s
             joint,
             s_link,
             s_local,
+            link_ball,
             prs,
+            prs_start,
             cub,
             cyl,
             sph,
+            bound,
             lo,
             hi,
             margin,
             frames,
             w,
+            lb,
         )
     return out
 
 
 @nb.njit(cache=True)
 def motions_valid_nb(
-    qa, qb, res, origin, parent, joint, s_link, s_local, prs, cub, cyl, sph, lo, hi, margin
+    qa,
+    qb,
+    res,
+    origin,
+    parent,
+    joint,
+    s_link,
+    s_local,
+    link_ball,
+    prs,
+    prs_start,
+    cub,
+    cyl,
+    sph,
+    lo,
+    hi,
+    margin,
 ):
     """Straight joint-space motions, checked at ``res`` rad (max over joints) and at both ends."""
     n = qa.shape[0]
     out = np.empty(n, dtype=np.bool_)
     frames = np.empty((origin.shape[0], 3, 4))
     w = np.empty((s_link.shape[0], 3))
+    lb = np.empty((origin.shape[0], 3))
+    bound = bounding_spheres(cub, cyl, sph)
     q = np.empty(7)
     for i in range(n):
         d = 0.0
@@ -126,15 +217,19 @@ def motions_valid_nb(
                 joint,
                 s_link,
                 s_local,
+                link_ball,
                 prs,
+                prs_start,
                 cub,
                 cyl,
                 sph,
+                bound,
                 lo,
                 hi,
                 margin,
                 frames,
                 w,
+                lb,
             ):
                 ok = False
                 break
@@ -153,7 +248,19 @@ class PandaModel:
         link, xyzr = spheres()
         self.s_link = link.astype(np.int64)
         self.s_local = np.ascontiguousarray(xyzr)
-        self.pairs = pairs()
+        # self-collision sphere pairs grouped by link pair: pairs[start[g]:start[g + 1]]
+        prs = pairs()
+        key = self.s_link[prs[:, 0]] * 100 + self.s_link[prs[:, 1]]
+        order = np.argsort(key, kind="stable")
+        self.pairs = np.ascontiguousarray(prs[order])
+        _, first = np.unique(key[order], return_index=True)
+        self.pairs_start = np.append(first, len(prs)).astype(np.int64)
+        # per link, a ball holding all its spheres (link frame): x, y, z, r
+        self.link_ball = np.zeros((len(self.origin), 4))
+        for li in range(len(self.origin)):
+            s = self.s_local[self.s_link == li]
+            c = s[:, :3].mean(0)
+            self.link_ball[li] = [*c, (np.linalg.norm(s[:, :3] - c, axis=1) + s[:, 3]).max()]
         self.lower, self.upper = LOWER.copy(), UPPER.copy()
 
     def centres_np(self, q: np.ndarray) -> np.ndarray:

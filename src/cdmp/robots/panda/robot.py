@@ -26,8 +26,12 @@ class PandaChecker:
 
     def _args(self):
         m, s = self.model, self.scene
-        prs = m.pairs if self.self_collision else m.pairs[:0]
-        return (m.origin, m.parent, m.joint, m.s_link, m.s_local, prs,
+        prs, start = (
+            (m.pairs, m.pairs_start)
+            if self.self_collision
+            else (m.pairs[:0], m.pairs_start[:1] * 0)
+        )
+        return (m.origin, m.parent, m.joint, m.s_link, m.s_local, m.link_ball, prs, start,
                 s.cuboids, s.cylinders, s.spheres, m.lower, m.upper, self.margin)  # fmt: skip
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
