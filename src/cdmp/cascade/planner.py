@@ -161,8 +161,8 @@ def seeded_fallback(
     """Classical re-planning seeded by a learned plan ``traj (H, D)``: each run of states left
     invalid under ``checker`` is re-planned by RRT-Connect (shortcut, smoothed) between the
     valid states around it and resampled to the same number of states (a tenth of the budget
-    each); when a local plan fails, one RRT-Connect plan from start to goal replaces the whole. Every result is
-    validated against ``checker`` (what the robot observes). -> ``(trajectory or None, how)``:
+    each); when a local plan fails, one RRT-Connect plan from start to goal replaces the
+    whole. Every result is validated against ``checker`` (what the robot observes). -> ``(trajectory or None, how)``:
     ``"segments"``, ``"whole"`` or ``"failed"``."""
     import time
 

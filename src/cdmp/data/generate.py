@@ -19,7 +19,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,12 +32,6 @@ from cdmp.scenes import make_domain
 DATASET_FORMAT = "cdmp.dataset/v1"
 
 
-def _default_expert() -> ExpertConfig:
-    # a little clearance makes labels that do not graze obstacles; short budget: in 2D a
-    # solvable problem is solved in milliseconds, and an unsolvable one is redrawn anyway
-    return ExpertConfig(planner="rrt-connect", time_limit=0.1, clearance=0.01, n_states=65)
-
-
 @dataclass(frozen=True)
 class GenerateConfig:
     """What ``cdmp generate`` makes. Shard ``k`` holds problems ``k*shard_size ...``."""
@@ -46,10 +40,12 @@ class GenerateConfig:
     num: int = 1000
     seed: int = 0
     shard_size: int = 500
-    expert: ExpertConfig = field(default_factory=_default_expert)
+    expert: ExpertConfig | None = None  # None: the domain's own (``domain.expert_config()``)
     max_redraws: int = 50  # per problem index, when the expert fails
 
     def __post_init__(self):
+        if self.expert is None:
+            object.__setattr__(self, "expert", make_domain(self.domain).expert_config())
         if self.num <= 0:
             raise ValueError("num must be > 0")
         if self.shard_size <= 0:

@@ -13,7 +13,8 @@ import numpy as np
 
 from cdmp.robots.disk2d import Disk2D
 from cdmp.scenes.nav2d import Nav2DConfig, problem_rng, sample_problem
-from cdmp.types import Box2D, Circle, Problem, ProblemSet
+from cdmp.scenes.panda import PandaSceneConfig
+from cdmp.types import Box2D, Circle, Cuboid, Cylinder, Problem, ProblemSet, Sphere
 
 
 @dataclass
@@ -34,6 +35,13 @@ class Nav2DDomain:
 
     def config_dict(self) -> dict:
         return asdict(self.config)
+
+    def expert_config(self):
+        from cdmp.experts.ompl_planner import ExpertConfig
+
+        # a little clearance makes labels that do not graze obstacles; short budget: in 2D a
+        # solvable problem is solved in milliseconds, and an unsolvable one is redrawn anyway
+        return ExpertConfig(planner="rrt-connect", time_limit=0.1, clearance=0.01, n_states=65)
 
     # dataset packing: boxes (P, 5) cx, cy, sx, sy, angle; circles (P, 3) cx, cy, r
     def pack(self, problems: list[Problem]) -> dict[str, np.ndarray]:
@@ -66,7 +74,89 @@ class Nav2DDomain:
         return obs
 
 
-DOMAINS = {"nav2d": Nav2DDomain}
+@dataclass
+class PandaDomain:
+    """MπNets-style Panda scenes of one family (``panda-<family>``)."""
+
+    config: PandaSceneConfig = field(default_factory=PandaSceneConfig)
+    name: str = "panda-mixed"
+    max_obstacles: int = 32
+    n_states: int = 49  # T = 48 motions: divisible by every level's step (8, or 4 and 16)
+
+    def robot(self):
+        from cdmp.robots.panda.robot import Panda
+
+        return Panda()
+
+    def sample(self, seed: int, index: int, solvable=None, rng=None) -> Problem:
+        from cdmp.scenes.panda import sample_problem as sample_panda
+
+        rng = rng if rng is not None else problem_rng(seed, index)
+        return sample_panda(self.config, rng, f"{self.name}-{seed}-{index:06d}", solvable)
+
+    def problem_set(self, problems: list[Problem]) -> ProblemSet:
+        return ProblemSet("panda", {}, problems, None)
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)
+
+    def expert_config(self):
+        from cdmp.experts.ompl_planner import ExpertConfig
+
+        return ExpertConfig(
+            planner="rrt-connect", time_limit=2.0, clearance=0.01, n_states=self.n_states
+        )
+
+    # dataset packing: cuboids (P, 10) centre, size, quaternion; cylinders (P, 9) centre,
+    # radius, height, quaternion; spheres (P, 4) centre, radius
+    def pack(self, problems: list[Problem]) -> dict[str, np.ndarray]:
+        n, m = len(problems), self.max_obstacles
+        arrays = {
+            "cuboids": np.zeros((n, m, 10)),
+            "cylinders": np.zeros((n, m, 9)),
+            "spheres": np.zeros((n, m, 4)),
+        }
+        counts = {k: np.zeros(n, dtype=np.int32) for k in arrays}
+        for i, p in enumerate(problems):
+            for o in p.obstacles:
+                if isinstance(o, Cuboid):
+                    k, row = "cuboids", (*o.center, *o.size, *o.quaternion)
+                elif isinstance(o, Cylinder):
+                    k, row = "cylinders", (*o.center, o.radius, o.height, *o.quaternion)
+                else:
+                    k, row = "spheres", (*o.center, o.radius)
+                if counts[k][i] >= m:
+                    raise ValueError(f"{p.id}: more than {m} {k} (max_obstacles)")
+                arrays[k][i, counts[k][i]] = row
+                counts[k][i] += 1
+        arrays.update({f"n_{k}": v for k, v in counts.items()})
+        return arrays
+
+    @staticmethod
+    def unpack(arrays: dict[str, np.ndarray]) -> list:
+        t = lambda v: tuple(float(x) for x in v)  # noqa: E731
+        obs: list = [
+            Cuboid(t(c[:3]), t(c[3:6]), t(c[6:10]))
+            for c in arrays["cuboids"][: int(arrays["n_cuboids"])]
+        ]
+        obs += [
+            Cylinder(t(c[:3]), float(c[3]), float(c[4]), t(c[5:9]))
+            for c in arrays["cylinders"][: int(arrays["n_cylinders"])]
+        ]
+        obs += [
+            Sphere(t(c[:3]), float(c[3])) for c in arrays["spheres"][: int(arrays["n_spheres"])]
+        ]
+        return obs
+
+
+def _panda(family: str):
+    return lambda: PandaDomain(PandaSceneConfig(family), name=f"panda-{family}")
+
+
+DOMAINS = {
+    "nav2d": Nav2DDomain,
+    **{f"panda-{f}": _panda(f) for f in ("tabletop", "cubby", "merged-cubby", "dresser", "mixed")},
+}
 
 
 def make_domain(name: str):
@@ -75,4 +165,4 @@ def make_domain(name: str):
     return DOMAINS[name]()
 
 
-__all__ = ["DOMAINS", "Nav2DConfig", "Nav2DDomain", "make_domain"]
+__all__ = ["DOMAINS", "Nav2DConfig", "Nav2DDomain", "PandaDomain", "make_domain"]

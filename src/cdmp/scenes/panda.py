@@ -164,8 +164,8 @@ def cubby(rng: np.random.Generator, merged: bool = False):
         def sample(rng):
             z0, z1 = (z_lo, z_hi)[p[0]]
             y0, y1 = (y_lo, y_hi)[p[1]]
-            loc = [rng.uniform(front + 0.08, max(front + 0.09, back - 0.05)),
-                   rng.uniform(y0 + 0.12, y1 - 0.12), rng.uniform(z0 + 0.06, z1 - 0.06)]  # fmt: skip
+            x = rng.uniform(front + 0.08, max(front + 0.09, back - 0.05))
+            loc = [x, rng.uniform(y0 + 0.12, y1 - 0.12), rng.uniform(z0 + 0.06, z1 - 0.06)]
             pos = f[:3, :3] @ loc + f[:3, 3]
             approach = f[:3, :3] @ Rotation.from_rotvec(rng.normal(0, 0.1, 3)).apply([1.0, 0, 0])
             roll = np.pi / 2 + rng.choice([0.0, np.pi]) + rng.normal(0, 0.1)  # fingers level
