@@ -106,6 +106,16 @@ def _load_checked(path, strict: bool):
     return ps, robot, bad
 
 
+def _int_pair(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two integers as A,B, got {text!r}") from None
+    if a < 1 or b < 0:
+        raise argparse.ArgumentTypeError(f"point counts must be positive, got {text!r}")
+    return a, b
+
+
 def _planners(names: str, a):
     from cdmp.planners import PlannerOptions, make_planner
 
@@ -389,6 +399,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--levels", type=int, default=2, choices=(2, 3))
     s.add_argument("--steps", type=int, default=3000, help="training steps per level")
+    s.add_argument(
+        "--points",
+        type=_int_pair,
+        default=None,
+        metavar="SCENE,ROBOT",
+        help="panda: obstacle and robot points per observation (default 4096,2048 as MπNets)",
+    )
     s.add_argument(
         "--top-steps",
         type=int,

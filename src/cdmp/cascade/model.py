@@ -37,8 +37,10 @@ class CascadeConfig:
     state_dim: int = 2
     lower: list[float] = field(default_factory=lambda: [-1.0, -1.0])
     upper: list[float] = field(default_factory=lambda: [1.0, 1.0])
-    obs: str = "image"
+    obs: str = "image"  # "image" (disk2d) or "points" (panda: labelled cloud, PointNet++)
     image_size: int = 64
+    n_scene_points: int = 4096
+    n_robot_points: int = 2048
     robot: str = "disk2d"
     robot_params: dict = field(default_factory=lambda: {"radius": 0.03})
     n_train_steps: int = 100
@@ -94,6 +96,8 @@ class CascadeConfig:
             n_configs=2,
             obs=self.obs,
             image_size=self.image_size,
+            point_dim=3,
+            point_feat=1,
             obs_dim=self.obs_dim,
             dims=self.dims,
         )

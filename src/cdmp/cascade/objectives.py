@@ -57,6 +57,15 @@ class TrainingData:
         lo, hi = np.asarray(cfg.lower), np.asarray(cfg.upper)
         self.traj = torch.tensor(2 * (traj - lo) / (hi - lo) - 1, dtype=torch.float32)
         self.rows = rows
+        self.cfg = cfg
+        self.lo = torch.tensor(lo, dtype=torch.float32)
+        self.hi = torch.tensor(hi, dtype=torch.float32)
+        if cfg.obs == "image":
+            self._init_image(dataset, rows, cfg)
+        else:
+            self._init_points(dataset, rows)
+
+    def _init_image(self, dataset, rows, cfg):
         self.images = torch.from_numpy(_images(dataset, cfg.image_size)[rows])
         b = dataset.column("boxes")[rows]
         nb = dataset.column("n_boxes")[rows]
@@ -71,14 +80,66 @@ class TrainingData:
         self.box_mask = torch.from_numpy(np.arange(b.shape[1])[None] < nb[:, None])
         self.circles = torch.tensor(c, dtype=torch.float32)
         self.circle_mask = torch.from_numpy(np.arange(c.shape[1])[None] < nc[:, None])
-        self.lo = torch.tensor(lo, dtype=torch.float32)
-        self.hi = torch.tensor(hi, dtype=torch.float32)
+
+    def _init_points(self, dataset, rows):
+        from cdmp.geometry.shapes3d import pack_rows
+        from cdmp.robots.panda.collision import SphereModel
+
+        keys = ("cuboids", "n_cuboids", "cylinders", "n_cylinders", "spheres", "n_spheres")
+        self.arrays = {k: dataset.column(k)[rows] for k in keys}
+        self.starts = dataset.column("start")[rows]
+        self.unpack = dataset.domain.unpack
+        self.packed = pack_rows(*(self.arrays[k] for k in keys))
+        self.spheres = SphereModel()
 
     def __len__(self) -> int:
         return len(self.traj)
 
     def image(self, idx) -> torch.Tensor:
         return self.images[idx].float() / 255.0
+
+    def obs(self, idx, rng: np.random.Generator) -> torch.Tensor:
+        """Observations of rows ``idx``: images ``(P, S, S)`` or labelled clouds
+        ``(P, N, 4)`` (sampled afresh: a new view of the same scene every time)."""
+        if self.cfg.obs == "image":
+            return self.image(idx)
+        from cdmp.geometry.sampling3d import observe_points
+
+        out = []
+        for i in np.asarray(idx):
+            row = {k: v[i] for k, v in self.arrays.items()}
+            out.append(
+                observe_points(
+                    self.unpack(row),
+                    self.starts[i],
+                    rng,
+                    self.cfg.n_scene_points,
+                    self.cfg.n_robot_points,
+                )
+            )
+        return torch.tensor(np.stack(out), dtype=torch.float32)
+
+    def hinge(self, x: torch.Tensor, rows: torch.Tensor, radius: float, margin: float):
+        """Mean penetration hinge of states and motion midpoints ``x (B, H, D)`` (world units)
+        against rows' true obstacles -> ``(B,)``."""
+        pts = torch.cat([x, (x[:, 1:] + x[:, :-1]) / 2], dim=1)
+        if self.cfg.obs == "image":
+            d = sdf_torch(
+                pts,
+                self.boxes[rows],
+                self.circles[rows],
+                self.box_mask[rows],
+                self.circle_mask[rows],
+            )
+            return F.relu(radius + margin - d).mean(dim=1)
+        from cdmp.geometry.shapes3d import sdf_torch_rows
+
+        w = self.spheres.centres(pts.double()).float()  # (B, M, S, 3)
+        b, m, n_s, _ = w.shape
+        packed = {k: v[rows] for k, v in self.packed.items()}
+        d = sdf_torch_rows(w.reshape(b, m * n_s, 3), packed).reshape(b, m, n_s)
+        r = self.spheres.s_local[:, 3].float()
+        return F.relu(r + margin - d).sum(-1).mean(dim=1)
 
 
 def _images(dataset, size: int) -> np.ndarray:
@@ -112,11 +173,7 @@ def collision_hinge(
     """Mean hinge ``max(0, radius + margin - sdf)`` over states and motion midpoints of
     ``x0_norm (B, H, D)`` (normalised) against rows' true obstacles -> ``(B,)``."""
     x = (x0_norm + 1) / 2 * (data.hi - data.lo) + data.lo
-    pts = torch.cat([x, (x[:, 1:] + x[:, :-1]) / 2], dim=1)
-    d = sdf_torch(
-        pts, data.boxes[rows], data.circles[rows], data.box_mask[rows], data.circle_mask[rows]
-    )
-    return F.relu(radius + margin - d).mean(dim=1)
+    return data.hinge(x, rows, radius, margin)
 
 
 class _LevelObjective:
@@ -170,7 +227,12 @@ class TopObjective(_LevelObjective):
         offsets = rng.integers(0, n, len(rows))
         x0 = torch.from_numpy(subsample_offsets(self.data.traj[rows].numpy(), n, offsets))
         q = torch.cat([x0[:, 0], x0[:, -1]], dim=-1)
-        return {"x0": x0, "q": q, "obs": self.data.image(obs_rows), "rows": torch.from_numpy(rows)}
+        return {
+            "x0": x0,
+            "q": q,
+            "obs": self.data.obs(obs_rows, rng),
+            "rows": torch.from_numpy(rows),
+        }
 
 
 class LowerObjective(_LevelObjective):
@@ -196,7 +258,7 @@ class LowerObjective(_LevelObjective):
                 "x0": x0,
                 "q": torch.cat([x0[:, 0], x0[:, -1]], dim=-1),
                 "ref": None,
-                "obs": self.data.image(obs_rows),
+                "obs": self.data.obs(obs_rows, rng),
                 "rows": torch.from_numpy(rows),
             }
         s = rng.integers(0, length - 2 * r, len(rows))
@@ -221,7 +283,7 @@ class LowerObjective(_LevelObjective):
             "x0": x0,
             "q": q,
             "ref": ref,
-            "obs": self.data.image(obs_rows),
+            "obs": self.data.obs(obs_rows, rng),
             "rows": torch.from_numpy(rows),
         }
 

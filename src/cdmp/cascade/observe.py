@@ -121,3 +121,85 @@ def violations(checker, traj: np.ndarray) -> np.ndarray:
         bad[:-1] |= m
         bad[1:] |= m
     return bad
+
+
+# --------------------------------------------------------------------------------------------
+# point clouds (panda): MπNets' labelled cloud; checks against the observed obstacle points
+# --------------------------------------------------------------------------------------------
+
+
+def observe_cloud(
+    problem: Problem, rng: np.random.Generator, n_scene: int = 4096, n_robot: int = 2048
+) -> np.ndarray:
+    """Labelled points ``(n_scene + n_robot, 4)`` (x, y, z, label: 0 robot, 1 obstacle).
+
+    A problem's own ``pointcloud`` is used instead of sampling: with 4 columns as given, with
+    3 columns as obstacle points (resampled to ``n_scene``), robot points added at the start.
+    """
+    from cdmp.geometry.sampling3d import OBSTACLE, observe_points, robot_points
+
+    if problem.pointcloud is None:
+        return observe_points(problem.obstacles, problem.start, rng, n_scene, n_robot)
+    pc = np.asarray(problem.pointcloud, dtype=np.float64)
+    if pc.shape[1] == 4:
+        return pc
+    pick = rng.choice(len(pc), n_scene, replace=len(pc) < n_scene)
+    rob = robot_points(problem.start, n_robot, rng)
+    return np.concatenate(
+        [np.c_[rob, np.zeros(n_robot)], np.c_[pc[pick], np.full(n_scene, OBSTACLE)]]
+    )
+
+
+class CloudChecker:
+    """Panda validity against observed obstacle points: every collision sphere must be more
+    than its radius + ``margin`` from every observed point (a KD-tree); joint limits and
+    self-collision are the robot's own model (the robot knows itself). Motions at the robot's
+    joint resolution. Points lie on surfaces only, so a sphere wholly inside a large obstacle
+    is not seen; the planner's results are scored against the true geometry."""
+
+    def __init__(self, points: np.ndarray, robot, margin: float = 0.01):
+        from scipy.spatial import cKDTree
+
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.shape[1] == 4:
+            pts = pts[pts[:, 3] > 0.5, :3]
+        self.tree = cKDTree(pts) if len(pts) else None
+        self.robot = robot
+        self.alone = robot.bind([])
+        self.margin = margin
+
+    def states_valid(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 7)
+        ok = self.alone.states_valid(q)
+        if self.tree is None or not ok.any():
+            return ok
+        m = self.robot.model
+        w = m.centres_np(q[ok])
+        d, _ = self.tree.query(w.reshape(-1, 3))
+        clear = (d.reshape(len(w), -1) > m.s_local[:, 3] + self.margin).all(axis=1)
+        ok[np.nonzero(ok)[0]] = clear
+        return ok
+
+    def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        qa = np.asarray(qa, dtype=np.float64).reshape(-1, 7)
+        qb = np.asarray(qb, dtype=np.float64).reshape(-1, 7)
+        res = self.robot.resolution
+        n = max(2, int(np.ceil(np.abs(qb - qa).max(initial=0) / res)) + 1)
+        s = np.linspace(0, 1, n)
+        pts = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]
+        return self.states_valid(pts.reshape(-1, 7)).reshape(len(qa), n).all(axis=1)
+
+
+def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarray:
+    """The observation a cascade of config ``cfg`` takes: an image or a labelled cloud."""
+    if cfg.obs == "image":
+        return observe_image(problem, robot.bounds, cfg.image_size)
+    return observe_cloud(problem, rng, cfg.n_scene_points, cfg.n_robot_points).astype(np.float32)
+
+
+def observed_checker(obs: np.ndarray, robot, cfg):
+    """A checker against what the robot sees (``obs`` from :func:`observe`)."""
+    if cfg.obs == "image":
+        radius = float(getattr(robot, "radius", 0.0))
+        return ImageChecker.from_image(obs, robot.bounds, radius, cfg.check_margin)
+    return CloudChecker(obs, robot, cfg.check_margin)

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from cdmp.cascade.model import Cascade
-from cdmp.cascade.observe import ImageChecker, TruthChecker, observe_image, violations
+from cdmp.cascade.observe import TruthChecker, observe, observed_checker, violations
 from cdmp.cascade.repair import repair
 from cdmp.data.hierarchy import densify
 from cdmp.planners import PlannerOptions
@@ -90,8 +90,8 @@ class CascadePlanner:
 
         c = self.cascade_for(robot.name)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-        img = observe_image(problem, robot.bounds, c.cfg.image_size)
-        feats = c.encode(torch.as_tensor(img)[None])
+        obs = observe(problem, robot, c.cfg, rng)
+        feats = c.encode(torch.as_tensor(obs)[None])
         dev = c.device
         s = c.norm(torch.as_tensor(problem.start, dtype=torch.float32, device=dev))[None]
         g = c.norm(torch.as_tensor(problem.goal, dtype=torch.float32, device=dev))[None]
@@ -101,7 +101,7 @@ class CascadePlanner:
         if self.check == "truth":
             checker = TruthChecker(robot, problem)
         else:
-            checker = ImageChecker.from_image(img, robot.bounds, radius, c.cfg.check_margin)
+            checker = observed_checker(obs, robot, c.cfg)
 
         def screen(coarse: torch.Tensor) -> np.ndarray:
             # violations of each top-level plan, linearly densified to the dense resolution
@@ -162,8 +162,8 @@ def seeded_fallback(
     invalid under ``checker`` is re-planned by RRT-Connect (shortcut, smoothed) between the
     valid states around it and resampled to the same number of states (a tenth of the budget
     each); when a local plan fails, one RRT-Connect plan from start to goal replaces the
-    whole. Every result is validated against ``checker`` (what the robot observes). -> ``(trajectory or None, how)``:
-    ``"segments"``, ``"whole"`` or ``"failed"``."""
+    whole. Every result is validated against ``checker`` (what the robot observes).
+    -> ``(trajectory or None, how)``: ``"segments"``, ``"whole"`` or ``"failed"``."""
     import time
 
     from cdmp.cascade.repair import repair_windows

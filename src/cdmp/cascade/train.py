@@ -34,10 +34,19 @@ class CascadeTrainConfig:
     sample_steps: int = 5
     lower_mode: str = "reference"  # "subgoals": Hierarchical Diffuser's lower level
     top_steps: int | None = None  # steps of the top level (default: steps_per_level)
+    # point clouds (panda): obstacle and robot points per observation (MπNets: 4096, 2048;
+    # fewer make CPU training affordable)
+    scene_points: int = 4096
+    robot_points: int = 2048
 
-    def steps(self) -> tuple[int, ...]:
-        """Sub-sampling steps n_k per level for T = 64."""
-        return {1: (1,), 2: (1, 8), 3: (1, 4, 16)}[self.levels]
+    def steps(self, T: int = 64) -> tuple[int, ...]:
+        """Sub-sampling steps n_k per level: the first that fits ``T`` (each n_k divides it,
+        ``T / n_k`` even): K = 2: (1, 8); K = 3: (1, 4, 16) for T = 64, (1, 4, 12) for 48."""
+        options = {1: [(1,)], 2: [(1, 8), (1, 4)], 3: [(1, 4, 16), (1, 4, 12), (1, 2, 8)]}
+        for steps in options[self.levels]:
+            if all(T % n == 0 and (n == 1 or (T // n) % 2 == 0) for n in steps):
+                return steps
+        raise ValueError(f"no {self.levels}-level steps fit T = {T}")
 
 
 def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
@@ -52,6 +61,8 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
         snapshot_every=a.snapshot_every,
         top_steps=getattr(a, "top_steps", None),
     )
+    if getattr(a, "points", None):
+        kw["scene_points"], kw["robot_points"] = a.points
     kw.update(overrides)
     return CascadeTrainConfig(**kw)
 
@@ -61,13 +72,16 @@ def cascade_config_for(dataset, tcfg: CascadeTrainConfig) -> CascadeConfig:
     robot = d.robot()
     t = dataset.column("trajectory").shape[1] - 1 if len(dataset) else 64
     return CascadeConfig(
-        steps=tcfg.steps(),
+        steps=tcfg.steps(t),
         T=t,
         state_dim=robot.dof,
         lower=robot.lower.tolist(),
         upper=robot.upper.tolist(),
         robot=robot.name,
-        robot_params={"radius": robot.radius},
+        robot_params={"radius": robot.radius} if hasattr(robot, "radius") else {},
+        obs="image" if robot.name == "disk2d" else "points",
+        n_scene_points=tcfg.scene_points,
+        n_robot_points=tcfg.robot_points,
         dims=tcfg.dims,
         sample_steps=tcfg.sample_steps,
         lower_mode=tcfg.lower_mode,
@@ -92,7 +106,7 @@ def build_pool(
     out_rows, out = [], []
     for i in range(0, len(rows), batch):
         r = rows[i : i + batch]
-        feats = {k: cascade.models[k].encode_obs(data.image(r).to(cascade.device))}
+        feats = {k: cascade.models[k].encode_obs(data.obs(r, rng).to(cascade.device))}
         x0 = data.traj[r]
         final, trace = cascade.sample_top(
             feats, x0[:, 0], x0[:, -1], samples, gen, intermediates=True

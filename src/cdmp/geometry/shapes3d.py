@@ -230,3 +230,58 @@ def sdf_torch(scene: Scene3D, p: torch.Tensor) -> torch.Tensor:
     if not parts:
         return torch.full(p.shape[:-1], float("inf"), dtype=dt, device=dev)
     return torch.cat(parts, dim=-1).min(dim=-1).values
+
+
+def pack_rows(cuboids, n_cub, cylinders, n_cyl, spheres, n_sph) -> dict[str, torch.Tensor]:
+    """Dataset rows (``cuboids (N, P, 10)`` centre, size, quaternion; ``cylinders (N, Q, 9)``
+    centre, radius, height, quaternion; ``spheres (N, S, 4)``; counts ``(N,)``) -> padded
+    float32 tensors in the layout of :class:`Scene3D` plus masks, for :func:`sdf_torch_rows`."""
+    n = len(cuboids)
+    cub = np.zeros(cuboids.shape[:2] + (15,))
+    cyl = np.zeros(cylinders.shape[:2] + (14,))
+    for i in range(n):
+        for j in range(int(n_cub[i])):
+            c = cuboids[i, j]
+            cub[i, j] = [*c[:3], *quat_to_matrix(c[6:10]).ravel(), *(c[3:6] / 2)]
+        for j in range(int(n_cyl[i])):
+            c = cylinders[i, j]
+            cyl[i, j] = [*c[:3], *quat_to_matrix(c[5:9]).ravel(), c[3], c[4] / 2]
+    mask = lambda m, k: torch.from_numpy(np.arange(m)[None] < np.asarray(k)[:, None])  # noqa: E731
+    return {
+        "cuboids": torch.tensor(cub, dtype=torch.float32),
+        "cuboid_mask": mask(cub.shape[1], n_cub),
+        "cylinders": torch.tensor(cyl, dtype=torch.float32),
+        "cylinder_mask": mask(cyl.shape[1], n_cyl),
+        "spheres": torch.tensor(spheres, dtype=torch.float32),
+        "sphere_mask": mask(spheres.shape[1], n_sph),
+    }
+
+
+def sdf_torch_rows(p: torch.Tensor, packed: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Signed distance of points ``p (B, M, 3)`` to each row's own scene (``packed`` from
+    :func:`pack_rows`, indexed to the same ``B`` rows) -> ``(B, M)``; padding is ignored."""
+    big = torch.tensor(1e3, dtype=p.dtype, device=p.device)
+    parts = []
+    b = packed["cuboids"]
+    if b.shape[1]:
+        rot = b[..., 3:12].reshape(*b.shape[:2], 3, 3)
+        loc = torch.einsum("bmpi,bpij->bmpj", p[:, :, None] - b[:, None, :, :3], rot)
+        q = loc.abs() - b[:, None, :, 12:15]
+        d = q.clamp(min=0).norm(dim=-1) + q.max(dim=-1).values.clamp(max=0)
+        parts.append(torch.where(packed["cuboid_mask"][:, None], d, big))
+    c = packed["cylinders"]
+    if c.shape[1]:
+        rot = c[..., 3:12].reshape(*c.shape[:2], 3, 3)
+        loc = torch.einsum("bmpi,bpij->bmpj", p[:, :, None] - c[:, None, :, :3], rot)
+        rad = torch.sqrt(loc[..., 0] ** 2 + loc[..., 1] ** 2 + 1e-12) - c[:, None, :, 12]
+        ax = loc[..., 2].abs() - c[:, None, :, 13]
+        d = torch.sqrt(rad.clamp(min=0) ** 2 + ax.clamp(min=0) ** 2 + 1e-12)
+        d = d + torch.maximum(rad, ax).clamp(max=0)
+        parts.append(torch.where(packed["cylinder_mask"][:, None], d, big))
+    s = packed["spheres"]
+    if s.shape[1]:
+        d = (p[:, :, None] - s[:, None, :, :3]).norm(dim=-1) - s[:, None, :, 3]
+        parts.append(torch.where(packed["sphere_mask"][:, None], d, big))
+    if not parts:
+        return torch.full(p.shape[:2], 1e3, dtype=p.dtype, device=p.device)
+    return torch.cat(parts, dim=-1).min(dim=-1).values

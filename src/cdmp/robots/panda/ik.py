@@ -1,8 +1,8 @@
 """Batched damped-least-squares inverse kinematics of the Panda's grasp frame.
 
 The grasp frame is ``panda_hand`` moved 0.105 m along its z axis (``panda_grasptarget`` of the
-URDF). Many random seeds are solved at once (numpy; the Jacobian by central differences of
-the forward kinematics), joint limits are enforced by clipping, and only converged solutions
+URDF). Many random seeds are solved at once (numpy; the geometric Jacobian from the link
+frames), joint limits are enforced by clipping, and only converged solutions
 that the caller's checker accepts are returned.
 """
 
@@ -13,6 +13,7 @@ import numpy as np
 from cdmp.robots.panda.kinematics import LINKS, LOWER, UPPER, fk_numpy
 
 HAND = LINKS.index("panda_hand")
+JOINT_LINKS = [LINKS.index(f"panda_link{k}") for k in range(1, 8)]  # link l turns by q[l-1]
 GRASP_OFFSET = 0.105
 
 
@@ -55,25 +56,37 @@ def solve(
     """
     q = rng.uniform(LOWER, UPPER, (seeds, 7))
     tgt = np.broadcast_to(target, (seeds, 4, 4))
-    eps = 1e-6
+    done = np.zeros(seeds, dtype=bool)
     for _ in range(iters):
-        e = _error(q, tgt)
-        if (np.linalg.norm(e[:, :3], axis=1) < pos_tol).all() and (
+        act = ~done
+        f = fk_numpy(q[act])
+        g = f[:, HAND].copy()
+        g[:, :3, 3] += GRASP_OFFSET * g[:, :3, 2]
+        t = tgt[act]
+        e = np.concatenate(
+            [
+                t[:, :3, 3] - g[:, :3, 3],
+                _rotvec(t[:, :3, :3] @ np.transpose(g[:, :3, :3], (0, 2, 1))),
+            ],
+            axis=1,
+        )
+        conv = (np.linalg.norm(e[:, :3], axis=1) < pos_tol) & (
             np.linalg.norm(e[:, 3:], axis=1) < rot_tol
-        ).all():
+        )
+        done[np.nonzero(act)[0][conv]] = True
+        if done.all():
             break
-        # central-difference Jacobian of the error's negative (d pose / d q): (N, 6, 7)
-        qq = np.repeat(q[:, None], 14, axis=1)
-        for j in range(7):
-            qq[:, 2 * j, j] += eps
-            qq[:, 2 * j + 1, j] -= eps
-        ee = _error(qq.reshape(-1, 7), np.repeat(tgt, 14, axis=0)).reshape(seeds, 14, 6)
-        jac = -(ee[:, 0::2] - ee[:, 1::2]).transpose(0, 2, 1) / (2 * eps)
+        # geometric Jacobian: joint j turns about the z axis of the link it drives
+        fj = f[:, JOINT_LINKS]
+        z = fj[:, :, :3, 2]  # (n, 7, 3)
+        o = fj[:, :, :3, 3]
+        jac = np.concatenate([np.cross(z, g[:, None, :3, 3] - o), z], axis=2).transpose(0, 2, 1)
         jjt = jac @ jac.transpose(0, 2, 1) + damping**2 * np.eye(6)
         dq = (jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, e[..., None]))[..., 0]
         step = np.abs(dq).max(axis=1, keepdims=True)
         dq = dq * np.minimum(1.0, 0.3 / np.maximum(step, 1e-12))  # at most 0.3 rad a step
-        q = np.clip(q + dq, LOWER, UPPER)
+        dq[conv] = 0.0
+        q[act] = np.clip(q[act] + dq, LOWER, UPPER)
     e = _error(q, tgt)
     ok = (np.linalg.norm(e[:, :3], axis=1) < pos_tol) & (np.linalg.norm(e[:, 3:], axis=1) < rot_tol)
     q = q[ok]
