@@ -257,6 +257,20 @@ def cmd_check(a) -> int:
     return 0
 
 
+def cmd_import(a) -> int:
+    from cdmp.io import save_problems
+
+    if a.format != "moveit":
+        raise InputError(None, f"unknown format {a.format!r} (moveit)", field="format")
+    from cdmp.importers.moveit import import_moveit
+
+    ps = import_moveit(a.dir, a.tag)
+    save_problems(a.out, ps)
+    n_obs = sum(len(p.obstacles) for p in ps.problems)
+    print(f"wrote {len(ps)} panda problems ({n_obs} obstacles) from {a.dir} to {a.out}")
+    return 0
+
+
 def cmd_demo(a) -> int:
     from rich.console import Console
 
@@ -469,6 +483,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("problems")
     s.add_argument("--strict", action="store_true")
     s.set_defaults(func=cmd_check)
+
+    s = common(sub.add_parser("import", help="read another tool's problems into cdmp.problems/v1"))
+    s.add_argument("format", choices=("moveit",), help="moveit: scene + request YAML pairs")
+    s.add_argument("dir", help="a folder of scene*.yaml / request*.yaml pairs")
+    s.add_argument("--out", required=True)
+    s.add_argument("--tag", default=None, help="a tag for every problem (e.g. the scene family)")
+    s.set_defaults(func=cmd_import)
 
     s = common(sub.add_parser("demo", help="the main job on the bundled defaults"))
     s.add_argument("--out", default="demo-out")

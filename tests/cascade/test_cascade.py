@@ -163,3 +163,34 @@ def test_seeded_fallback_reports_failure_when_the_goal_is_walled_in():
     out, how = seeded_fallback(straight, truth, robot, time_limit=0.2)
     assert how == "failed"
     np.testing.assert_array_equal(out, straight)
+
+
+@pytest.mark.parametrize("levels", [2, 3])
+def test_panda_cascade_trains_and_plans_on_point_clouds(tmp_path_factory, levels):
+    from cdmp.scenes import make_domain
+
+    data = tmp_path_factory.mktemp("panda")
+    generate(GenerateConfig(domain="panda-tabletop", num=8, seed=1, shard_size=8), data, workers=1)
+    cfg = CascadeTrainConfig(
+        levels=levels,
+        steps_per_level=4,
+        batch_size=8,
+        pool_problems=4,
+        dims=(16, 32, 64),
+        scene_points=64,
+        robot_points=32,
+    )
+    run = tmp_path_factory.mktemp("run")
+    c = train_cascade(data, run, cfg, progress=False)
+    assert c.cfg.obs == "points" and c.cfg.T == 48
+    d = make_domain("panda-tabletop")
+    robot = d.robot()
+    p = d.sample(5, 0)
+    planner = CascadePlanner(
+        "cascade", PlannerOptions(checkpoint=str(run)), True, candidates=2, top_candidates=4
+    )
+    r = planner.plan(p, robot, np.random.default_rng(0))
+    assert r.trajectory.shape == (49, 7)
+    np.testing.assert_allclose(r.trajectory[0], p.start)
+    np.testing.assert_allclose(r.trajectory[-1], p.goal)
+    assert robot.within_limits(r.trajectory).all()

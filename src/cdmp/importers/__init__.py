@@ -1,0 +1,1 @@
+"""Readers of other tools' problem files into ``cdmp.problems/v1``."""

@@ -1,0 +1,126 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cdmp.geometry.shapes3d import quat_to_matrix
+from cdmp.importers.moveit import import_moveit
+from cdmp.io import InputError, load_problems
+from cdmp.types import Cuboid, Cylinder, Sphere
+
+SCENE = """
+name: bookshelf_0001
+world:
+  collision_objects:
+    - id: shelf
+      header: {frame_id: panda_link0}
+      pose:
+        position: [0.6, 0.0, 0.0]
+        orientation: [0, 0, 0.7071068, 0.7071068]
+      primitives:
+        - type: box
+          dimensions: [0.8, 0.3, 0.02]
+        - type: cylinder
+          dimensions: [0.4, 0.05]
+      primitive_poses:
+        - position: [0.0, 0.0, 0.4]
+          orientation: [0, 0, 0, 1]
+        - position: {x: 0.2, y: 0.0, z: 0.2}
+          orientation: {x: 0, y: 0, z: 0, w: 1}
+    - id: ball
+      primitives:
+        - type: sphere
+          dimensions: [0.05]
+      primitive_poses:
+        - position: [0.4, 0.4, 0.5]
+          orientation: [0, 0, 0, 1]
+"""
+REQUEST = """
+start_state:
+  joint_state:
+    name: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5,
+           panda_joint6, panda_joint7, panda_finger_joint1]
+    position: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04]
+goal_constraints:
+  - joint_constraints:
+      - {joint_name: panda_joint1, position: 0.5}
+      - {joint_name: panda_joint2, position: -0.5}
+      - {joint_name: panda_joint3, position: 0.1}
+      - {joint_name: panda_joint4, position: -2.0}
+      - {joint_name: panda_joint5, position: 0.2}
+      - {joint_name: panda_joint6, position: 1.8}
+      - {joint_name: panda_joint7, position: 0.6}
+"""
+
+
+def write(d, scene=SCENE, request=REQUEST, n="0001"):
+    (d / f"scene{n}.yaml").write_text(scene)
+    (d / f"request{n}.yaml").write_text(request)
+
+
+def test_reads_a_hand_written_pair(tmp_path):
+    write(tmp_path)
+    ps = import_moveit(tmp_path)
+    assert ps.robot == "panda" and len(ps) == 1
+    p = ps.problems[0]
+    np.testing.assert_allclose(p.start, [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    np.testing.assert_allclose(p.goal, [0.5, -0.5, 0.1, -2.0, 0.2, 1.8, 0.6])
+    box, cyl, ball = p.obstacles
+    assert isinstance(box, Cuboid) and isinstance(cyl, Cylinder) and isinstance(ball, Sphere)
+    # the object pose turns its primitives by 90 degrees about z: [x, y, z, w] read right
+    np.testing.assert_allclose(box.center, [0.6, 0.0, 0.4], atol=1e-9)
+    np.testing.assert_allclose(quat_to_matrix(box.quaternion)[:, 0], [0, 1, 0], atol=1e-6)
+    np.testing.assert_allclose(cyl.center, [0.6, 0.2, 0.2], atol=1e-6)
+    assert cyl.height == pytest.approx(0.4) and cyl.radius == pytest.approx(0.05)
+    assert ball.radius == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(
+    "scene,request_,field",
+    [
+        (SCENE.replace("type: sphere", "type: cone"), REQUEST, "primitives[0].type"),
+        (SCENE.replace("dimensions: [0.05]", "dimensions: [0.05, 2]"), REQUEST, "dimensions"),
+        (
+            SCENE,
+            REQUEST.replace("panda_joint7, panda_finger_joint1", "panda_finger_joint1"),
+            "joint_state",
+        ),
+        (
+            SCENE,
+            REQUEST.split("goal_constraints")[0]
+            + "goal_constraints:\n  - position_constraints: [{}]\n",
+            "joint_constraints",
+        ),
+        (SCENE + "\n  : bad", REQUEST, ""),
+    ],
+)
+def test_clear_errors(tmp_path, scene, request_, field):
+    write(tmp_path, scene, request_)
+    with pytest.raises(InputError) as e:
+        import_moveit(tmp_path)
+    assert field in str(e.value) and ".yaml" in str(e.value)
+
+
+@pytest.mark.ompl
+def test_cli_import_then_bench(tmp_path):
+    (tmp_path / "in").mkdir()
+    write(tmp_path / "in")
+    out = tmp_path / "p.json"
+    r = subprocess.run([sys.executable, "-m", "cdmp.cli", "import", "moveit", str(tmp_path / "in"), "--out", str(out)],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert len(load_problems(out)) == 1
+    res = tmp_path / "r.json"
+    r = subprocess.run([sys.executable, "-m", "cdmp.cli", "bench", "--problems", str(out), "--planner", "rrt-connect",
+                        "--out", str(res)], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(res.read_text())["planners"]["rrt-connect"]["success_rate"] == 1.0
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    write(bad, SCENE.replace("type: sphere", "type: mesh"))
+    r = subprocess.run([sys.executable, "-m", "cdmp.cli", "import", "moveit", str(bad), "--out", str(tmp_path / "x.json")],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "scene0001.yaml" in r.stderr
+    assert not (tmp_path / "x.json").exists()

@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+import torch
+
+from cdmp.geometry.shapes3d import Scene3D
+from cdmp.robots import make_robot
+from cdmp.robots.panda.bullet import MeshChecker, compare, random_primitives
+from cdmp.robots.panda.collision import SphereModel
+from cdmp.robots.panda.ik import grasp_pose, solve
+from cdmp.robots.panda.kinematics import LINKS, LOWER, NEUTRAL, UPPER, TorchFK, fk_numpy
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return make_robot("panda")
+
+
+def test_fk_matches_pybullet():
+    rng = np.random.default_rng(0)
+    q = rng.uniform(LOWER, UPPER, (40, 7))
+    f = fk_numpy(q)
+    mc = MeshChecker()
+    pb = mc.pb
+    index = {v: k for k, v in mc.link_of.items()}
+    worst = 0.0
+    for n in range(len(q)):
+        mc.set_config(q[n])
+        for li in range(1, len(LINKS)):
+            st = pb.getLinkState(mc.robot, index[li], computeForwardKinematics=True)
+            rot = np.array(pb.getMatrixFromQuaternion(st[5])).reshape(3, 3)
+            worst = max(worst, np.abs(np.array(st[4]) - f[n, li, :3, 3]).max())
+            worst = max(worst, np.abs(rot - f[n, li, :3, :3]).max())
+    mc.close()
+    assert worst <= 1e-5
+
+
+def test_torch_fk_equals_numpy():
+    q = np.random.default_rng(1).uniform(LOWER, UPPER, (16, 7))
+    np.testing.assert_allclose(TorchFK()(torch.as_tensor(q)).numpy(), fk_numpy(q), atol=1e-12)
+
+
+def test_fast_validity_equals_reference(panda):
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        checker = panda.bind(random_primitives(rng, 20))
+        q = rng.uniform(LOWER - 0.05, UPPER + 0.05, (3000, 7))
+        fast = checker.states_valid(q)
+        ref = panda.model.states_valid_np(checker.scene, q)
+        assert 0.05 < fast.mean() < 0.95
+        np.testing.assert_array_equal(fast, ref)
+
+
+def test_motions_are_checked_between_states(panda):
+    rng = np.random.default_rng(3)
+    checker = panda.bind(random_primitives(rng, 20))
+    q = rng.uniform(LOWER, UPPER, (4000, 7))
+    qa = q[checker.states_valid(q)][:400]
+    qb = np.clip(qa + rng.uniform(-0.4, 0.4, qa.shape), LOWER, UPPER)
+    qb[:, 0] = qa[:, 0] + 0.4  # every motion spans several resolution steps
+    got = checker.motions_valid(qa, qb)
+    # reference: the same motions sampled densely (4x finer) with the numpy model
+    n = int(np.ceil(np.abs(qb - qa).max() / (panda.resolution / 4))) + 1
+    s = np.linspace(0, 1, n)
+    pts = (qa[:, None] + s[None, :, None] * (qb - qa)[:, None]).reshape(-1, 7)
+    dense = panda.model.states_valid_np(checker.scene, pts).reshape(len(qa), n).all(axis=1)
+    assert not got.all() and got.any()
+    assert (got & ~dense).mean() < 0.01  # a finer check rarely finds what the fixed one missed
+    assert not (dense & ~got).any()  # and never the reverse
+
+
+def test_collision_cost_gradcheck():
+    rng = np.random.default_rng(4)
+    scene = Scene3D.from_obstacles(random_primitives(rng, 20))
+    sm = SphereModel().double()
+    q = torch.tensor(rng.uniform(LOWER, UPPER, (3, 7)), requires_grad=True)
+    assert (sm.cost(scene, q) > 0).any()
+    assert torch.autograd.gradcheck(lambda x: sm.cost(scene, x, 0.01), (q,), eps=1e-6, atol=1e-5)
+
+
+def test_sphere_model_never_calls_a_mesh_collision_free():
+    out = compare(600, 6, seed=5)
+    assert out["env_hits"] > 30 and out["self_hits"] > 5
+    assert out["env_missed"] == 0 and out["self_missed"] == 0
+
+
+def test_ik_reaches_its_target(panda):
+    rng = np.random.default_rng(6)
+    target = grasp_pose(NEUTRAL[None] + rng.normal(0, 0.3, (1, 7)))[0]
+    q = solve(target, rng, seeds=16)
+    assert len(q)
+    got = grasp_pose(q)
+    assert np.abs(got[:, :3, 3] - target[:3, 3]).max() < 1e-3
+    assert np.all((q >= LOWER) & (q <= UPPER))
