@@ -20,3 +20,13 @@ def random_scene(rng, n=8):
                 Box2D(c, tuple(rng.uniform(0.05, 0.5, 2).tolist()), float(rng.uniform(0, np.pi)))
             )
     return obs
+
+
+@pytest.fixture(scope="session")
+def panda_tiny_data(tmp_path_factory):
+    """Eight expert plans in tabletop scenes (shared by the Panda training tests)."""
+    from cdmp.data.generate import GenerateConfig, generate
+
+    d = tmp_path_factory.mktemp("panda-tiny")
+    generate(GenerateConfig(domain="panda-tabletop", num=8, seed=1, shard_size=8), d, workers=1)
+    return d

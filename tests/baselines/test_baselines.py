@@ -93,3 +93,19 @@ def test_guided_sampling_moves_samples_away_from_an_obstacle():
         return float(np.clip(0.03 - d, 0, None).sum())
 
     assert depth(guided) < 0.5 * depth(plain)
+
+
+def test_mpinets_trains_and_rolls_out_on_panda_point_clouds(panda_tiny_data, tmp_path):
+    from cdmp.baselines.mpinets import MPiNetsPlanner, train_mpinets
+    from cdmp.planners import PlannerOptions
+    from cdmp.scenes import make_domain
+
+    m = train_mpinets(panda_tiny_data, tmp_path, 3, 8, 1e-3, 0, progress=False, points=(64, 32))
+    assert m.cfg.obs == "points" and m.cfg.state_dim == 7
+    d = make_domain("panda-tabletop")
+    p = d.sample(5, 0)
+    r = MPiNetsPlanner(PlannerOptions(checkpoint=str(tmp_path))).plan(
+        p, d.robot(), np.random.default_rng(0)
+    )
+    assert r.trajectory.shape[1] == 7 and len(r.trajectory) >= 2
+    np.testing.assert_allclose(r.trajectory[0], p.start)

@@ -166,11 +166,10 @@ def test_seeded_fallback_reports_failure_when_the_goal_is_walled_in():
 
 
 @pytest.mark.parametrize("levels", [2, 3])
-def test_panda_cascade_trains_and_plans_on_point_clouds(tmp_path_factory, levels):
+def test_panda_cascade_trains_and_plans_on_point_clouds(panda_tiny_data, tmp_path_factory, levels):
     from cdmp.scenes import make_domain
 
-    data = tmp_path_factory.mktemp("panda")
-    generate(GenerateConfig(domain="panda-tabletop", num=8, seed=1, shard_size=8), data, workers=1)
+    data = panda_tiny_data
     cfg = CascadeTrainConfig(
         levels=levels,
         steps_per_level=4,

@@ -164,3 +164,16 @@ def test_registry_and_unknown_planner(capsys, foreign):
     assert make_planner("rrt-connect", PlannerOptions()).name == "rrt-connect"
     assert main(["bench", "--problems", str(foreign), "--planner", "nope"]) == 2
     assert "unknown planner" in capsys.readouterr().err
+
+
+def test_show_draws_panda_problems_in_3d(tmp_path):
+    from cdmp.evaluation.plots import show_problems
+    from cdmp.scenes import make_domain
+    from cdmp.types import PlanResult
+
+    d = make_domain("panda-cubby")
+    probs = [d.sample(2, i) for i in range(2)]
+    plan = {probs[0].id: PlanResult(np.linspace(probs[0].start, probs[0].goal, 49))}
+    out = tmp_path / "p.png"
+    show_problems(d.problem_set(probs), out, {"straight": plan})
+    assert out.stat().st_size > 10_000

@@ -108,19 +108,29 @@ def test_cli_import_then_bench(tmp_path):
     (tmp_path / "in").mkdir()
     write(tmp_path / "in")
     out = tmp_path / "p.json"
-    r = subprocess.run([sys.executable, "-m", "cdmp.cli", "import", "moveit", str(tmp_path / "in"), "--out", str(out)],
-                       capture_output=True, text=True)  # fmt: skip
+    cli = [sys.executable, "-m", "cdmp.cli"]
+    r = subprocess.run(
+        [*cli, "import", "moveit", str(tmp_path / "in"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert len(load_problems(out)) == 1
     res = tmp_path / "r.json"
-    r = subprocess.run([sys.executable, "-m", "cdmp.cli", "bench", "--problems", str(out), "--planner", "rrt-connect",
-                        "--out", str(res)], capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [*cli, "bench", "--problems", str(out), "--planner", "rrt-connect", "--out", str(res)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert json.loads(res.read_text())["planners"]["rrt-connect"]["success_rate"] == 1.0
     bad = tmp_path / "bad"
     bad.mkdir()
     write(bad, SCENE.replace("type: sphere", "type: mesh"))
-    r = subprocess.run([sys.executable, "-m", "cdmp.cli", "import", "moveit", str(bad), "--out", str(tmp_path / "x.json")],
-                       capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [*cli, "import", "moveit", str(bad), "--out", str(tmp_path / "x.json")],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr and "scene0001.yaml" in r.stderr
     assert not (tmp_path / "x.json").exists()

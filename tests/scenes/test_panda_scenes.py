@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert, seed_ompl
+from cdmp.experts.ompl_planner import OMPLExpert, seed_ompl
 from cdmp.robots.base import path_valid
 from cdmp.scenes import make_domain
 

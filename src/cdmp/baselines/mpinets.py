@@ -15,8 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cdmp.cascade.objectives import TrainingData
-from cdmp.geometry.torch2d import sdf_torch
-from cdmp.models.encoders import ConfigEncoder, ImageEncoder
+from cdmp.models.encoders import ConfigEncoder, ImageEncoder, PointNet2Encoder
 from cdmp.models.layers import mlp
 from cdmp.types import PlanResult
 
@@ -26,7 +25,10 @@ MPINETS_FORMAT = "cdmp.mpinets/v1"
 @dataclass
 class MPiNetsConfig:
     state_dim: int = 2
+    obs: str = "image"  # or "points" (panda: labelled cloud, PointNet++ as MπNets)
     image_size: int = 64
+    n_scene_points: int = 4096
+    n_robot_points: int = 2048
     obs_dim: int = 256
     cfg_dim: int = 128
     hidden: int = 512
@@ -51,12 +53,18 @@ class MPiNetsPolicy(nn.Module):
     def __init__(self, cfg: MPiNetsConfig):
         super().__init__()
         self.cfg = cfg
-        self.obs_encoder = ImageEncoder(cfg.image_size, cfg.obs_dim)
+        if cfg.obs == "image":
+            self.obs_encoder: nn.Module = ImageEncoder(cfg.image_size, cfg.obs_dim)
+        else:
+            self.obs_encoder = PointNet2Encoder(3, 1, cfg.obs_dim)
         self.cfg_encoder = ConfigEncoder(2 * cfg.state_dim, cfg.cfg_dim)
         self.head = mlp([cfg.obs_dim + cfg.cfg_dim, cfg.hidden, cfg.hidden, cfg.state_dim])
 
-    def encode_obs(self, img: torch.Tensor) -> torch.Tensor:
-        return self.obs_encoder(img)
+    def encode_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        """Images ``(B, S, S)`` or labelled clouds ``(B, N, 4)`` -> ``(B, obs_dim)``."""
+        if self.cfg.obs == "image":
+            return self.obs_encoder(obs)
+        return self.obs_encoder(obs[..., :3], obs[..., 3:])
 
     def forward(self, feat: torch.Tensor, q: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([feat, self.cfg_encoder(torch.cat([q, goal], -1))], -1))
@@ -75,7 +83,7 @@ class MPiNetsObjective:
         ar = np.arange(len(rows))
         q, nxt = tr[ar, t], tr[ar, t + 1]
         return {
-            "obs": self.data.image(obs_rows),
+            "obs": self.data.obs(obs_rows, rng),
             "q": q,
             "next": nxt,
             "goal": tr[:, -1],
@@ -92,15 +100,9 @@ class MPiNetsObjective:
         l2 = F.mse_loss(delta, target)
         nxt = q + delta
         x = (nxt + 1) / 2 * (self.data.hi - self.data.lo) + self.data.lo
-        r = batch["rows"]
-        d = sdf_torch(
-            x[:, None],
-            self.data.boxes[r],
-            self.data.circles[r],
-            self.data.box_mask[r],
-            self.data.circle_mask[r],
-        )[:, 0]
-        coll = F.relu(self.cfg.radius + self.cfg.collision_margin - d).mean()
+        coll = self.data.hinge(
+            x[:, None], batch["rows"], self.cfg.radius, self.cfg.collision_margin
+        ).mean()
         return l2 + self.cfg.collision_weight * coll, {"l2": l2.item(), "collision": coll.item()}
 
 
@@ -148,7 +150,7 @@ class MPiNetsPlanner:
 
     @torch.no_grad()
     def plan(self, problem, robot, rng):
-        from cdmp.cascade.observe import observe_image
+        from cdmp.cascade.observe import observe
 
         m = self.model(robot.name)
         cfg = m.cfg
@@ -157,8 +159,7 @@ class MPiNetsPlanner:
         def norm(x):
             return 2 * (torch.as_tensor(x, dtype=torch.float32) - lo) / (hi - lo) - 1
 
-        img = torch.as_tensor(observe_image(problem, robot.bounds, cfg.image_size))[None]
-        feat = m.encode_obs(img)
+        feat = m.encode_obs(torch.as_tensor(observe(problem, robot, cfg, rng))[None])
         q, g = norm(problem.start)[None], norm(problem.goal)[None]
         states = [np.asarray(problem.start, float)]
         for _ in range(cfg.max_steps):
@@ -181,6 +182,7 @@ def train_mpinets(
     device=None,
     snapshot_every: int = 0,
     progress: bool = True,
+    points: tuple[int, int] = (4096, 2048),
 ) -> MPiNetsPolicy:
     from cdmp.cascade.model import CascadeConfig
     from cdmp.data.dataset import ExpertDataset
@@ -189,10 +191,27 @@ def train_mpinets(
     ds = ExpertDataset(data_dir)
     robot = ds.domain.robot()
     t = ds.column("trajectory").shape[1] - 1
-    ccfg = CascadeConfig(steps=(1,), T=t, lower=robot.lower.tolist(), upper=robot.upper.tolist())
+    obs = "image" if robot.name == "disk2d" else "points"
+    ccfg = CascadeConfig(
+        steps=(1,),
+        T=t,
+        lower=robot.lower.tolist(),
+        upper=robot.upper.tolist(),
+        obs=obs,
+        n_scene_points=points[0],
+        n_robot_points=points[1],
+    )
     rows = None if limit is None else np.arange(min(limit, len(ds)))
     data = TrainingData(ds, ccfg, rows=rows)
-    cfg = MPiNetsConfig(lower=tuple(robot.lower), upper=tuple(robot.upper), radius=robot.radius)
+    cfg = MPiNetsConfig(
+        state_dim=robot.dof,
+        obs=obs,
+        n_scene_points=points[0],
+        n_robot_points=points[1],
+        lower=tuple(robot.lower),
+        upper=tuple(robot.upper),
+        radius=float(getattr(robot, "radius", 0.0)),
+    )
     model = MPiNetsPolicy(cfg)
     tc = TrainConfig(
         steps=steps, batch_size=batch_size, lr=lr, seed=seed, snapshot_every=snapshot_every

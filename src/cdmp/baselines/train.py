@@ -32,7 +32,16 @@ def train_baseline(a) -> int:
         from cdmp.baselines.mpinets import train_mpinets
 
         train_mpinets(
-            a.data, a.out, a.steps, a.batch_size, a.lr, a.seed, a.limit, a.device, a.snapshot_every
+            a.data,
+            a.out,
+            a.steps,
+            a.batch_size,
+            a.lr,
+            a.seed,
+            a.limit,
+            a.device,
+            a.snapshot_every,
+            points=getattr(a, "points", None) or (4096, 2048),
         )
     else:
         raise InputError(

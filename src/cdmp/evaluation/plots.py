@@ -79,8 +79,10 @@ def show_problems(
     title: str | None = None,
 ) -> None:
     """A grid of up to ``max_problems`` problems, each with every planner's path."""
-    if ps.robot != "disk2d":
-        raise ValueError(f"cdmp show draws disk2d problems; {ps.robot!r} is not supported yet")
+    if ps.robot == "panda":
+        from cdmp.evaluation.plots3d import show_panda
+
+        return show_panda(ps, out, plans, min(max_problems, 4), title)
     plt = _mpl()
     probs = ps.problems[:max_problems]
     n = len(probs)
