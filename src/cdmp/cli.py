@@ -76,10 +76,25 @@ def cmd_problems(a) -> int:
 
 def cmd_generate(a) -> int:
     import time
+    from dataclasses import replace
 
     from cdmp.data.generate import GenerateConfig, generate
+    from cdmp.scenes import make_domain
 
-    cfg = GenerateConfig(domain=a.domain, num=a.num, seed=a.seed, shard_size=a.shard_size)
+    try:
+        expert = make_domain(a.domain).expert_config()
+    except KeyError as e:
+        raise InputError(None, str(e.args[0]), field="--domain") from None
+    try:
+        if a.expert:
+            expert = replace(expert, planner=a.expert)
+        if a.expert_time:
+            expert = replace(expert, time_limit=a.expert_time)
+    except ValueError as e:
+        raise InputError(None, str(e.args[0]), field="--expert") from None
+    cfg = GenerateConfig(
+        domain=a.domain, num=a.num, seed=a.seed, shard_size=a.shard_size, expert=expert
+    )
     t0 = time.perf_counter()
     with _progress(a.num, f"generate {a.domain}") as bar:
         man = generate(cfg, a.out, workers=a.workers, progress=bar.update, overwrite=a.overwrite)
@@ -374,6 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--shard-size", type=int, default=500)
     s.add_argument("--overwrite", action="store_true")
+    s.add_argument(
+        "--expert",
+        default=None,
+        help="OMPL planner for the labels (default rrt-connect: shortcut + smoothed); an "
+        "optimising one (bit-star, aorrtc, rrt-star) uses all of --expert-time",
+    )
+    s.add_argument("--expert-time", type=float, default=None, help="seconds per plan")
     s.set_defaults(func=cmd_generate)
 
     s = common(sub.add_parser("bench", help="run planners side by side, write cdmp.results/v1"))

@@ -1,0 +1,126 @@
+"""Panda figures for the README and the issue notes (one process; numba on one thread):
+
+* batched state validity, microseconds per configuration, 20 random primitives (the numba
+  kernel against the numpy reference in the same run, as a ratio);
+* the sphere model against pybullet's meshes on random configurations in random scenes;
+* problems per second for each scene family (IK and validity included);
+* expert plans per second on pre-sampled problems: RRT-Connect + shortcut + smoothing,
+  resampled to 49 states, and an optimising planner with a fixed budget.
+
+    python benchmarks/bench_panda.py [--configs 10000] [--problems 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+
+def validity(n: int, rng) -> None:
+    from cdmp.robots import make_robot
+    from cdmp.robots.panda.bullet import random_primitives
+
+    robot = make_robot("panda")
+    times, ref_times, valid = [], [], []
+    for _ in range(5):
+        checker = robot.bind(random_primitives(rng, 20))
+        q = rng.uniform(robot.lower, robot.upper, (n, 7))
+        checker.states_valid(q[:8])
+        t = time.perf_counter()
+        v = checker.states_valid(q)
+        times.append((time.perf_counter() - t) / n)
+        t = time.perf_counter()
+        ref = robot.model.states_valid_np(checker.scene, q[: n // 10])
+        ref_times.append((time.perf_counter() - t) / (n // 10))
+        assert (ref == v[: n // 10]).all()
+        valid.append(v.mean())
+    fast, slow = np.median(times), np.median(ref_times)
+    print(
+        f"state validity (20 primitives, 51 spheres, {len(robot.model.pairs)} self pairs): "
+        f"{fast * 1e6:.2f} us/config numba, {slow * 1e6:.1f} us/config numpy reference "
+        f"(x{slow / fast:.0f}); {np.mean(valid):.0%} of random configurations valid"
+    )
+    checker = robot.bind(random_primitives(rng, 20))
+    qa = rng.uniform(robot.lower, robot.upper, (2000, 7))
+    qb = np.clip(qa + rng.uniform(-0.2, 0.2, qa.shape), robot.lower, robot.upper)
+    checker.motions_valid(qa[:4], qb[:4])
+    t = time.perf_counter()
+    checker.motions_valid(qa, qb)
+    dt = (time.perf_counter() - t) / len(qa)
+    print(
+        f"motion validity (|dq| <= 0.2 rad, {robot.resolution} rad resolution): {dt * 1e6:.1f} us/motion"
+    )
+
+
+def spheres_vs_meshes(n: int, seed: int) -> None:
+    from cdmp.robots.panda.bullet import compare
+
+    t = time.perf_counter()
+    c = compare(n, max(1, n // 200), seed)
+    m = c["configs"]
+    print(
+        f"spheres vs pybullet meshes on {m} configurations in {max(1, n // 200)} random scenes "
+        f"({time.perf_counter() - t:.0f} s):\n"
+        f"  scene: meshes collide in {c['env_hits']}; spheres call {c['env_missed']} of them free "
+        f"(missed), and {c['env_extra']} of the {m - c['env_hits']} free ones colliding "
+        f"({c['env_extra'] / max(1, m - c['env_hits']):.1%})\n"
+        f"  self:  meshes collide in {c['self_hits']}; missed {c['self_missed']}, "
+        f"extra {c['self_extra']} of {m - c['self_hits']} "
+        f"({c['self_extra'] / max(1, m - c['self_hits']):.1%})"
+    )
+
+
+def problems_and_experts(n: int, seed: int) -> None:
+    from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert, seed_ompl
+    from cdmp.scenes import make_domain
+
+    seed_ompl(seed)
+    probs = []
+    for fam in ("tabletop", "cubby", "merged-cubby", "dresser", "mixed"):
+        d = make_domain(f"panda-{fam}")
+        t = time.perf_counter()
+        got = [d.sample(seed, i) for i in range(max(2, n // 5))]
+        dt = time.perf_counter() - t
+        probs += got
+        print(f"panda-{fam}: {len(got) / dt:.1f} problems/s (scene + IK start/goal)")
+    d = make_domain("panda-mixed")
+    robot = d.robot()
+    for name, cfg in (
+        ("rrt-connect + shortcut + smoothing, 49 states", d.expert_config()),
+        (
+            "bit-star 1 s + shortcut + smoothing, 49 states",
+            ExpertConfig("bit-star", 1.0, n_states=49),
+        ),
+    ):
+        expert = OMPLExpert(robot, cfg)
+        todo = probs if cfg.planner == "rrt-connect" else probs[:10]
+        t = time.perf_counter()
+        res = [expert.plan(p.obstacles, p.start, p.goal) for p in todo]
+        dt = time.perf_counter() - t
+        ok = [r for r, _ in res if r is not None]
+        lengths = [np.linalg.norm(np.diff(r, axis=0), axis=1).sum() for r in ok]
+        print(
+            f"expert {name}: {len(todo) / dt:.1f} plans/s on one core, {len(ok)}/{len(todo)} "
+            f"solved, median C-space length {np.median(lengths):.2f} rad"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--configs", type=int, default=10000)
+    ap.add_argument("--problems", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    rng = np.random.default_rng(a.seed)
+    validity(100_000, rng)
+    spheres_vs_meshes(a.configs, a.seed + 1)
+    problems_and_experts(a.problems, a.seed + 2)
+
+
+if __name__ == "__main__":
+    main()
