@@ -52,9 +52,8 @@ def validity(n: int, rng) -> None:
     t = time.perf_counter()
     checker.motions_valid(qa, qb)
     dt = (time.perf_counter() - t) / len(qa)
-    print(
-        f"motion validity (|dq| <= 0.2 rad, {robot.resolution} rad resolution): {dt * 1e6:.1f} us/motion"
-    )
+    res = robot.resolution
+    print(f"motion validity (|dq| <= 0.2 rad, {res} rad resolution): {dt * 1e6:.1f} us/motion")
 
 
 def spheres_vs_meshes(n: int, seed: int) -> None:

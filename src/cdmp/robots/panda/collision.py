@@ -173,6 +173,24 @@ def states_valid_nb(
 
 
 @nb.njit(cache=True)
+def _coarse_to_fine(steps):
+    """``0 .. steps``, ends first, then halving strides (a colliding motion is found early;
+    every state is still checked once when the motion is free)."""
+    out = np.empty(steps + 1, dtype=np.int64)
+    out[0], out[1] = 0, steps
+    n = 2
+    stride = 1
+    while stride * 2 < steps:
+        stride *= 2
+    while stride >= 1:
+        for k in range(stride, steps, 2 * stride):
+            out[n] = k
+            n += 1
+        stride //= 2
+    return out[:n]
+
+
+@nb.njit(cache=True)
 def motions_valid_nb(
     qa,
     qb,
@@ -192,7 +210,8 @@ def motions_valid_nb(
     hi,
     margin,
 ):
-    """Straight joint-space motions, checked at ``res`` rad (max over joints) and at both ends."""
+    """Straight joint-space motions, checked at ``res`` rad (max over joints) and at both ends,
+    coarse to fine."""
     n = qa.shape[0]
     out = np.empty(n, dtype=np.bool_)
     frames = np.empty((origin.shape[0], 3, 4))
@@ -205,8 +224,9 @@ def motions_valid_nb(
         for j in range(7):
             d = max(d, abs(qb[i, j] - qa[i, j]))
         steps = max(1, int(np.ceil(d / res)))
+        order = _coarse_to_fine(steps)
         ok = True
-        for k in range(steps + 1):
+        for k in order:
             t = k / steps
             for j in range(7):
                 q[j] = qa[i, j] + t * (qb[i, j] - qa[i, j])
