@@ -90,6 +90,8 @@ def cmd_generate(a) -> int:
             expert = replace(expert, planner=a.expert)
         if a.expert_time:
             expert = replace(expert, time_limit=a.expert_time)
+        if a.hybrid:
+            expert = replace(expert, spline=True)
     except ValueError as e:
         raise InputError(None, str(e.args[0]), field="--expert") from None
     cfg = GenerateConfig(
@@ -396,6 +398,11 @@ def build_parser() -> argparse.ArgumentParser:
         "optimising one (bit-star, aorrtc, rrt-star) uses all of --expert-time",
     )
     s.add_argument("--expert-time", type=float, default=None, help="seconds per plan")
+    s.add_argument(
+        "--hybrid",
+        action="store_true",
+        help="smooth labels: a smoothing spline per joint after resampling (lower jerk)",
+    )
     s.set_defaults(func=cmd_generate)
 
     s = common(sub.add_parser("bench", help="run planners side by side, write cdmp.results/v1"))

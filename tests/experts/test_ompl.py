@@ -68,3 +68,24 @@ def test_resampling():
     assert k.shape == (9, 2)
     assert any(np.allclose(r, [1.0, 0.0]) for r in k)  # the corner survives
     assert resample_keep_vertices(path, 2) is None
+
+
+def test_hybrid_spline_lowers_jerk_and_stays_valid():
+    from dataclasses import replace
+
+    from cdmp.experts.ompl_planner import jerk, seed_ompl
+    from cdmp.robots.base import path_valid
+    from cdmp.scenes import make_domain
+
+    d = make_domain("panda-tabletop")
+    robot = d.robot()
+    p = d.sample(4, 0)
+    plain, smooth = [], []
+    for spline, out in ((False, plain), (True, smooth)):
+        seed_ompl(1)
+        traj, _ = OMPLExpert(robot, replace(d.expert_config(), spline=spline)).plan(
+            p.obstacles, p.start, p.goal
+        )
+        assert traj is not None and path_valid(robot.bind(p.obstacles), traj)
+        out.append(jerk(traj))
+    assert smooth[0] <= plain[0]

@@ -48,6 +48,8 @@ class ExpertConfig:
             the result is still validated against the true model. Ignored when the start or
             the goal lacks that clearance.
         simplify_time: seconds for the simplifier.
+        spline: fit a smoothing spline to the resampled plan (the smoothest valid of a few
+            strengths, ends kept exact); needs ``n_states``.
     """
 
     planner: str = "rrt-connect"
@@ -57,6 +59,9 @@ class ExpertConfig:
     n_states: int | None = 65
     clearance: float = 0.0
     simplify_time: float = 0.05
+    # "hybrid" labels: after resampling, a smoothing spline per joint (the smoothest of a
+    # few strengths that stays valid): lower jerk than the B-spline-smoothed polyline
+    spline: bool = False
 
     def __post_init__(self):
         if self.planner not in PLANNERS and not self.planner.startswith("ompl:"):
@@ -127,6 +132,28 @@ def resample_keep_vertices(path: np.ndarray, n: int) -> np.ndarray | None:
         t = np.linspace(0, 1, k[i] + 2)[1:, None]
         out.append(path[i] + t * (path[i + 1] - path[i]))
     return np.concatenate(out, axis=0)
+
+
+def jerk(traj: np.ndarray) -> float:
+    """Largest third difference of a plan ``(H, D)`` (per unit of the state index)."""
+    return float(np.abs(np.diff(traj, n=3, axis=0)).max()) if len(traj) > 3 else 0.0
+
+
+def smooth_spline(traj: np.ndarray, checker, lams=(1e-2, 1e-3, 1e-4, 1e-5)):
+    """The smoothest valid of cubic smoothing splines of ``traj (H, D)`` per joint (over a
+    uniform parameter), its ends kept exact by a linear correction -> ``(plan, lam)``;
+    ``(traj, None)`` when none stays valid."""
+    from scipy.interpolate import make_smoothing_spline
+
+    t = np.linspace(0.0, 1.0, len(traj))
+    for lam in lams:
+        fit = np.stack(
+            [make_smoothing_spline(t, traj[:, j], lam=lam)(t) for j in range(traj.shape[1])], 1
+        )
+        fit += (1 - t)[:, None] * (traj[0] - fit[0]) + t[:, None] * (traj[-1] - fit[-1])
+        if path_valid(checker, fit):
+            return fit, lam
+    return traj, None
 
 
 class OMPLExpert:
@@ -246,6 +273,8 @@ class OMPLExpert:
                 info["error"] = "no valid resampling to n_states"
                 return None, info
             best = out
+            if cfg.spline:
+                best, info["spline_lam"] = smooth_spline(best, truth)
         best[0] = start
         best[-1] = goal
         if not path_valid(truth, best):  # the last word: never return an invalid plan
