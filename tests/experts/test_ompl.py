@@ -74,18 +74,21 @@ def test_hybrid_spline_lowers_jerk_and_stays_valid():
     from dataclasses import replace
 
     from cdmp.experts.ompl_planner import jerk, seed_ompl
-    from cdmp.robots.base import path_valid
     from cdmp.scenes import make_domain
 
-    d = make_domain("panda-tabletop")
+    d = make_domain("panda-cubby")
     robot = d.robot()
-    p = d.sample(4, 0)
-    plain, smooth = [], []
-    for spline, out in ((False, plain), (True, smooth)):
-        seed_ompl(1)
-        traj, _ = OMPLExpert(robot, replace(d.expert_config(), spline=spline)).plan(
-            p.obstacles, p.start, p.goal
-        )
-        assert traj is not None and path_valid(robot.bind(p.obstacles), traj)
-        out.append(jerk(traj))
-    assert smooth[0] <= plain[0]
+    bent = 0
+    for i in range(4):
+        p = d.sample(4, i)
+        got = {}
+        for spline in (False, True):
+            seed_ompl(1)
+            traj, _ = OMPLExpert(robot, replace(d.expert_config(), spline=spline)).plan(
+                p.obstacles, p.start, p.goal
+            )
+            assert traj is not None and path_valid(robot.bind(p.obstacles), traj)
+            got[spline] = jerk(traj)
+        assert got[True] <= got[False] + 1e-9
+        bent += got[False] > 1e-3
+    assert bent  # at least one plan was not straight, and its jerk went down
