@@ -151,6 +151,11 @@ def _tensors(model: nn.Module) -> dict[str, torch.Tensor]:
 
 
 def _swap(tmp: Path, path: Path) -> None:
+    from cdmp.io import usual_mode
+
+    for f in tmp.iterdir():  # safetensors writes 0600
+        if f.is_file():
+            usual_mode(f)
     old = path.with_name(f".{path.name}.old{os.getpid()}")
     if path.exists():
         os.replace(path, old)
