@@ -35,7 +35,9 @@ class MPiNetsConfig:
     lower: tuple = (-1.0, -1.0)
     upper: tuple = (1.0, 1.0)
     radius: float = 0.03
-    input_noise: float = 0.02  # std of the noise on q_t in training (normalised units)
+    # std of the noise on q_t in training (normalised units): a fifth of a 2D expert step
+    # (0.025); at 0.02 the targets were mostly undoing the noise and rollouts crawled
+    input_noise: float = 0.005
     collision_weight: float = 0.5
     collision_margin: float = 0.01
     max_steps: int = 150
@@ -97,9 +99,18 @@ class MPiNetsObjective:
         delta = model(feat, q, batch["goal"])
         # target: from the noisy input back onto the expert's next state (MπNets' recovery)
         target = batch["next"] - q
-        l2 = F.mse_loss(delta, target)
         nxt = q + delta
         x = (nxt + 1) / 2 * (self.data.hi - self.data.lo) + self.data.lo
+        if self.cfg.obs == "points":
+            # MπNets' point-match loss: the arm's points (here its sphere centres, metres)
+            # where the prediction puts them against where the expert's next state does
+            x_next = (batch["next"] + 1) / 2 * (self.data.hi - self.data.lo) + self.data.lo
+            pred = self.data.spheres.centres(x.double()).float()
+            with torch.no_grad():
+                want = self.data.spheres.centres(x_next.double()).float()
+            l2 = F.mse_loss(pred, want)
+        else:
+            l2 = F.mse_loss(delta, target)
         coll = self.data.hinge(
             x[:, None], batch["rows"], self.cfg.radius, self.cfg.collision_margin
         ).mean()
