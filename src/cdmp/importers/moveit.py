@@ -86,13 +86,14 @@ def read_scene(path: Path) -> list[Obstacle]:
                     path, f"{other} cannot be represented (primitives only)", field=f"{f}.{other}"
                 )
         op = o.get("operation", 0)
-        if op not in (0, "ADD", "add", b"\x00"):
+        if op not in (0, "0", "ADD", "add", "\x00", b"\x00"):
             raise InputError(
                 path, f"only ADD operations are supported, got {op!r}", field=f"{f}.operation"
             )
         base = _pose(path, o.get("pose"), f"{f}.pose")
         prims = o.get("primitives") or []
-        poses = o.get("primitive_poses") or []
+        # newer MoveIt puts the object's pose in ``pose`` and may leave primitive poses out
+        poses = o.get("primitive_poses") or ([None] * len(prims) if o.get("pose") else [])
         if len(prims) != len(poses):
             raise InputError(
                 path, f"{len(prims)} primitives but {len(poses)} primitive_poses", field=f
