@@ -258,7 +258,14 @@ def cmd_show(a) -> int:
     for p in a.plans or []:
         name, pl = load_plans(p)
         plans[name] = pl
-    show_problems(ps, a.out, plans, max_problems=a.max)
+    if str(a.out).endswith(".html"):
+        if ps.robot != "panda":
+            raise InputError(a.out, "the HTML viewer draws panda problems; use .png", field="--out")
+        from cdmp.evaluation.viewer import write_viewer
+
+        write_viewer(ps, a.out, plans, max_problems=a.max)
+    else:
+        show_problems(ps, a.out, plans, max_problems=a.max)
     print(f"wrote {a.out}")
     return 0
 
@@ -501,7 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
     _learned_options(s)
     s.set_defaults(func=cmd_report)
 
-    s = common(sub.add_parser("show", help="draw problems and plans"))
+    s = common(
+        sub.add_parser(
+            "show", help="draw problems and plans (.png; panda also .html: an interactive viewer)"
+        )
+    )
     s.add_argument("problems")
     s.add_argument("--plans", action="append", help="a cdmp.plans/v1 file (repeatable)")
     s.add_argument("--out", required=True)

@@ -177,3 +177,23 @@ def test_show_draws_panda_problems_in_3d(tmp_path):
     out = tmp_path / "p.png"
     show_problems(d.problem_set(probs), out, {"straight": plan})
     assert out.stat().st_size > 10_000
+
+
+def test_html_viewer_holds_every_state_of_the_plan(tmp_path):
+    import json
+    import re
+
+    from cdmp.evaluation.viewer import write_viewer
+    from cdmp.scenes import make_domain
+    from cdmp.types import PlanResult
+
+    d = make_domain("panda-tabletop")
+    p = d.sample(2, 0)
+    traj = np.linspace(p.start, p.goal, 5)
+    out = tmp_path / "v.html"
+    write_viewer(d.problem_set([p]), out, {"straight": {p.id: PlanResult(traj)}})
+    data = json.loads(re.search(r"const S=(.*?);let yaw", out.read_text(), re.S).group(1))
+    arm = data[0]["paths"]["straight"]["arm"]
+    steps = int(np.ceil(np.abs(np.diff(traj, axis=0)).max(axis=1) / 0.05).clip(min=1).sum())
+    assert len(arm) == steps + 1 and len(arm[0]) == 10  # densified for display; 10 points
+    assert data[0]["wires"]
