@@ -79,3 +79,32 @@ def test_learned_planner_options_reach_the_planner(tmp_path):
     )
     rows = json.loads(out.read_text())["plans"]
     assert all(r["info"]["candidates"] == 2 and len(r["trajectory"]) == 65 for r in rows)
+
+
+def test_report_from_saved_results_merges_planners(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from cdmp.io import save_problems
+    from cdmp.scenes.nav2d import make_problem_set
+
+    probs = tmp_path / "p.json"
+    save_problems(probs, make_problem_set(4, seed=9))
+    cli = [sys.executable, "-m", "cdmp.cli"]
+    for name in ("rrt-connect", "rrt"):
+        args = ["bench", "--problems", str(probs), "--planner", name]
+        args += ["--out", str(tmp_path / f"{name}.json")]
+        r = subprocess.run([*cli, *args], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    out = tmp_path / "rep"
+    files = f"{tmp_path / 'rrt-connect.json'},{tmp_path / 'rrt.json'}"
+    args = ["report", "--results", files, "--out", str(out), "--problems"]
+    r = subprocess.run([*cli, *args, str(probs)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    merged = json.loads((out / "results.json").read_text())
+    assert set(merged["planners"]) == {"rrt-connect", "rrt"}
+    other = tmp_path / "q.json"
+    save_problems(other, make_problem_set(4, seed=10))
+    r = subprocess.run([*cli, *args, str(other)], capture_output=True, text=True)
+    assert r.returncode == 2 and "problems_file" in r.stderr

@@ -222,6 +222,26 @@ def cmd_train(a) -> int:
     return 0
 
 
+def _merge_results(paths: list[str], problems: str) -> dict:
+    """Several ``cdmp bench`` results on the same problems -> one, planners side by side
+    (benches of disjoint planner lists can run at once, one per core)."""
+    from cdmp.io import load_results
+
+    merged: dict = {}
+    for p in paths:
+        r = load_results(p)
+        if Path(r.get("problems_file") or "").name != Path(problems).name:
+            raise InputError(p, f"made on {r.get('problems_file')!r}, not {problems!r}",
+                             field="problems_file")  # fmt: skip
+        if not merged:
+            merged = {k: v for k, v in r.items() if k != "planners"} | {"planners": {}}
+        elif r["n_problems"] != merged["n_problems"]:
+            raise InputError(p, f"{r['n_problems']} problems, not {merged['n_problems']}",
+                             field="n_problems")  # fmt: skip
+        merged["planners"].update(r["planners"])
+    return merged
+
+
 def cmd_report(a) -> int:
     from rich.console import Console
 
@@ -229,19 +249,22 @@ def cmd_report(a) -> int:
     from cdmp.evaluation.report import ALL, write_report
     from cdmp.experts.ompl_planner import seed_ompl
 
-    ps, _robot, _bad = _load_checked(a.problems, False)
-    if a.max:
-        ps.problems = ps.problems[: a.max]
-    names = a.planner or ",".join(ALL)
-    planners = _planners(names, a)
-    seed_ompl(a.seed)
-    bars: list = []
-    factory = _bar_factory(bars, "report")
-    results, _plans = bench(
-        ps, planners, problems_file=str(a.problems), seed=a.seed, progress_factory=factory
-    )
-    for b in bars:
-        b.close()
+    if a.results:
+        results = _merge_results(a.results.split(","), a.problems)
+    else:
+        ps, _robot, _bad = _load_checked(a.problems, False)
+        if a.max:
+            ps.problems = ps.problems[: a.max]
+        names = a.planner or ",".join(ALL)
+        planners = _planners(names, a)
+        seed_ompl(a.seed)
+        bars: list = []
+        factory = _bar_factory(bars, "report")
+        results, _plans = bench(
+            ps, planners, problems_file=str(a.problems), seed=a.seed, progress_factory=factory
+        )
+        for b in bars:
+            b.close()
     curves = json.loads(Path(a.curves).read_text()) if a.curves else None
     md = write_report(results, a.out, curves)
     Console().print(results_table(results))
@@ -505,6 +528,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--time-limit", type=float, default=0.5)
     s.add_argument("--max", type=int, default=None, help="only the first N problems")
     s.add_argument("--curves", default=None, help="learning-curve JSON {name: [[step, rate]]}")
+    s.add_argument(
+        "--results",
+        default=None,
+        help="R1.json,R2.json,...: write the report from these `cdmp bench` results (on the "
+        "same --problems) instead of running the planners",
+    )
     _learned_options(s)
     s.set_defaults(func=cmd_report)
 
