@@ -10,12 +10,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
-import torch
 
 from cdmp.types import Cuboid, Cylinder, Obstacle, Sphere
+
+if TYPE_CHECKING:  # torch loads only when a torch function runs (``import cdmp`` stays light)
+    import torch
 
 
 def quat_to_matrix(q) -> np.ndarray:
@@ -206,6 +209,7 @@ def obstacle_sdf(k, cub, cyl, sph, px, py, pz):
 
 def sdf_torch(scene: Scene3D, p: torch.Tensor) -> torch.Tensor:
     """Signed distance of ``p (..., 3)`` -> ``(...,)``; differentiable in ``p``."""
+    import torch
     parts = []
     dt, dev = p.dtype, p.device
     if len(scene.cuboids):
@@ -236,6 +240,7 @@ def pack_rows(cuboids, n_cub, cylinders, n_cyl, spheres, n_sph) -> dict[str, tor
     """Dataset rows (``cuboids (N, P, 10)`` centre, size, quaternion; ``cylinders (N, Q, 9)``
     centre, radius, height, quaternion; ``spheres (N, S, 4)``; counts ``(N,)``) -> padded
     float32 tensors in the layout of :class:`Scene3D` plus masks, for :func:`sdf_torch_rows`."""
+    import torch
     n = len(cuboids)
     cub = np.zeros(cuboids.shape[:2] + (15,))
     cyl = np.zeros(cylinders.shape[:2] + (14,))
@@ -260,6 +265,7 @@ def pack_rows(cuboids, n_cub, cylinders, n_cyl, spheres, n_sph) -> dict[str, tor
 def sdf_torch_rows(p: torch.Tensor, packed: dict[str, torch.Tensor]) -> torch.Tensor:
     """Signed distance of points ``p (B, M, 3)`` to each row's own scene (``packed`` from
     :func:`pack_rows`, indexed to the same ``B`` rows) -> ``(B, M)``; padding is ignored."""
+    import torch
     big = torch.tensor(1e3, dtype=p.dtype, device=p.device)
     parts = []
     b = packed["cuboids"]
