@@ -100,11 +100,11 @@ class MPiNetsObjective:
         # target: from the noisy input back onto the expert's next state (MπNets' recovery)
         target = batch["next"] - q
         nxt = q + delta
-        x = (nxt + 1) / 2 * (self.data.hi - self.data.lo) + self.data.lo
+        x = self.data.denorm(nxt)
         if self.cfg.obs == "points":
             # MπNets' point-match loss: the arm's points (here its sphere centres, metres)
             # where the prediction puts them against where the expert's next state does
-            x_next = (batch["next"] + 1) / 2 * (self.data.hi - self.data.lo) + self.data.lo
+            x_next = self.data.denorm(batch["next"])
             pred = self.data.spheres.centres(x.double()).float()
             with torch.no_grad():
                 want = self.data.spheres.centres(x_next.double()).float()

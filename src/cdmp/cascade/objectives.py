@@ -95,6 +95,10 @@ class TrainingData:
     def __len__(self) -> int:
         return len(self.traj)
 
+    def denorm(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised states ``(..., D)`` in [-1, 1] -> world units."""
+        return (x + 1) / 2 * (self.hi - self.lo) + self.lo
+
     def image(self, idx) -> torch.Tensor:
         return self.images[idx].float() / 255.0
 
@@ -172,8 +176,7 @@ def collision_hinge(
 ) -> torch.Tensor:
     """Mean hinge ``max(0, radius + margin - sdf)`` over states and motion midpoints of
     ``x0_norm (B, H, D)`` (normalised) against rows' true obstacles -> ``(B,)``."""
-    x = (x0_norm + 1) / 2 * (data.hi - data.lo) + data.lo
-    return data.hinge(x, rows, radius, margin)
+    return data.hinge(data.denorm(x0_norm), rows, radius, margin)
 
 
 class _LevelObjective:
