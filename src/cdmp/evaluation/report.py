@@ -79,6 +79,10 @@ def write_tables(results: dict, out: Path) -> str:
     lines.extend(
         ["## Table 3: cascade with/without repair x guidance (success %)", "", _md(rows), ""]
     )
+    shown = set(TABLE1) | set(TABLE2) | {"rrt-star"} | set(TABLE3.values())
+    others = [n for n in P if n not in shown]
+    if others:  # e.g. cascade-fallback: beyond the paper's tables
+        table("Other planners", others, "others.csv")
     return "\n".join(lines)
 
 
