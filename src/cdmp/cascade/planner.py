@@ -151,6 +151,10 @@ class CascadePlanner:
                 self.repair_rounds or c.cfg.repair_rounds,
             )
             info.update(rinfo)
+            # repaired states are projected onto the limits too, and the plan re-counted
+            traj = self._clip(traj, robot)
+            traj[0], traj[-1] = problem.start, problem.goal
+            info["violations_after"] = int(violations(checker, traj).sum())
         info["remaining"] = info.get("violations_after", info["violations"])
         return traj, info
 
