@@ -99,50 +99,8 @@ def sdf_np(scene: Scene3D, p: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# numba: one point against the scene, with an early exit below ``stop``
+# numba: one point against one obstacle; every obstacle's bounding ball (for culling)
 # --------------------------------------------------------------------------------------------
-
-
-@nb.njit(cache=True, fastmath=False)
-def point_sdf(px, py, pz, cub, cyl, sph, stop):
-    """Signed distance of one point, returning early once it is below ``stop``."""
-    best = np.inf
-    for i in range(cub.shape[0]):
-        b = cub[i]
-        dx, dy, dz = px - b[0], py - b[1], pz - b[2]
-        # local = R^T (p - c): column j of R is (b[3+j], b[6+j], b[9+j])
-        lx = abs(dx * b[3] + dy * b[6] + dz * b[9]) - b[12]
-        ly = abs(dx * b[4] + dy * b[7] + dz * b[10]) - b[13]
-        lz = abs(dx * b[5] + dy * b[8] + dz * b[11]) - b[14]
-        ox, oy, oz = max(lx, 0.0), max(ly, 0.0), max(lz, 0.0)
-        d = np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(lx, max(ly, lz)), 0.0)
-        if d < best:
-            best = d
-            if best < stop:
-                return best
-    for i in range(cyl.shape[0]):
-        c = cyl[i]
-        dx, dy, dz = px - c[0], py - c[1], pz - c[2]
-        lx = dx * c[3] + dy * c[6] + dz * c[9]
-        ly = dx * c[4] + dy * c[7] + dz * c[10]
-        lz = dx * c[5] + dy * c[8] + dz * c[11]
-        rad = np.sqrt(lx * lx + ly * ly) - c[12]
-        ax = abs(lz) - c[13]
-        orr, oa = max(rad, 0.0), max(ax, 0.0)
-        d = np.sqrt(orr * orr + oa * oa) + min(max(rad, ax), 0.0)
-        if d < best:
-            best = d
-            if best < stop:
-                return best
-    for i in range(sph.shape[0]):
-        s = sph[i]
-        dx, dy, dz = px - s[0], py - s[1], pz - s[2]
-        d = np.sqrt(dx * dx + dy * dy + dz * dz) - s[3]
-        if d < best:
-            best = d
-            if best < stop:
-                return best
-    return best
 
 
 @nb.njit(cache=True)
@@ -210,6 +168,7 @@ def obstacle_sdf(k, cub, cyl, sph, px, py, pz):
 def sdf_torch(scene: Scene3D, p: torch.Tensor) -> torch.Tensor:
     """Signed distance of ``p (..., 3)`` -> ``(...,)``; differentiable in ``p``."""
     import torch
+
     parts = []
     dt, dev = p.dtype, p.device
     if len(scene.cuboids):
@@ -241,6 +200,7 @@ def pack_rows(cuboids, n_cub, cylinders, n_cyl, spheres, n_sph) -> dict[str, tor
     centre, radius, height, quaternion; ``spheres (N, S, 4)``; counts ``(N,)``) -> padded
     float32 tensors in the layout of :class:`Scene3D` plus masks, for :func:`sdf_torch_rows`."""
     import torch
+
     n = len(cuboids)
     cub = np.zeros(cuboids.shape[:2] + (15,))
     cyl = np.zeros(cylinders.shape[:2] + (14,))
@@ -266,6 +226,7 @@ def sdf_torch_rows(p: torch.Tensor, packed: dict[str, torch.Tensor]) -> torch.Te
     """Signed distance of points ``p (B, M, 3)`` to each row's own scene (``packed`` from
     :func:`pack_rows`, indexed to the same ``B`` rows) -> ``(B, M)``; padding is ignored."""
     import torch
+
     big = torch.tensor(1e3, dtype=p.dtype, device=p.device)
     parts = []
     b = packed["cuboids"]
