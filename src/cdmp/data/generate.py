@@ -32,6 +32,9 @@ from cdmp.scenes import make_domain
 DATASET_FORMAT = "cdmp.dataset/v1"
 
 
+_LATER_EXPERT_DEFAULTS = {"spline": False, "range": None}
+
+
 @dataclass(frozen=True)
 class GenerateConfig:
     """What ``cdmp generate`` makes. Shard ``k`` holds problems ``k*shard_size ...``."""
@@ -71,6 +74,10 @@ class GenerateConfig:
         """Identifies what the shards contain (``num`` excluded: a dataset can be extended)."""
         d = self.to_dict()
         d.pop("num")
+        # expert options added later leave the fingerprints of older datasets as they were
+        for k, v in _LATER_EXPERT_DEFAULTS.items():
+            if d["expert"].get(k, v) == v:
+                d["expert"].pop(k, None)
         d["domain_config"] = make_domain(self.domain).config_dict()
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 

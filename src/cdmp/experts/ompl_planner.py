@@ -50,6 +50,7 @@ class ExpertConfig:
         simplify_time: seconds for the simplifier.
         spline: fit a smoothing spline to the resampled plan (the smoothest valid of a few
             strengths, ends kept exact); needs ``n_states``.
+        range: the planner's range (longest edge), where it has one; None: OMPL's default.
     """
 
     planner: str = "rrt-connect"
@@ -62,6 +63,9 @@ class ExpertConfig:
     # "hybrid" labels: after resampling, a smoothing spline per joint (the smoothest of a
     # few strengths that stays valid): lower jerk than the B-spline-smoothed polyline
     spline: bool = False
+    # longest edge a tree-growing planner adds (C-space units); None: OMPL's own choice (a
+    # fifth of the space's extent: ~2.6 rad for the Panda, whose long edges cost many checks)
+    range: float | None = None
 
     def __post_init__(self):
         if self.planner not in PLANNERS and not self.planner.startswith("ompl:"):
@@ -193,7 +197,10 @@ class OMPLExpert:
         cls = PLANNERS.get(name, name.removeprefix("ompl:"))
         if not hasattr(og, cls):
             raise ValueError(f"OMPL has no geometric planner {cls!r}")
-        ss.setPlanner(getattr(og, cls)(si))
+        planner = getattr(og, cls)(si)
+        if self.config.range is not None and hasattr(planner, "setRange"):
+            planner.setRange(float(self.config.range))
+        ss.setPlanner(planner)
         if cls in OPTIMIZING:
             ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
         return ss, si, mv
