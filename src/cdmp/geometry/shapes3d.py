@@ -166,33 +166,21 @@ def obstacle_sdf(k, cub, cyl, sph, px, py, pz):
 
 
 def sdf_torch(scene: Scene3D, p: torch.Tensor) -> torch.Tensor:
-    """Signed distance of ``p (..., 3)`` -> ``(...,)``; differentiable in ``p``."""
+    """Signed distance of ``p (..., 3)`` -> ``(...,)``; differentiable in ``p`` (``inf`` for
+    an empty scene). One scene is one row of :func:`sdf_torch_rows`."""
     import torch
 
-    parts = []
-    dt, dev = p.dtype, p.device
-    if len(scene.cuboids):
-        b = torch.as_tensor(scene.cuboids, dtype=dt, device=dev)
-        loc = torch.einsum(
-            "...bi,bij->...bj", p[..., None, :] - b[:, :3], b[:, 3:12].reshape(-1, 3, 3)
-        )
-        q = loc.abs() - b[:, 12:15]
-        parts.append(q.clamp(min=0).norm(dim=-1) + q.max(dim=-1).values.clamp(max=0))
-    if len(scene.cylinders):
-        c = torch.as_tensor(scene.cylinders, dtype=dt, device=dev)
-        loc = torch.einsum(
-            "...bi,bij->...bj", p[..., None, :] - c[:, :3], c[:, 3:12].reshape(-1, 3, 3)
-        )
-        rad = torch.sqrt(loc[..., 0] ** 2 + loc[..., 1] ** 2 + 1e-12) - c[:, 12]
-        ax = loc[..., 2].abs() - c[:, 13]
-        out = torch.sqrt(rad.clamp(min=0) ** 2 + ax.clamp(min=0) ** 2 + 1e-12)
-        parts.append(out + torch.maximum(rad, ax).clamp(max=0))
-    if len(scene.spheres):
-        s = torch.as_tensor(scene.spheres, dtype=dt, device=dev)
-        parts.append((p[..., None, :] - s[:, :3]).norm(dim=-1) - s[:, 3])
-    if not parts:
-        return torch.full(p.shape[:-1], float("inf"), dtype=dt, device=dev)
-    return torch.cat(parts, dim=-1).min(dim=-1).values
+    if not scene.n_obstacles:
+        return torch.full(p.shape[:-1], float("inf"), dtype=p.dtype, device=p.device)
+    packed = {}
+    for key, arr in (
+        ("cuboid", scene.cuboids),
+        ("cylinder", scene.cylinders),
+        ("sphere", scene.spheres),
+    ):
+        packed[f"{key}s"] = torch.as_tensor(arr, dtype=p.dtype, device=p.device)[None]
+        packed[f"{key}_mask"] = torch.ones((1, len(arr)), dtype=torch.bool, device=p.device)
+    return sdf_torch_rows(p.reshape(1, -1, 3), packed).reshape(p.shape[:-1])
 
 
 def pack_rows(cuboids, n_cub, cylinders, n_cyl, spheres, n_sph) -> dict[str, torch.Tensor]:
