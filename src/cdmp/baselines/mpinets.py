@@ -64,9 +64,7 @@ class MPiNetsPolicy(nn.Module):
 
     def encode_obs(self, obs: torch.Tensor) -> torch.Tensor:
         """Images ``(B, S, S)`` or labelled clouds ``(B, N, 4)`` -> ``(B, obs_dim)``."""
-        if self.cfg.obs == "image":
-            return self.obs_encoder(obs)
-        return self.obs_encoder(obs[..., :3], obs[..., 3:])
+        return self.obs_encoder(obs)
 
     def forward(self, feat: torch.Tensor, q: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([feat, self.cfg_encoder(torch.cat([q, goal], -1))], -1))

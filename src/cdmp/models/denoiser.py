@@ -70,10 +70,7 @@ class Denoiser(nn.Module):
         """Once per problem; reused across diffusion steps, windows, candidates and repair."""
         if self.cfg.obs == "image":
             return self.obs_encoder(obs)
-        d = self.cfg.point_dim
-        if feat is None and self.cfg.point_feat and obs.shape[-1] == d + self.cfg.point_feat:
-            obs, feat = obs[..., :d], obs[..., d:]  # labels ride along as extra columns
-        return self.obs_encoder(obs, feat)
+        return self.obs_encoder(obs, feat)  # a labelled cloud is split by the encoder
 
     def forward(
         self,

@@ -121,8 +121,13 @@ class PointNet2Encoder(nn.Module):
         self.sa2 = SetAbstraction(centers[1], radii[1], k, width, [2 * width, 2 * width], dim)
         self.glob = mlp([2 * width + dim, 4 * width, out_dim], last_act=True)
         self.out_dim = out_dim
+        self.dim, self.feat_dim = dim, feat_dim
 
     def forward(self, xyz: torch.Tensor, feat: torch.Tensor | None = None) -> torch.Tensor:
+        """``xyz (B, N, dim)`` and ``feat (B, N, F)``, or one labelled cloud
+        ``(B, N, dim + F)`` whose last ``F`` columns are the features."""
+        if feat is None and self.feat_dim and xyz.shape[-1] == self.dim + self.feat_dim:
+            xyz, feat = xyz[..., : self.dim], xyz[..., self.dim :]
         c1, f1 = self.sa1(xyz, feat)
         c2, f2 = self.sa2(c1, f1)
         return self.glob(torch.cat([c2, f2], dim=-1)).max(dim=1).values
