@@ -8,6 +8,7 @@ local z); ``spheres (S, 4)``: centre, radius.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -47,6 +48,11 @@ class Scene3D:
     cuboids: np.ndarray  # (B, 15)
     cylinders: np.ndarray  # (C, 14)
     spheres: np.ndarray  # (S, 4)
+
+    @functools.cached_property
+    def balls(self) -> np.ndarray:
+        """Every obstacle's bounding ball ``(B + C + S, 4)`` (pack order), once per scene."""
+        return bounding_spheres(self.cuboids, self.cylinders, self.spheres)
 
     @staticmethod
     def from_obstacles(obstacles: Sequence[Obstacle]) -> Scene3D:

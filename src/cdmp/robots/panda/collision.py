@@ -11,7 +11,7 @@ import numba as nb
 import numpy as np
 import torch
 
-from cdmp.geometry.shapes3d import Scene3D, bounding_spheres, obstacle_sdf, sdf_np, sdf_torch
+from cdmp.geometry.shapes3d import Scene3D, obstacle_sdf, sdf_np, sdf_torch
 from cdmp.robots.panda.kinematics import LOWER, UPPER, TorchFK, chain, fk_numpy
 from cdmp.robots.panda.spheres import pairs, spheres
 
@@ -137,6 +137,7 @@ def states_valid_nb(
     cub,
     cyl,
     sph,
+    bound,
     lo,
     hi,
     margin,
@@ -146,7 +147,6 @@ def states_valid_nb(
     frames = np.empty((origin.shape[0], 3, 4))
     w = np.empty((s_link.shape[0], 3))
     lb = np.empty((origin.shape[0], 3))
-    bound = bounding_spheres(cub, cyl, sph)
     for i in range(n):
         out[i] = _valid_one(
             qs[i],
@@ -206,6 +206,7 @@ def motions_valid_nb(
     cub,
     cyl,
     sph,
+    bound,
     lo,
     hi,
     margin,
@@ -217,7 +218,6 @@ def motions_valid_nb(
     frames = np.empty((origin.shape[0], 3, 4))
     w = np.empty((s_link.shape[0], 3))
     lb = np.empty((origin.shape[0], 3))
-    bound = bounding_spheres(cub, cyl, sph)
     q = np.empty(7)
     for i in range(n):
         d = 0.0

@@ -31,8 +31,9 @@ class PandaChecker:
             if self.self_collision
             else (m.pairs[:0], m.pairs_start[:1] * 0)
         )
-        return (m.origin, m.parent, m.joint, m.s_link, m.s_local, m.link_ball, prs, start,
-                s.cuboids, s.cylinders, s.spheres, m.lower, m.upper, self.margin)  # fmt: skip
+        robot = (m.origin, m.parent, m.joint, m.s_link, m.s_local, m.link_ball, prs, start)
+        scene = (s.cuboids, s.cylinders, s.spheres, s.balls)
+        return (*robot, *scene, m.lower, m.upper, self.margin)
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 7)
