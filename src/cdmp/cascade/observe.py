@@ -91,13 +91,7 @@ class ImageChecker:
         return inside & (self.distance(q) > r + self.margin)
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        qa = np.asarray(qa, float).reshape(-1, 2)
-        qb = np.asarray(qb, float).reshape(-1, 2)
-        step = 0.25 * self.pixel
-        n = max(2, int(np.ceil(np.linalg.norm(qb - qa, axis=1).max(initial=0) / step)) + 1)
-        s = np.linspace(0, 1, n)
-        pts = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]
-        return self.states_valid(pts.reshape(-1, 2)).reshape(len(qa), n).all(axis=1)
+        return sampled_motions_valid(self.states_valid, qa, qb, 0.25 * self.pixel, 2, "l2")
 
 
 class TruthChecker:
@@ -111,6 +105,19 @@ class TruthChecker:
 
     def motions_valid(self, qa, qb):
         return self.c.motions_valid(qa, qb)
+
+
+def sampled_motions_valid(states_valid, qa, qb, step: float, dim: int, metric: str) -> np.ndarray:
+    """Straight motions ``qa[i] -> qb[i]`` ``(N, dim)`` checked by a batched ``states_valid``
+    at states no more than ``step`` apart, measured by ``metric`` (``"l2"`` or ``"max"``:
+    the largest coordinate step) -> ``(N,)`` bool."""
+    qa = np.asarray(qa, dtype=np.float64).reshape(-1, dim)
+    qb = np.asarray(qb, dtype=np.float64).reshape(-1, dim)
+    d = np.linalg.norm(qb - qa, axis=1) if metric == "l2" else np.abs(qb - qa).max(axis=1)
+    n = max(2, int(np.ceil(d.max(initial=0) / step)) + 1)
+    s = np.linspace(0, 1, n)
+    pts = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]
+    return states_valid(pts.reshape(-1, dim)).reshape(len(qa), n).all(axis=1)
 
 
 def violations(checker, traj: np.ndarray) -> np.ndarray:
@@ -181,13 +188,7 @@ class CloudChecker:
         return ok
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        qa = np.asarray(qa, dtype=np.float64).reshape(-1, 7)
-        qb = np.asarray(qb, dtype=np.float64).reshape(-1, 7)
-        res = self.robot.resolution
-        n = max(2, int(np.ceil(np.abs(qb - qa).max(initial=0) / res)) + 1)
-        s = np.linspace(0, 1, n)
-        pts = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]
-        return self.states_valid(pts.reshape(-1, 7)).reshape(len(qa), n).all(axis=1)
+        return sampled_motions_valid(self.states_valid, qa, qb, self.robot.resolution, 7, "max")
 
 
 def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarray:
