@@ -6,7 +6,7 @@ from cdmp.geometry.shapes3d import Scene3D
 from cdmp.robots import make_robot
 from cdmp.robots.panda.bullet import MeshChecker, compare, random_primitives
 from cdmp.robots.panda.collision import SphereModel
-from cdmp.robots.panda.ik import grasp_pose, solve
+from cdmp.robots.panda.ik import grasp_pose, solve, solve_reference
 from cdmp.robots.panda.kinematics import LINKS, LOWER, NEUTRAL, UPPER, TorchFK, fk_numpy
 
 
@@ -91,3 +91,18 @@ def test_ik_reaches_its_target(panda):
     got = grasp_pose(q)
     assert np.abs(got[:, :3, 3] - target[:3, 3]).max() < 1e-3
     assert np.all((q >= LOWER) & (q <= UPPER))
+
+
+def test_ik_kernel_matches_the_numpy_reference():
+    rng = np.random.default_rng(9)
+    n_found = 0
+    for _ in range(6):
+        target = grasp_pose(rng.uniform(LOWER, UPPER, (1, 7)))[0]
+        s = int(rng.integers(1 << 30))
+        fast = solve(target, np.random.default_rng(s), seeds=24)
+        ref = solve_reference(target, np.random.default_rng(s), seeds=24)
+        assert fast.shape == ref.shape
+        if len(ref):
+            assert np.abs(fast - ref).max() < 1e-6
+        n_found += len(ref)
+    assert n_found > 0

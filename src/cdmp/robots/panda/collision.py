@@ -12,38 +12,14 @@ import numpy as np
 import torch
 
 from cdmp.geometry.shapes3d import Scene3D, obstacle_sdf, sdf_np, sdf_torch
-from cdmp.robots.panda.kinematics import LOWER, UPPER, TorchFK, chain, fk_numpy
+from cdmp.robots.panda.kinematics import LOWER, UPPER, TorchFK, chain, fk_numpy, link_frames_nb
 from cdmp.robots.panda.spheres import pairs, spheres
 
 
 @nb.njit(cache=True)
 def _sphere_centres(q, origin, parent, joint, s_link, s_local, frames, out):
     """Link frames ``frames (L, 3, 4)`` and world sphere centres ``out (S, 3)`` for ``q (7,)``."""
-    n_links = origin.shape[0]
-    for li in range(n_links):
-        par = parent[li]
-        o = origin[li]
-        t = np.empty((3, 4))
-        if par < 0:
-            for i in range(3):
-                for j in range(4):
-                    t[i, j] = o[i, j]
-        else:
-            f = frames[par]
-            for i in range(3):
-                for j in range(4):
-                    v = f[i, 0] * o[0, j] + f[i, 1] * o[1, j] + f[i, 2] * o[2, j]
-                    if j == 3:
-                        v += f[i, 3]
-                    t[i, j] = v
-        jn = joint[li]
-        if jn >= 0:
-            c, s = np.cos(q[jn]), np.sin(q[jn])
-            for i in range(3):
-                a, b = t[i, 0], t[i, 1]
-                t[i, 0] = a * c + b * s
-                t[i, 1] = -a * s + b * c
-        frames[li] = t
+    link_frames_nb(q, origin, parent, joint, frames)
     for k in range(s_link.shape[0]):
         f = frames[s_link[k]]
         x, y, z = s_local[k, 0], s_local[k, 1], s_local[k, 2]

@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 import torch
 
@@ -138,6 +139,34 @@ def fk_numpy(q: np.ndarray, ch: Chain | None = None) -> np.ndarray:
             t = t @ rz
         out[:, li] = t
     return out
+
+
+@nb.njit(cache=True)
+def link_frames_nb(q, origin, parent, joint, frames):
+    """Fast forward kinematics of one configuration: ``q (7,)``, ``origin (L, 3, 4)`` (the
+    chain's origins, last row dropped) -> ``frames (L, 3, 4)``, written in place."""
+    for li in range(origin.shape[0]):
+        par = parent[li]
+        o = origin[li]
+        if par < 0:
+            for i in range(3):
+                for j in range(4):
+                    frames[li, i, j] = o[i, j]
+        else:
+            f = frames[par]
+            for i in range(3):
+                for j in range(4):
+                    v = f[i, 0] * o[0, j] + f[i, 1] * o[1, j] + f[i, 2] * o[2, j]
+                    if j == 3:
+                        v += f[i, 3]
+                    frames[li, i, j] = v
+        jn = joint[li]
+        if jn >= 0:
+            c, s = np.cos(q[jn]), np.sin(q[jn])
+            for i in range(3):
+                a, b = frames[li, i, 0], frames[li, i, 1]
+                frames[li, i, 0] = a * c + b * s
+                frames[li, i, 1] = -a * s + b * c
 
 
 class TorchFK(torch.nn.Module):
