@@ -88,7 +88,6 @@ class TrainingData:
         keys = ("cuboids", "n_cuboids", "cylinders", "n_cylinders", "spheres", "n_spheres")
         self.arrays = {k: dataset.column(k)[rows] for k in keys}
         self.starts = dataset.column("start")[rows]
-        self.unpack = dataset.domain.unpack
         self.packed = pack_rows(*(self.arrays[k] for k in keys))
         self.spheres = SphereModel()
 
@@ -107,21 +106,17 @@ class TrainingData:
         ``(P, N, 4)`` (sampled afresh: a new view of the same scene every time)."""
         if self.cfg.obs == "image":
             return self.image(idx)
-        from cdmp.geometry.sampling3d import observe_points
+        from cdmp.geometry.sampling3d import observe_points_rows
 
-        out = []
-        for i in np.asarray(idx):
-            row = {k: v[i] for k, v in self.arrays.items()}
-            out.append(
-                observe_points(
-                    self.unpack(row),
-                    self.starts[i],
-                    rng,
-                    self.cfg.n_scene_points,
-                    self.cfg.n_robot_points,
-                )
-            )
-        return torch.tensor(np.stack(out), dtype=torch.float32)
+        idx = np.asarray(idx)
+        clouds = observe_points_rows(
+            {k: v[idx] for k, v in self.arrays.items()},
+            self.starts[idx],
+            rng,
+            self.cfg.n_scene_points,
+            self.cfg.n_robot_points,
+        )
+        return torch.tensor(clouds, dtype=torch.float32)
 
     def hinge(self, x: torch.Tensor, rows: torch.Tensor, radius: float, margin: float):
         """Mean penetration hinge of states and motion midpoints ``x (B, H, D)`` (world units)

@@ -114,3 +114,131 @@ def observe_points(
     return np.concatenate(
         [np.c_[rob, np.full(len(rob), ROBOT)], np.c_[pts, np.full(len(pts), OBSTACLE)]]
     )
+
+
+def _quats_to_matrices(q: np.ndarray) -> np.ndarray:
+    """``[w, x, y, z]`` rows ``(..., 4)`` -> rotation matrices ``(..., 3, 3)``."""
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def _pick(weights: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Categorical draws: ``weights (..., K)`` (unnormalised), uniforms ``u (..., n)`` ->
+    indices ``(..., n)`` (row-wise inverse CDF)."""
+    k = weights.shape[-1]
+    w = weights.reshape(-1, k)
+    cdf = np.cumsum(w, axis=1)
+    cdf = cdf / np.maximum(cdf[:, -1:], 1e-300)
+    # one sorted search for all rows: row i's CDF and uniforms shifted by 2 i
+    off = 2.0 * np.arange(len(w))[:, None]
+    uu = u.reshape(len(w), -1)
+    idx = np.searchsorted((cdf + off).ravel(), (uu + off).ravel(), side="left")
+    idx = idx.reshape(uu.shape) - k * np.arange(len(w))[:, None]
+    return np.clip(idx, 0, k - 1).reshape(u.shape)
+
+
+def scene_points_rows(arrays: dict[str, np.ndarray], n: int, rng: np.random.Generator):
+    """:func:`scene_points` for many dataset rows at once (the same distribution).
+
+    ``arrays``: ``cuboids (P, M, 10)`` centre, size, ``[w, x, y, z]``; ``cylinders (P, M, 9)``
+    centre, radius, height, quaternion; ``spheres (P, M, 4)``; counts ``n_* (P,)`` ->
+    ``(P, n, 3)`` (zeros for a row without obstacles)."""
+    cub, cyl, sph = arrays["cuboids"], arrays["cylinders"], arrays["spheres"]
+    p = len(cub)
+    live = [
+        np.arange(a.shape[1])[None] < np.asarray(arrays[k])[:, None]
+        for a, k in ((cub, "n_cuboids"), (cyl, "n_cylinders"), (sph, "n_spheres"))
+    ]
+    a, b, c = cub[..., 3], cub[..., 4], cub[..., 5]
+    r, h = cyl[..., 3], cyl[..., 4]
+    area = np.concatenate(
+        [
+            np.where(live[0], 2 * (a * b + b * c + a * c), 0.0),
+            np.where(live[1], 2 * np.pi * r * (r + h), 0.0),
+            np.where(live[2], 4 * np.pi * sph[..., 3] ** 2, 0.0),
+        ],
+        axis=1,
+    )  # (P, M1 + M2 + M3)
+    which = _pick(area, rng.random((p, n)))  # (P, n) primitive of each point
+    m1, m2 = cub.shape[1], cyl.shape[1]
+    rows = np.repeat(np.arange(p), n).reshape(p, n)
+    out = np.zeros((p, n, 3))
+    u = rng.random((p, n, 4))
+    # cuboids: a face by area, a uniform point on it
+    sel = which < m1
+    if sel.any():
+        g = cub[rows[sel], which[sel]]  # (k, 10)
+        half = g[:, 3:6] / 2
+        fa = np.stack(
+            [half[:, 1] * half[:, 2], half[:, 0] * half[:, 2], half[:, 0] * half[:, 1]], 1
+        )
+        face = _pick(np.repeat(fa, 2, axis=1), u[sel][:, :1])[:, 0]  # 0..5
+        loc = (2 * u[sel][:, 1:4] - 1) * half
+        ax = face // 2
+        loc[np.arange(len(loc)), ax] = (
+            np.where(face % 2 == 0, 1.0, -1.0) * half[np.arange(len(loc)), ax]
+        )
+        out[sel] = np.einsum("kij,kj->ki", _quats_to_matrices(g[:, 6:10]), loc) + g[:, :3]
+    # cylinders: the side or a cap by area
+    sel = (which >= m1) & (which < m1 + m2)
+    if sel.any():
+        g = cyl[rows[sel], which[sel] - m1]  # (k, 9)
+        rad, hh = g[:, 3], g[:, 4]
+        side, cap = 2 * np.pi * rad * hh, np.pi * rad**2
+        part = _pick(np.stack([side, cap, cap], 1), u[sel][:, :1])[:, 0]
+        th = 2 * np.pi * u[sel][:, 1]
+        rr = np.where(part == 0, rad, rad * np.sqrt(u[sel][:, 2]))
+        z = np.where(part == 0, u[sel][:, 3] - 0.5, np.where(part == 1, 0.5, -0.5)) * hh
+        loc = np.stack([rr * np.cos(th), rr * np.sin(th), z], 1)
+        out[sel] = np.einsum("kij,kj->ki", _quats_to_matrices(g[:, 5:9]), loc) + g[:, :3]
+    sel = which >= m1 + m2
+    if sel.any():
+        g = sph[rows[sel], which[sel] - m1 - m2]
+        v = rng.standard_normal((len(g), 3))
+        out[sel] = g[:, :3] + g[:, 3:4] * v / np.linalg.norm(v, axis=1, keepdims=True)
+    out[area.sum(1) <= 0] = 0.0
+    return out
+
+
+def robot_points_rows(q: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """:func:`robot_points` for many configurations ``q (P, 7)`` -> ``(P, n, 3)``."""
+    from cdmp.robots.panda.kinematics import fk_numpy
+
+    link, xyz = _robot_surface()
+    if n <= len(link):  # without replacement, as robot_points
+        pick = np.argsort(rng.random((len(q), len(link))), axis=1)[:, :n]
+    else:
+        pick = rng.integers(0, len(link), (len(q), n))
+    f = fk_numpy(q)  # (P, L, 4, 4)
+    fr = f[np.arange(len(q))[:, None], link[pick]]  # (P, n, 4, 4)
+    return np.einsum("pnij,pnj->pni", fr[..., :3, :3], xyz[pick]) + fr[..., :3, 3]
+
+
+def observe_points_rows(
+    arrays: dict[str, np.ndarray],
+    q_start: np.ndarray,
+    rng: np.random.Generator,
+    n_scene: int = 4096,
+    n_robot: int = 2048,
+) -> np.ndarray:
+    """:func:`observe_points` (no noise or dropout) for many rows: packed obstacles as in
+    :func:`scene_points_rows`, ``q_start (P, 7)`` -> labelled clouds ``(P, n_robot + n_scene,
+    4)``, robot points first."""
+    rob = robot_points_rows(np.asarray(q_start, dtype=np.float64), n_robot, rng)
+    pts = scene_points_rows(arrays, n_scene, rng)
+    p = len(rob)
+    return np.concatenate(
+        [
+            np.concatenate([rob, np.full((p, n_robot, 1), ROBOT)], 2),
+            np.concatenate([pts, np.full((p, n_scene, 1), OBSTACLE)], 2),
+        ],
+        1,
+    )
