@@ -123,6 +123,18 @@ def _load_checked(path, strict: bool):
     return ps, robot, bad
 
 
+def _int_triple(text: str) -> tuple[int, int, int]:
+    try:
+        a, b, c = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected three integers as A,B,C, got {text!r}"
+        ) from None
+    if min(a, b, c) < 1 or b > a:
+        raise argparse.ArgumentTypeError(f"expected C1 >= C2 >= 1 and K >= 1, got {text!r}")
+    return a, b, c
+
+
 def _int_pair(text: str) -> tuple[int, int]:
     try:
         a, b = (int(v) for v in text.split(","))
@@ -478,6 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SCENE,ROBOT",
         help="panda: obstacle and robot points per observation (default 4096,2048 as MπNets)",
+    )
+    s.add_argument(
+        "--pointnet",
+        type=_int_triple,
+        default=None,
+        metavar="C1,C2,K",
+        help="panda: PointNet++ centres of its two set-abstraction layers and neighbours "
+        "per centre (default 256,64,32; fewer are cheaper on a CPU)",
     )
     s.add_argument(
         "--top-steps",

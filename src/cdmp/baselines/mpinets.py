@@ -29,6 +29,7 @@ class MPiNetsConfig:
     image_size: int = 64
     n_scene_points: int = 4096
     n_robot_points: int = 2048
+    pointnet: tuple = (256, 64, 32)  # PointNet++ centres (two layers), neighbours
     obs_dim: int = 256
     cfg_dim: int = 128
     hidden: int = 512
@@ -46,6 +47,7 @@ class MPiNetsConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["lower"], d["upper"] = list(self.lower), list(self.upper)
+        d["pointnet"] = list(self.pointnet)
         return d
 
 
@@ -58,7 +60,8 @@ class MPiNetsPolicy(nn.Module):
         if cfg.obs == "image":
             self.obs_encoder: nn.Module = ImageEncoder(cfg.image_size, cfg.obs_dim)
         else:
-            self.obs_encoder = PointNet2Encoder(3, 1, cfg.obs_dim)
+            c1, c2, k = cfg.pointnet
+            self.obs_encoder = PointNet2Encoder(3, 1, cfg.obs_dim, centers=(c1, c2), k=k)
         self.cfg_encoder = ConfigEncoder(2 * cfg.state_dim, cfg.cfg_dim)
         self.head = mlp([cfg.obs_dim + cfg.cfg_dim, cfg.hidden, cfg.hidden, cfg.state_dim])
 
@@ -192,6 +195,7 @@ def train_mpinets(
     snapshot_every: int = 0,
     progress: bool = True,
     points: tuple[int, int] = (4096, 2048),
+    pointnet: tuple[int, int, int] = (256, 64, 32),
 ) -> MPiNetsPolicy:
     from cdmp.cascade.model import CascadeConfig
     from cdmp.data.dataset import ExpertDataset
@@ -217,6 +221,7 @@ def train_mpinets(
         obs=obs,
         n_scene_points=points[0],
         n_robot_points=points[1],
+        pointnet=tuple(pointnet),
         lower=tuple(robot.lower),
         upper=tuple(robot.upper),
         radius=float(getattr(robot, "radius", 0.0)),

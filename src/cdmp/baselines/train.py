@@ -42,6 +42,7 @@ def train_baseline(a) -> int:
             a.device,
             a.snapshot_every,
             points=getattr(a, "points", None) or (4096, 2048),
+            pointnet=getattr(a, "pointnet", None) or (256, 64, 32),
         )
     else:
         raise InputError(

@@ -41,6 +41,7 @@ class CascadeConfig:
     image_size: int = 64
     n_scene_points: int = 4096
     n_robot_points: int = 2048
+    pointnet: tuple[int, int, int] = (256, 64, 32)  # PointNet++ centres (two layers), k
     robot: str = "disk2d"
     robot_params: dict = field(default_factory=lambda: {"radius": 0.03})
     n_train_steps: int = 100
@@ -70,6 +71,7 @@ class CascadeConfig:
             )
         self.steps = tuple(int(s) for s in self.steps)
         self.dims = tuple(self.dims)
+        self.pointnet = tuple(int(v) for v in self.pointnet)
         if self.steps[0] != 1 or any(b % a for a, b in zip(self.steps, self.steps[1:])):
             raise ValueError(f"steps must start at 1 and each divide the next, got {self.steps}")
         for n in self.steps:
@@ -98,6 +100,7 @@ class CascadeConfig:
             image_size=self.image_size,
             point_dim=3,
             point_feat=1,
+            pointnet=self.pointnet,
             obs_dim=self.obs_dim,
             dims=self.dims,
         )
@@ -105,6 +108,7 @@ class CascadeConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["steps"], d["dims"] = list(self.steps), list(self.dims)
+        d["pointnet"] = list(self.pointnet)
         return d
 
 

@@ -204,11 +204,20 @@ class _LevelObjective:
         else:
             diff = F.mse_loss(out, noise)
             x0_hat = self.sched.predict_x0(out, x_t, t)
-        late = (t < self.loss_cfg.collision_t_frac * self.cfg.n_train_steps).float()
-        hinge = collision_hinge(
-            x0_hat, self.data, batch["rows"], self.radius, self.loss_cfg.collision_margin
-        )
-        coll = (hinge * late).sum() / late.sum().clamp(min=1)
+        # the collision loss on late steps only (computed only there: on the Panda it is the
+        # sphere model against every primitive of the row)
+        late = torch.nonzero(t < self.loss_cfg.collision_t_frac * self.cfg.n_train_steps)[:, 0]
+        if len(late):
+            hinge = collision_hinge(
+                x0_hat[late],
+                self.data,
+                batch["rows"][late],
+                self.radius,
+                self.loss_cfg.collision_margin,
+            )
+            coll = hinge.mean()
+        else:
+            coll = x0_hat.sum() * 0.0
         loss = diff + self.loss_cfg.collision_weight * coll
         return loss, {"diffusion": diff.item(), "collision": coll.item()}
 

@@ -38,6 +38,7 @@ class CascadeTrainConfig:
     # fewer make CPU training affordable)
     scene_points: int = 4096
     robot_points: int = 2048
+    pointnet: tuple[int, int, int] = (256, 64, 32)  # PointNet++ centres (two layers), k
 
     def steps(self, T: int = 64) -> tuple[int, ...]:
         """Sub-sampling steps n_k per level: the first that fits ``T`` (each n_k divides it,
@@ -63,6 +64,8 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
     )
     if getattr(a, "points", None):
         kw["scene_points"], kw["robot_points"] = a.points
+    if getattr(a, "pointnet", None):
+        kw["pointnet"] = a.pointnet
     kw.update(overrides)
     return CascadeTrainConfig(**kw)
 
@@ -82,6 +85,7 @@ def cascade_config_for(dataset, tcfg: CascadeTrainConfig) -> CascadeConfig:
         obs="image" if robot.name == "disk2d" else "points",
         n_scene_points=tcfg.scene_points,
         n_robot_points=tcfg.robot_points,
+        pointnet=tcfg.pointnet,
         dims=tcfg.dims,
         sample_steps=tcfg.sample_steps,
         lower_mode=tcfg.lower_mode,

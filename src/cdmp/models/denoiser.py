@@ -29,6 +29,8 @@ class DenoiserConfig:
     image_size: int = 64
     point_dim: int = 2
     point_feat: int = 0
+    # PointNet++: centres of its two set-abstraction layers and neighbours per centre
+    pointnet: tuple[int, int, int] = (256, 64, 32)
     obs_dim: int = 256
     cfg_dim: int = 128
     time_dim: int = 64
@@ -37,6 +39,7 @@ class DenoiserConfig:
 
     def __post_init__(self):
         self.dims = tuple(self.dims)
+        self.pointnet = tuple(int(v) for v in self.pointnet)
         if self.obs not in ("image", "points"):
             raise ValueError(f"obs must be 'image' or 'points', got {self.obs!r}")
         if self.horizon < 2:
@@ -44,7 +47,7 @@ class DenoiserConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["dims"] = list(self.dims)
+        d["dims"], d["pointnet"] = list(self.dims), list(self.pointnet)
         return d
 
 
@@ -58,7 +61,10 @@ class Denoiser(nn.Module):
         if cfg.obs == "image":
             self.obs_encoder: nn.Module = ImageEncoder(cfg.image_size, cfg.obs_dim)
         else:
-            self.obs_encoder = PointNet2Encoder(cfg.point_dim, cfg.point_feat, cfg.obs_dim)
+            c1, c2, k = cfg.pointnet
+            self.obs_encoder = PointNet2Encoder(
+                cfg.point_dim, cfg.point_feat, cfg.obs_dim, centers=(c1, c2), k=k
+            )
         self.cfg_encoder = ConfigEncoder(cfg.n_configs * cfg.state_dim, cfg.cfg_dim)
         self.time = nn.Sequential(
             SinusoidalEmbedding(cfg.time_dim), mlp([cfg.time_dim, 2 * cfg.time_dim, cfg.time_dim])

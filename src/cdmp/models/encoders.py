@@ -91,7 +91,8 @@ class SetAbstraction(nn.Module):
     ):
         super().__init__()
         self.m, self.r, self.k, self.dim = n_centers, radius, k, dim
-        self.mlp = mlp([cin + dim, *widths], last_act=True)
+        # ReLU as PointNet++ has it: on a CPU, Mish over B x M x k points cost ~40 % of a step
+        self.mlp = mlp([cin + dim, *widths], act=nn.ReLU, last_act=True)
 
     def forward(self, xyz: torch.Tensor, feat: torch.Tensor | None):
         centers = _gather(xyz, farthest_point_sample(xyz, min(self.m, xyz.shape[1])))
@@ -119,7 +120,7 @@ class PointNet2Encoder(nn.Module):
         super().__init__()
         self.sa1 = SetAbstraction(centers[0], radii[0], k, feat_dim, [width, width], dim)
         self.sa2 = SetAbstraction(centers[1], radii[1], k, width, [2 * width, 2 * width], dim)
-        self.glob = mlp([2 * width + dim, 4 * width, out_dim], last_act=True)
+        self.glob = mlp([2 * width + dim, 4 * width, out_dim], act=nn.ReLU, last_act=True)
         self.out_dim = out_dim
         self.dim, self.feat_dim = dim, feat_dim
 
