@@ -3,6 +3,7 @@
 * batched state validity, microseconds per configuration, 20 random primitives (the numba
   kernel against the numpy reference in the same run, as a ratio);
 * the sphere model against pybullet's meshes on random configurations in random scenes;
+* inverse kinematics: the numba kernel against the numpy reference on the same targets;
 * problems per second for each scene family (IK and validity included);
 * expert plans per second on pre-sampled problems: RRT-Connect + shortcut + smoothing,
   resampled to 49 states, and an optimising planner with a fixed budget.
@@ -74,6 +75,26 @@ def spheres_vs_meshes(n: int, seed: int) -> None:
     )
 
 
+def inverse_kinematics(n: int, seed: int) -> None:
+    from cdmp.robots.panda.ik import grasp_pose, solve, solve_reference
+    from cdmp.robots.panda.kinematics import LOWER, NEUTRAL, UPPER
+
+    rng = np.random.default_rng(seed)
+    # half reachable-near-neutral targets, half from uniform configurations
+    qs = np.r_[
+        NEUTRAL + rng.normal(0, 0.4, (n // 2, 7)), rng.uniform(LOWER, UPPER, (n - n // 2, 7))
+    ]
+    targets = grasp_pose(np.clip(qs, LOWER, UPPER))
+    solve(targets[0], np.random.default_rng(0), seeds=32)  # compile / load the kernel
+    out = {}
+    for name, fn in (("kernel", solve), ("reference", solve_reference)):
+        t = time.perf_counter()
+        found = sum(len(fn(tg, np.random.default_rng(i), seeds=32)) for i, tg in enumerate(targets))
+        out[name] = (time.perf_counter() - t) / n
+        print(f"IK {name}: {1e3 * out[name]:.2f} ms per target (32 seeds), {found} solutions")
+    print(f"IK kernel speed-up: x{out['reference'] / out['kernel']:.1f}")
+
+
 def problems_and_experts(n: int, seed: int) -> None:
     from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert, seed_ompl
     from cdmp.scenes import make_domain
@@ -118,6 +139,7 @@ def main() -> None:
     rng = np.random.default_rng(a.seed)
     validity(100_000, rng)
     spheres_vs_meshes(a.configs, a.seed + 1)
+    inverse_kinematics(a.problems, a.seed + 3)
     problems_and_experts(a.problems, a.seed + 2)
 
 
