@@ -105,11 +105,15 @@ class MPiNetsObjective:
         if self.cfg.obs == "points":
             # MπNets' point-match loss: the arm's points (here its sphere centres, metres)
             # where the prediction puts them against where the expert's next state does
+            # metres of points, relative to how far the expert's step moves them: in raw m^2
+            # (~1e-4) the collision term drowned it and the policy learned no motion
             x_next = self.data.denorm(batch["next"])
             pred = self.data.spheres.centres(x.double()).float()
             with torch.no_grad():
                 want = self.data.spheres.centres(x_next.double()).float()
-            l2 = F.mse_loss(pred, want)
+                here = self.data.spheres.centres(self.data.denorm(q).double()).float()
+                scale = ((want - here) ** 2).mean().clamp(min=1e-10)
+            l2 = F.mse_loss(pred, want) / scale
         else:
             l2 = F.mse_loss(delta, target)
         coll = self.data.hinge(
