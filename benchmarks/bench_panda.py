@@ -76,7 +76,9 @@ def spheres_vs_meshes(n: int, seed: int) -> None:
 
 
 def inverse_kinematics(n: int, seed: int) -> None:
-    from cdmp.robots.panda.ik import grasp_pose, solve, solve_reference
+    import functools
+
+    from cdmp.robots.panda.ik import grasp_pose, solve
     from cdmp.robots.panda.kinematics import LOWER, NEUTRAL, UPPER
 
     rng = np.random.default_rng(seed)
@@ -87,7 +89,7 @@ def inverse_kinematics(n: int, seed: int) -> None:
     targets = grasp_pose(np.clip(qs, LOWER, UPPER))
     solve(targets[0], np.random.default_rng(0), seeds=32)  # compile / load the kernel
     out = {}
-    for name, fn in (("kernel", solve), ("reference", solve_reference)):
+    for name, fn in (("kernel", solve), ("reference", functools.partial(solve, reference=True))):
         t = time.perf_counter()
         found = sum(len(fn(tg, np.random.default_rng(i), seeds=32)) for i, tg in enumerate(targets))
         out[name] = (time.perf_counter() - t) / n

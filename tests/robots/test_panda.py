@@ -6,7 +6,7 @@ from cdmp.geometry.shapes3d import Scene3D
 from cdmp.robots import make_robot
 from cdmp.robots.panda.bullet import MeshChecker, compare, random_primitives
 from cdmp.robots.panda.collision import SphereModel
-from cdmp.robots.panda.ik import grasp_pose, solve, solve_reference
+from cdmp.robots.panda.ik import grasp_pose, solve
 from cdmp.robots.panda.kinematics import LINKS, LOWER, NEUTRAL, UPPER, TorchFK, fk_numpy
 
 
@@ -100,7 +100,7 @@ def test_ik_kernel_matches_the_numpy_reference():
         target = grasp_pose(rng.uniform(LOWER, UPPER, (1, 7)))[0]
         s = int(rng.integers(1 << 30))
         fast = solve(target, np.random.default_rng(s), seeds=24)
-        ref = solve_reference(target, np.random.default_rng(s), seeds=24)
+        ref = solve(target, np.random.default_rng(s), seeds=24, reference=True)
         assert fast.shape == ref.shape
         if len(ref):
             assert np.abs(fast - ref).max() < 1e-6

@@ -4,7 +4,7 @@ The grasp frame is ``panda_hand`` moved 0.105 m along its z axis (``panda_graspt
 URDF). Many random seeds are solved at once (numpy; the geometric Jacobian from the link
 frames), joint limits are enforced by clipping, and only converged solutions
 that the caller's checker accepts are returned. :func:`solve` runs a numba kernel, one seed
-after another; :func:`solve_reference` is the same iteration in batched numpy (the tests
+after another; ``solve(..., reference=True)`` the same iteration in batched numpy (the tests
 check one against the other).
 """
 
@@ -45,21 +45,10 @@ def _error(q: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.concatenate([dp, dr], axis=1)
 
 
-def solve_reference(
-    target: np.ndarray,
-    rng: np.random.Generator,
-    seeds: int = 16,
-    iters: int = 80,
-    damping: float = 0.05,
-    pos_tol: float = 1e-3,
-    rot_tol: float = 1e-2,
-    accept=None,
-) -> np.ndarray:
-    """Configurations that put the grasp frame at ``target (4, 4)`` -> ``(M, 7)``, M <= seeds.
-
-    ``accept(q (K, 7)) -> (K,) bool`` filters the converged solutions (e.g. collision-free).
-    """
-    q = rng.uniform(LOWER, UPPER, (seeds, 7))
+def _solve_numpy(q, target, iters, damping, pos_tol, rot_tol) -> np.ndarray:
+    """Reference of :func:`_solve_nb`: all seeds ``q (S, 7)`` at once (in place) ->
+    converged ``(S,)``."""
+    seeds = len(q)
     tgt = np.broadcast_to(target, (seeds, 4, 4))
     done = np.zeros(seeds, dtype=bool)
     for _ in range(iters):
@@ -93,11 +82,9 @@ def solve_reference(
         dq[conv] = 0.0
         q[act] = np.clip(q[act] + dq, LOWER, UPPER)
     e = _error(q, tgt)
-    ok = (np.linalg.norm(e[:, :3], axis=1) < pos_tol) & (np.linalg.norm(e[:, 3:], axis=1) < rot_tol)
-    q = q[ok]
-    if accept is not None and len(q):
-        q = q[accept(q)]
-    return q
+    return (np.linalg.norm(e[:, :3], axis=1) < pos_tol) & (
+        np.linalg.norm(e[:, 3:], axis=1) < rot_tol
+    )
 
 
 @nb.njit(cache=True)
@@ -228,18 +215,23 @@ def solve(
     pos_tol: float = 1e-3,
     rot_tol: float = 1e-2,
     accept=None,
+    reference: bool = False,
 ) -> np.ndarray:
     """Configurations that put the grasp frame at ``target (4, 4)`` -> ``(M, 7)``, M <= seeds.
 
     ``accept(q (K, 7)) -> (K,) bool`` filters the converged solutions (e.g. collision-free).
-    The same seeds and iteration as :func:`solve_reference`, about 50x faster.
+    ``reference``: iterate in batched numpy instead of the numba kernel (the same seeds and
+    iteration, ~25x slower; for tests and benchmarks).
     """
-    origin, parent, joint, jl = _chain_arrays()
     q = rng.uniform(LOWER, UPPER, (seeds, 7))
     t = np.ascontiguousarray(target, dtype=np.float64)
-    ok = _solve_nb(
-        q, t, origin, parent, joint, HAND, jl, iters, damping, pos_tol, rot_tol, LOWER, UPPER
-    )
+    if reference:
+        ok = _solve_numpy(q, t, iters, damping, pos_tol, rot_tol)
+    else:
+        origin, parent, joint, jl = _chain_arrays()
+        ok = _solve_nb(
+            q, t, origin, parent, joint, HAND, jl, iters, damping, pos_tol, rot_tol, LOWER, UPPER
+        )
     q = q[ok]
     if accept is not None and len(q):
         q = q[accept(q)]
