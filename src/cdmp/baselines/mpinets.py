@@ -103,10 +103,10 @@ class MPiNetsObjective:
         nxt = q + delta
         x = self.data.denorm(nxt)
         if self.cfg.obs == "points":
-            # MπNets' point-match loss: the arm's points (here its sphere centres, metres)
-            # where the prediction puts them against where the expert's next state does
-            # metres of points, relative to how far the expert's step moves them: in raw m^2
-            # (~1e-4) the collision term drowned it and the policy learned no motion
+            # MπNets' point-match loss: the arm's points (here its sphere centres) where the
+            # prediction puts them against where the expert's next state does, relative to
+            # how far that step moves them (in raw m^2, ~1e-4, the collision term drowned it
+            # and the policy learned no motion)
             x_next = self.data.denorm(batch["next"])
             pred = self.data.spheres.centres(x.double()).float()
             with torch.no_grad():
