@@ -15,7 +15,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from cdmp.cascade.objectives import TrainingData
-from cdmp.models.encoders import ConfigEncoder, ImageEncoder, PointNet2Encoder
+from cdmp.models.encoders import (
+    POINTNET_DEFAULT,
+    ConfigEncoder,
+    ImageEncoder,
+    PointNet2Encoder,
+)
 from cdmp.models.layers import mlp
 from cdmp.types import PlanResult
 
@@ -29,7 +34,7 @@ class MPiNetsConfig:
     image_size: int = 64
     n_scene_points: int = 4096
     n_robot_points: int = 2048
-    pointnet: tuple = (256, 64, 32)  # PointNet++ centres (two layers), neighbours
+    pointnet: tuple = POINTNET_DEFAULT  # PointNet++ centres (two layers), neighbours
     obs_dim: int = 256
     cfg_dim: int = 128
     hidden: int = 512
@@ -199,7 +204,7 @@ def train_mpinets(
     snapshot_every: int = 0,
     progress: bool = True,
     points: tuple[int, int] = (4096, 2048),
-    pointnet: tuple[int, int, int] = (256, 64, 32),
+    pointnet: tuple[int, int, int] = POINTNET_DEFAULT,
 ) -> MPiNetsPolicy:
     from cdmp.cascade.model import CascadeConfig
     from cdmp.data.dataset import ExpertDataset

@@ -30,6 +30,7 @@ def train_baseline(a) -> int:
         train_cascade(a.data, a.out, tcfg, device=a.device)
     elif a.method == "mpinets":
         from cdmp.baselines.mpinets import train_mpinets
+        from cdmp.models import encoders
 
         train_mpinets(
             a.data,
@@ -42,7 +43,7 @@ def train_baseline(a) -> int:
             a.device,
             a.snapshot_every,
             points=getattr(a, "points", None) or (4096, 2048),
-            pointnet=getattr(a, "pointnet", None) or (256, 64, 32),
+            pointnet=getattr(a, "pointnet", None) or encoders.POINTNET_DEFAULT,
         )
     else:
         raise InputError(

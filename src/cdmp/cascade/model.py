@@ -20,6 +20,7 @@ import torch
 from cdmp.data.hierarchy import coarse_windows, densify, stitch
 from cdmp.diffusion.samplers import SAMPLERS
 from cdmp.models.denoiser import Denoiser, DenoiserConfig
+from cdmp.models.encoders import POINTNET_DEFAULT
 
 CASCADE_FORMAT = "cdmp.cascade/v1"
 
@@ -41,7 +42,7 @@ class CascadeConfig:
     image_size: int = 64
     n_scene_points: int = 4096
     n_robot_points: int = 2048
-    pointnet: tuple[int, int, int] = (256, 64, 32)  # PointNet++ centres (two layers), k
+    pointnet: tuple[int, int, int] = POINTNET_DEFAULT  # PointNet++ centres (two layers), k
     robot: str = "disk2d"
     robot_params: dict = field(default_factory=lambda: {"radius": 0.03})
     n_train_steps: int = 100

@@ -14,6 +14,7 @@ import torch
 from cdmp.cascade.model import Cascade, CascadeConfig
 from cdmp.cascade.objectives import LossConfig, LowerObjective, TopObjective, TrainingData
 from cdmp.models.denoiser import Denoiser
+from cdmp.models.encoders import POINTNET_DEFAULT
 from cdmp.training.loop import TrainConfig, load_state, pick_device, train
 
 
@@ -38,7 +39,7 @@ class CascadeTrainConfig:
     # fewer make CPU training affordable)
     scene_points: int = 4096
     robot_points: int = 2048
-    pointnet: tuple[int, int, int] = (256, 64, 32)  # PointNet++ centres (two layers), k
+    pointnet: tuple[int, int, int] = POINTNET_DEFAULT  # PointNet++ centres (two layers), k
 
     def steps(self, T: int = 64) -> tuple[int, ...]:
         """Sub-sampling steps n_k per level: the first that fits ``T`` (each n_k divides it,

@@ -175,13 +175,13 @@ def scene_points_rows(arrays: dict[str, np.ndarray], n: int, rng: np.random.Gene
     # cuboids: a face by area, a uniform point on it
     sel = which < m1
     if sel.any():
-        g = cub[rows[sel], which[sel]]  # (k, 10)
+        g, us = cub[rows[sel], which[sel]], u[sel]  # (k, 10), (k, 4)
         half = g[:, 3:6] / 2
         fa = np.stack(
             [half[:, 1] * half[:, 2], half[:, 0] * half[:, 2], half[:, 0] * half[:, 1]], 1
         )
-        face = _pick(np.repeat(fa, 2, axis=1), u[sel][:, :1])[:, 0]  # 0..5
-        loc = (2 * u[sel][:, 1:4] - 1) * half
+        face = _pick(np.repeat(fa, 2, axis=1), us[:, :1])[:, 0]  # 0..5
+        loc = (2 * us[:, 1:4] - 1) * half
         ax = face // 2
         loc[np.arange(len(loc)), ax] = (
             np.where(face % 2 == 0, 1.0, -1.0) * half[np.arange(len(loc)), ax]
@@ -190,13 +190,13 @@ def scene_points_rows(arrays: dict[str, np.ndarray], n: int, rng: np.random.Gene
     # cylinders: the side or a cap by area
     sel = (which >= m1) & (which < m1 + m2)
     if sel.any():
-        g = cyl[rows[sel], which[sel] - m1]  # (k, 9)
+        g, us = cyl[rows[sel], which[sel] - m1], u[sel]  # (k, 9), (k, 4)
         rad, hh = g[:, 3], g[:, 4]
         side, cap = 2 * np.pi * rad * hh, np.pi * rad**2
-        part = _pick(np.stack([side, cap, cap], 1), u[sel][:, :1])[:, 0]
-        th = 2 * np.pi * u[sel][:, 1]
-        rr = np.where(part == 0, rad, rad * np.sqrt(u[sel][:, 2]))
-        z = np.where(part == 0, u[sel][:, 3] - 0.5, np.where(part == 1, 0.5, -0.5)) * hh
+        part = _pick(np.stack([side, cap, cap], 1), us[:, :1])[:, 0]
+        th = 2 * np.pi * us[:, 1]
+        rr = np.where(part == 0, rad, rad * np.sqrt(us[:, 2]))
+        z = np.where(part == 0, us[:, 3] - 0.5, np.where(part == 1, 0.5, -0.5)) * hh
         loc = np.stack([rr * np.cos(th), rr * np.sin(th), z], 1)
         out[sel] = np.einsum("kij,kj->ki", _quats_to_matrices(g[:, 5:9]), loc) + g[:, :3]
     sel = which >= m1 + m2

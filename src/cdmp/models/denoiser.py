@@ -8,7 +8,12 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
-from cdmp.models.encoders import ConfigEncoder, ImageEncoder, PointNet2Encoder
+from cdmp.models.encoders import (
+    POINTNET_DEFAULT,
+    ConfigEncoder,
+    ImageEncoder,
+    PointNet2Encoder,
+)
 from cdmp.models.layers import SinusoidalEmbedding, mlp
 from cdmp.models.unet import TemporalUnet
 
@@ -30,7 +35,7 @@ class DenoiserConfig:
     point_dim: int = 2
     point_feat: int = 0
     # PointNet++: centres of its two set-abstraction layers and neighbours per centre
-    pointnet: tuple[int, int, int] = (256, 64, 32)
+    pointnet: tuple[int, int, int] = POINTNET_DEFAULT
     obs_dim: int = 256
     cfg_dim: int = 128
     time_dim: int = 64

@@ -103,6 +103,10 @@ class SetAbstraction(nn.Module):
         return centers, self.mlp(local).max(dim=2).values
 
 
+# PointNet++ size: centres of the two set-abstraction layers, neighbours per centre
+POINTNET_DEFAULT: tuple[int, int, int] = (256, 64, 32)
+
+
 class PointNet2Encoder(nn.Module):
     """Point cloud ``(B, N, dim)`` (+ per-point features ``(B, N, F)``, e.g. robot/obstacle
     labels) -> ``(B, out_dim)``: two set-abstraction layers and a global one."""
@@ -112,9 +116,9 @@ class PointNet2Encoder(nn.Module):
         dim: int = 3,
         feat_dim: int = 0,
         out_dim: int = 256,
-        centers: tuple[int, int] = (256, 64),
+        centers: tuple[int, int] = POINTNET_DEFAULT[:2],
         radii: tuple[float, float] = (0.1, 0.3),
-        k: int = 32,
+        k: int = POINTNET_DEFAULT[2],
         width: int = 64,
     ):
         super().__init__()
