@@ -2,6 +2,9 @@
 same step, run on held-out problems; writes a CSV and a PNG.
 
     python benchmarks/learning_curve.py RUN --problems F.json --out docs/learning-curve.png
+
+``--vary top`` instead varies the top level alone (its snapshots, then its final weights)
+with every lower level at its final weights.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=4)
     ap.add_argument("--top-candidates", type=int, default=64)
     ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--vary", choices=("all", "top"), default="all")
     a = ap.parse_args()
     run = Path(a.run)
     cfg = CascadeConfig(**json.loads((run / "cascade.json").read_text())["config"])
@@ -37,13 +41,21 @@ def main() -> None:
     cfg.repair_samples = 8
     ps = load_problems(a.problems)
     ps.problems = ps.problems[: a.max]
-    snaps = sorted((run / "train" / f"level-{cfg.levels}" / "snapshots").glob("step-*"))
+    top = run / "train" / f"level-{cfg.levels}"
+    snaps = sorted((top / "snapshots").glob("step-*"))
+    if a.vary == "top":
+        snaps.append(top / "final")
     rows = []
     for snap in snaps:
-        step = int(snap.name.split("-")[1])
+        if snap.name == "final":
+            step = int(json.loads((snap / "config.json").read_text())["step"])
+        else:
+            step = int(snap.name.split("-")[1])
         models = {}
         for k in range(1, cfg.levels + 1):
             d = run / "train" / f"level-{k}" / "snapshots" / snap.name
+            if a.vary == "top":
+                d = snap if k == cfg.levels else run / "train" / f"level-{k}" / "final"
             if not d.exists():
                 break
             m = Denoiser(cfg.denoiser_config(k))
@@ -76,7 +88,7 @@ def main() -> None:
     steps = [r["step"] for r in rows]
     for name in ("cascade", "cascade-norepair"):
         ax.plot(steps, [100 * r[name] for r in rows], "o-", label=name)
-    ax.set_xlabel("training steps per level")
+    ax.set_xlabel("training steps per level" if a.vary == "all" else "top-level training steps")
     ax.set_ylabel("success (%)")
     ax.set_title(f"nav2d, {len(ps)} held-out problems")
     ax.grid(alpha=0.3)

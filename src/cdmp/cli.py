@@ -156,6 +156,7 @@ def _planners(names: str, a):
         top_candidates=getattr(a, "top_candidates", None),
         sample_steps=getattr(a, "sample_steps", None),
         repair_rounds=getattr(a, "repair_rounds", None),
+        replan_rounds=getattr(a, "replan_rounds", None),
         attempts=getattr(a, "attempts", None),
         collision_check=getattr(a, "collision_check", "observed"),
         guidance=getattr(a, "guidance", None),
@@ -379,6 +380,14 @@ def _learned_options(s) -> None:
     )
     g.add_argument("--sample-steps", type=int, default=None, help="DDIM steps per level")
     g.add_argument("--repair-rounds", type=int, default=None)
+    g.add_argument(
+        "--replan-rounds",
+        type=int,
+        default=None,
+        help="cascade: after repair, re-plan what is still invalid with the whole cascade "
+        "between the valid states around it, on windows that widen each round "
+        "(default: the checkpoint's setting)",
+    )
     g.add_argument(
         "--attempts",
         type=int,

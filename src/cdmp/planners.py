@@ -34,6 +34,7 @@ class PlannerOptions:
     top_candidates: int | None = None
     sample_steps: int | None = None
     repair_rounds: int | None = None
+    replan_rounds: int | None = None  # cascade: re-plan what repair leaves invalid
     attempts: int | None = None  # fresh draws while the plan fails the observation check
     collision_check: str = "observed"  # or "truth": repair against the true obstacles
     guidance: str | None = None  # cascade top level: None, "gt" or "noisy"
@@ -124,6 +125,7 @@ def _diffusion(
             sample_steps=o.sample_steps,
             check=check or o.collision_check,
             repair_rounds=o.repair_rounds,
+            replan_rounds=o.replan_rounds,
             attempts=o.attempts,
             fallback=fallback,
             family=family,

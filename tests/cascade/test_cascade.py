@@ -124,6 +124,36 @@ def test_repair_fixes_one_colliding_segment_with_the_bundled_model():
     assert score_trajectory(robot, p, fixed).success
 
 
+@pytest.mark.skipif(
+    not __import__("os").path.exists(
+        __import__("cdmp").__path__[0] + "/assets/checkpoints/disk2d-cascade/cascade.json"
+    ),
+    reason="no bundled checkpoint",
+)
+def test_replan_takes_the_way_around_a_wall_and_keeps_the_rest():
+    from cdmp.cascade.repair import replan
+    from cdmp.types import Box2D
+
+    robot = Disk2D(0.03)
+    # a wall across the straight line, longer than a lowest-level window can bend around
+    p = Problem("x", [Box2D((0.0, 0.0), (0.1, 0.9))], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    c = Cascade.load(bundled_checkpoint("disk2d"))
+    img = observe_image(p, robot.bounds)
+    seen = ImageChecker.from_image(img, robot.bounds, 0.03, 0.01)
+    feats = c.encode(torch.as_tensor(img)[None])
+    straight = np.linspace(p.start, p.goal, 65)
+    bad = violations(seen, straight)
+    width = 49
+    ((a, b),) = repair_windows(bad, width)
+    out, info = replan(c, straight, seen, feats, torch.Generator().manual_seed(0), width, 4, 64)
+    assert info == {"replanned": 1, "replaced": 1}
+    assert out.shape == straight.shape
+    np.testing.assert_array_equal(out[: a + 1], straight[: a + 1])  # outside the window: kept
+    np.testing.assert_array_equal(out[b:], straight[b:])
+    assert not violations(seen, out).any()
+    assert score_trajectory(robot, p, out).success  # against the true obstacles
+
+
 def test_seeded_fallback_replans_only_the_invalid_run():
     from cdmp.cascade.planner import seeded_fallback
     from cdmp.experts.ompl_planner import seed_ompl

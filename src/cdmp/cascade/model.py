@@ -57,6 +57,9 @@ class CascadeConfig:
     top_candidates: int = 64  # top-level plans screened (cheaply) before the best are refined
     repair_rounds: int = 1
     repair_samples: int = 8
+    # after repair: rounds of re-planning the invalid runs with the whole cascade, between
+    # the valid states around them (windows widening each round)
+    replan_rounds: int = 0
     # fresh draws while the plan still fails the observation check (planners with repair)
     attempts: int = 1
     check_margin: float = 0.01

@@ -7,7 +7,7 @@ import torch
 
 from cdmp.cascade.model import Cascade
 from cdmp.cascade.observe import TruthChecker, observe, observed_checker, violations
-from cdmp.cascade.repair import repair
+from cdmp.cascade.repair import replan, repair
 from cdmp.data.hierarchy import densify
 from cdmp.planners import PlannerOptions
 
@@ -43,6 +43,7 @@ class CascadePlanner:
         check: str = "observed",
         guide=None,
         repair_rounds: int | None = None,
+        replan_rounds: int | None = None,
         family: str = "cascade",
         top_candidates: int | None = None,
         attempts: int | None = None,
@@ -63,6 +64,7 @@ class CascadePlanner:
             raise ValueError(f"collision check must be 'observed' or 'truth', got {check!r}")
         self.check = check
         self.repair_rounds = repair_rounds
+        self.replan_rounds = replan_rounds
         self.attempts = attempts
         self.fallback = fallback  # classical re-planning of what is left invalid
         self.guide = guide  # optional factory(problem, cascade) -> guide fn (top level only)
@@ -155,6 +157,17 @@ class CascadePlanner:
             traj = self._clip(traj, robot)
             traj[0], traj[-1] = problem.start, problem.goal
             info["violations_after"] = int(violations(checker, traj).sum())
+            rounds = c.cfg.replan_rounds if self.replan_rounds is None else self.replan_rounds
+            h1, dense = c.cfg.horizon(1), c.cfg.T + 1
+            for r in range(rounds if c.cfg.levels > 1 else 0):
+                if info["violations_after"] == 0:
+                    break
+                width = min(dense, (r + 2) * (h1 - 1) + 1)  # 2, 3, ... lowest-level spans
+                traj, pinfo = replan(c, traj, checker, feats, gen, width, n, top_n, screen)
+                traj = self._clip(traj, robot)
+                traj[0], traj[-1] = problem.start, problem.goal
+                info["violations_after"] = int(violations(checker, traj).sum())
+                info["replanned"] = info.get("replanned", 0) + pinfo["replanned"]
         info["remaining"] = info.get("violations_after", info["violations"])
         return traj, info
 

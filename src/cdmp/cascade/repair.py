@@ -107,19 +107,69 @@ def repair(
         ref = torch.cat([reference_variants(r, samples, bend) for r in refs])
         out = cascade.refine_segments(feat.expand(len(first), -1), first, last, ref, gen)
         out = cascade.denorm(out).cpu().numpy().astype(np.float64)
-        for w, (a, b) in enumerate(wins):
-            best, best_bad = None, None
-            for s in range(samples):
-                seg = resample_index(torch.as_tensor(out[w * samples + s][None]), b - a + 1)[0]
-                seg = seg.numpy()
-                seg[0], seg[-1] = traj[a], traj[b]
-                nb = int(violations(checker, seg).sum())
-                length = float(np.linalg.norm(np.diff(seg, axis=0), axis=1).sum())
-                key = (nb, length)
-                if best is None or key < best_bad:
-                    best, best_bad = seg, key
-            old = int(violations(checker, traj[a : b + 1]).sum())
-            if best_bad[0] < old:
-                traj[a : b + 1] = best
+        splice_best(traj, wins, out, samples, checker)
     info["violations_after"] = int(violations(checker, traj).sum())
     return traj, info
+
+
+def replan(
+    cascade,
+    traj: np.ndarray,
+    checker,
+    feats: dict[int, torch.Tensor],
+    gen: torch.Generator,
+    width: int,
+    candidates: int,
+    top_candidates: int | None = None,
+    screen=None,
+) -> tuple[np.ndarray, dict]:
+    """Repair one level up: each invalid run of ``traj (T + 1, D)`` (world units) that the
+    lowest level could not mend is widened to at least ``width`` states, and the *whole
+    cascade* plans the sub-problem between the valid states at its ends (they become its
+    start and goal), so the way around an obstacle may change, not only bend. The sub-plans
+    (``candidates`` per window, screened from ``top_candidates`` like a plan) are resampled
+    to the window's length; the best is spliced in when it has fewer violations.
+
+    ``feats``: the observation features of this problem per level ``{k: (1, obs_dim)}``.
+    -> ``(trajectory (T + 1, D), {"replanned": windows tried, "replaced": spliced})``.
+    """
+    traj = np.asarray(traj, dtype=np.float64).copy()
+    bad = violations(checker, traj)
+    info = {"replanned": 0, "replaced": 0}
+    if not bad.any():
+        return traj, info
+    wins = repair_windows(bad, width)
+    x = cascade.norm(torch.as_tensor(traj, dtype=torch.float32, device=cascade.device))
+    first = torch.stack([x[a] for a, _ in wins])
+    last = torch.stack([x[b] for _, b in wins])
+    sub = {k: f.expand(len(wins), -1) for k, f in feats.items()}
+    out = cascade.plan_normalised(
+        sub, first, last, candidates, gen, top_n=top_candidates, screen=screen
+    )
+    out = cascade.denorm(out).cpu().numpy().astype(np.float64)
+    info["replanned"] = len(wins)
+    info["replaced"] = splice_best(traj, wins, out, candidates, checker)
+    return traj, info
+
+
+def splice_best(
+    traj: np.ndarray, wins: list[tuple[int, int]], out: np.ndarray, n: int, checker
+) -> int:
+    """Splice into ``traj (H, D)`` (in place), for each window ``wins[w] = (a, b)``, the best
+    of its ``n`` samples ``out[w * n : (w + 1) * n] (., L, D)`` resampled to ``b - a + 1``
+    states with its ends pinned to ``traj[a], traj[b]``: the fewest violations, then the
+    shortest; only when it has fewer violations than what it replaces. -> windows replaced."""
+    replaced = 0
+    for w, (a, b) in enumerate(wins):
+        best, best_key = None, None
+        for s in range(n):
+            seg = resample_index(torch.as_tensor(out[w * n + s][None]), b - a + 1)[0].numpy()
+            seg[0], seg[-1] = traj[a], traj[b]
+            length = float(np.linalg.norm(np.diff(seg, axis=0), axis=1).sum())
+            key = (int(violations(checker, seg).sum()), length)
+            if best is None or key < best_key:
+                best, best_key = seg, key
+        if best_key[0] < int(violations(checker, traj[a : b + 1]).sum()):
+            traj[a : b + 1] = best
+            replaced += 1
+    return replaced
