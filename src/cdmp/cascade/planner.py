@@ -7,7 +7,7 @@ import torch
 
 from cdmp.cascade.model import Cascade
 from cdmp.cascade.observe import TruthChecker, observe, observed_checker, violations
-from cdmp.cascade.repair import replan, repair
+from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
 from cdmp.planners import PlannerOptions
 
