@@ -14,6 +14,21 @@ import csv
 import json
 from pathlib import Path
 
+# how a cascade samples, as opposed to what it is (levels, horizons, networks)
+SAMPLING = (
+    "sampler",
+    "sample_steps",
+    "candidates",
+    "top_candidates",
+    "repair_rounds",
+    "repair_samples",
+    "attempts",
+    "replan_rounds",
+    "observed_guidance",
+    "guidance_clearance",
+    "check_margin",
+)
+
 
 def main() -> None:
     from cdmp.cascade.model import Cascade, CascadeConfig
@@ -29,28 +44,34 @@ def main() -> None:
     ap.add_argument("--problems", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--max", type=int, default=200)
-    ap.add_argument("--candidates", type=int, default=4)
-    ap.add_argument("--top-candidates", type=int, default=64)
-    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument(
+        "--settings",
+        default=None,
+        help="a cascade.json whose sampling settings are used (default: the bundled "
+        "disk2d cascade's, so the curve ends where the model ships)",
+    )
     ap.add_argument("--vary", choices=("all", "top"), default="all")
     a = ap.parse_args()
     run = Path(a.run)
     cfg = CascadeConfig(**json.loads((run / "cascade.json").read_text())["config"])
-    # the bundled checkpoint's sampling settings, so the curve ends where the model ships
-    cfg.candidates, cfg.top_candidates, cfg.sample_steps = a.candidates, a.top_candidates, a.steps
-    cfg.repair_samples = 8
+    if a.settings is None:
+        from cdmp.cascade.planner import bundled_checkpoint
+
+        a.settings = Path(bundled_checkpoint("disk2d")) / "cascade.json"
+    shipped = json.loads(Path(a.settings).read_text())["config"]
+    for key in SAMPLING:
+        if key in shipped:
+            setattr(cfg, key, shipped[key])
     ps = load_problems(a.problems)
     ps.problems = ps.problems[: a.max]
     top = run / "train" / f"level-{cfg.levels}"
     snaps = sorted((top / "snapshots").glob("step-*"))
-    if a.vary == "top":
+    final_step = json.loads((top / "final" / "config.json").read_text())["step"]
+    if a.vary == "top" and not (top / "snapshots" / f"step-{final_step:07d}").exists():
         snaps.append(top / "final")
     rows = []
     for snap in snaps:
-        if snap.name == "final":
-            step = int(json.loads((snap / "config.json").read_text())["step"])
-        else:
-            step = int(snap.name.split("-")[1])
+        step = int(final_step) if snap.name == "final" else int(snap.name.split("-")[1])
         models = {}
         for k in range(1, cfg.levels + 1):
             d = run / "train" / f"level-{k}" / "snapshots" / snap.name
@@ -79,23 +100,28 @@ def main() -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+    xlabel = "training steps per level" if a.vary == "all" else "top-level training steps"
+    plot(rows, out, xlabel, f"nav2d, {len(ps)} held-out problems")
+    print(f"wrote {out} and {out.with_suffix('.csv')}")
+
+
+def plot(rows: list[dict], out: Path, xlabel: str, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    steps = [r["step"] for r in rows]
+    steps = [int(r["step"]) for r in rows]
     for name in ("cascade", "cascade-norepair"):
-        ax.plot(steps, [100 * r[name] for r in rows], "o-", label=name)
-    ax.set_xlabel("training steps per level" if a.vary == "all" else "top-level training steps")
+        ax.plot(steps, [100 * float(r[name]) for r in rows], "o-", label=name)
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("success (%)")
-    ax.set_title(f"nav2d, {len(ps)} held-out problems")
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
     fig.savefig(out, dpi=130)
-    print(f"wrote {out} and {out.with_suffix('.csv')}")
 
 
 if __name__ == "__main__":

@@ -160,6 +160,7 @@ def _planners(names: str, a):
         attempts=getattr(a, "attempts", None),
         collision_check=getattr(a, "collision_check", "observed"),
         guidance=getattr(a, "guidance", None),
+        observed_guidance=getattr(a, "observed_guidance", None),
     )
     out = {}
     for name in [n.strip() for n in names.split(",") if n.strip()]:
@@ -401,6 +402,14 @@ def _learned_options(s) -> None:
         default=None,
         help="cascade: guide the top level with the true geometry's collision "
         "gradient (gt), or that gradient with strong noise (noisy)",
+    )
+    g.add_argument(
+        "--observed-guidance",
+        type=float,
+        default=None,
+        metavar="W",
+        help="cascade (images): step weight of the top level's guide away from the observed "
+        "obstacles, on half of the candidates; 0 turns it off (default: the checkpoint's)",
     )
     g.add_argument(
         "--collision-check",

@@ -38,6 +38,7 @@ class PlannerOptions:
     attempts: int | None = None  # fresh draws while the plan fails the observation check
     collision_check: str = "observed"  # or "truth": repair against the true obstacles
     guidance: str | None = None  # cascade top level: None, "gt" or "noisy"
+    observed_guidance: float | None = None  # cascade: the observation guide's weight (0: off)
 
     def checkpoint_for(self, *names: str) -> str | None:
         """``--checkpoint RUN`` (one learned planner) or ``--checkpoint a=RUN1,b=RUN2``;

@@ -111,7 +111,9 @@ def test_image_checker_is_close_to_truth():
 )
 def test_repair_fixes_one_colliding_segment_with_the_bundled_model():
     robot = Disk2D(0.03)
-    p = Problem("x", [Circle((0.0, 0.05), 0.15)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    # a disk that one lowest-level window (17 states, 0.4 long here) can bend around; one
+    # wider than the window is the work of re-planning one level up (the test below)
+    p = Problem("x", [Circle((0.0, 0.05), 0.12)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
     c = Cascade.load(bundled_checkpoint("disk2d"))
     straight = np.linspace(p.start, p.goal, 65)
     truth = TruthChecker(robot, p)

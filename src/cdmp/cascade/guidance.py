@@ -1,5 +1,6 @@
-"""Cost guidance of diffusion sampling with the true obstacle geometry (EDMP-style), used by
-the ``edmp`` baseline and by ``cascade --guidance gt|noisy`` on the top level only.
+"""Cost guidance of diffusion sampling (EDMP-style), on the top level only: with the true
+obstacle geometry for the ``edmp`` baseline and ``cascade --guidance gt|noisy``; with what the
+robot observes (a distance field of the occupancy image) for the cascade's own sampling.
 
 A guide maps the predicted clean sample ``x0_hat (B, H, D)`` (normalised) to a corrected one
 by a gradient step on collision (hinge on the signed distance minus radius and clearance, at
@@ -88,3 +89,56 @@ def ensemble(n: int, specs=((0.0, 0.01, 0.0), (0.02, 0.02, 0.05), (0.05, 0.04, 0
     k = np.arange(n) % len(specs)
     spec = torch.tensor([specs[i] for i in k], dtype=torch.float32)
     return spec[:, 0], spec[:, 1], spec[:, 2]
+
+
+def image_distance_field(img: np.ndarray, pixel: float) -> torch.Tensor:
+    """Occupancy image ``(S, S)`` (row 0 = top) -> ``(S, S)`` signed distance in world units
+    between pixel centres: to the nearest occupied pixel outside, minus the distance to the
+    nearest free one inside (Euclidean distance transforms)."""
+    from scipy.ndimage import distance_transform_edt
+
+    occ = np.asarray(img) >= 0.5
+    d = distance_transform_edt(~occ) - distance_transform_edt(occ)
+    return torch.tensor(d * pixel, dtype=torch.float32)
+
+
+def observed_guide(
+    img: np.ndarray,
+    cascade,
+    radius: float,
+    clearance: float,
+    weight: float,
+    every: int = 2,
+    dense: int = 8,
+):
+    """A collision guide from the observation alone (no true geometry): one gradient step on
+    the hinge ``radius + clearance - d`` of the image's distance field (bilinear), summed over
+    ``dense`` points per motion of the coarse plan, on every ``every``-th row of the batch
+    (the other rows sample as the model alone would, and the screen picks among both).
+    ``img (S, S)`` covers the cascade's limits (``cfg.lower``, ``cfg.upper``).
+    -> ``guide(x0_hat (B, H, 2), t) -> x0_hat``."""
+    import torch.nn.functional as F
+
+    lo, hi = np.asarray(cascade.cfg.lower), np.asarray(cascade.cfg.upper)
+    field = image_distance_field(img, float((hi - lo).mean()) / img.shape[0])[None, None]
+    s = torch.linspace(0, 1, dense + 1)[:-1]
+
+    def guide(x0: torch.Tensor, t: int) -> torch.Tensor:
+        b = x0.shape[0]
+        w = torch.zeros(b, 1, 1)
+        w[::every] = weight
+        with torch.enable_grad():
+            x = x0.detach().requires_grad_(True)
+            seg = x[:, :-1, None] + s[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
+            pts = seg.reshape(b, -1, 2)  # normalised: x right, y up; the image's rows go down
+            grid = torch.stack([pts[..., 0], -pts[..., 1]], dim=-1)[:, None]
+            d = F.grid_sample(
+                field.expand(b, -1, -1, -1), grid, "bilinear", "border", align_corners=False
+            )
+            cost = torch.relu(radius + clearance - d).sum()
+            (g,) = torch.autograd.grad(cost, x)
+        out = (x0 - w * g).detach()
+        out[:, 0], out[:, -1] = x0[:, 0], x0[:, -1]
+        return out
+
+    return guide

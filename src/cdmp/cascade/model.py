@@ -60,6 +60,10 @@ class CascadeConfig:
     # after repair: rounds of re-planning the invalid runs with the whole cascade, between
     # the valid states around them (windows widening each round)
     replan_rounds: int = 0
+    # top level guided away from what the robot observes (image only; 0: off): the step
+    # weight, and the clearance beyond the radius it asks for, on half of the candidates
+    observed_guidance: float = 0.0
+    guidance_clearance: float = 0.03
     # fresh draws while the plan still fails the observation check (planners with repair)
     attempts: int = 1
     check_margin: float = 0.01

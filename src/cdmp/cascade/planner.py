@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from cdmp.cascade.guidance import observed_guide
 from cdmp.cascade.model import Cascade
 from cdmp.cascade.observe import TruthChecker, observe, observed_checker, violations
 from cdmp.cascade.repair import repair, replan
@@ -100,6 +101,10 @@ class CascadePlanner:
         n = self.candidates or c.cfg.candidates
         radius = float(getattr(robot, "radius", 0.0))
         guide = self.guide(problem, c, radius, gen) if self.guide else None
+        w = self.options.observed_guidance
+        w = c.cfg.observed_guidance if w is None else w
+        if guide is None and c.cfg.obs == "image" and w > 0:
+            guide = observed_guide(obs, c, radius, c.cfg.guidance_clearance, w)
         if self.check == "truth":
             checker = TruthChecker(robot, problem)
         else:
