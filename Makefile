@@ -30,6 +30,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_core.py
+	$(BIN)/python benchmarks/bench_cascade.py
 	$(BIN)/python benchmarks/bench_panda.py
 
 clean:
