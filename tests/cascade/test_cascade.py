@@ -16,6 +16,12 @@ from cdmp.robots import Disk2D
 from cdmp.types import Circle, Problem
 
 pytestmark = pytest.mark.ompl
+needs_bundle = pytest.mark.skipif(
+    not __import__("os").path.exists(
+        __import__("cdmp").__path__[0] + "/assets/checkpoints/disk2d-cascade/cascade.json"
+    ),
+    reason="no bundled checkpoint",
+)
 
 
 @pytest.fixture(scope="module")
@@ -103,12 +109,7 @@ def test_image_checker_is_close_to_truth():
     assert violations(ic, straight).any()
 
 
-@pytest.mark.skipif(
-    not __import__("os").path.exists(
-        __import__("cdmp").__path__[0] + "/assets/checkpoints/disk2d-cascade/cascade.json"
-    ),
-    reason="no bundled checkpoint",
-)
+@needs_bundle
 def test_repair_fixes_one_colliding_segment_with_the_bundled_model():
     robot = Disk2D(0.03)
     # a disk that one lowest-level window (17 states, 0.4 long here) can bend around; one
@@ -126,12 +127,7 @@ def test_repair_fixes_one_colliding_segment_with_the_bundled_model():
     assert score_trajectory(robot, p, fixed).success
 
 
-@pytest.mark.skipif(
-    not __import__("os").path.exists(
-        __import__("cdmp").__path__[0] + "/assets/checkpoints/disk2d-cascade/cascade.json"
-    ),
-    reason="no bundled checkpoint",
-)
+@needs_bundle
 def test_replan_takes_the_way_around_a_wall_and_keeps_the_rest():
     from cdmp.cascade.repair import replan
     from cdmp.types import Box2D

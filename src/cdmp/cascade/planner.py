@@ -147,6 +147,14 @@ class CascadePlanner:
         best = min(range(n), key=lambda i: scores[i])
         traj = cands[best]
         info = {"candidates": n, "violations": scores[best][0]}
+
+        def settle(t: np.ndarray) -> np.ndarray:
+            # repaired states are projected onto the limits too, and the plan re-counted
+            t = self._clip(t, robot)
+            t[0], t[-1] = problem.start, problem.goal
+            info["violations_after"] = int(violations(checker, t).sum())
+            return t
+
         if self.do_repair and scores[best][0] > 0:
             traj, rinfo = repair(
                 c,
@@ -158,10 +166,7 @@ class CascadePlanner:
                 self.repair_rounds or c.cfg.repair_rounds,
             )
             info.update(rinfo)
-            # repaired states are projected onto the limits too, and the plan re-counted
-            traj = self._clip(traj, robot)
-            traj[0], traj[-1] = problem.start, problem.goal
-            info["violations_after"] = int(violations(checker, traj).sum())
+            traj = settle(traj)
             rounds = c.cfg.replan_rounds if self.replan_rounds is None else self.replan_rounds
             h1, dense = c.cfg.horizon(1), c.cfg.T + 1
             for r in range(rounds if c.cfg.levels > 1 else 0):
@@ -169,9 +174,7 @@ class CascadePlanner:
                     break
                 width = min(dense, (r + 2) * (h1 - 1) + 1)  # 2, 3, ... lowest-level spans
                 traj, pinfo = replan(c, traj, checker, feats, gen, width, n, top_n, screen)
-                traj = self._clip(traj, robot)
-                traj[0], traj[-1] = problem.start, problem.goal
-                info["violations_after"] = int(violations(checker, traj).sum())
+                traj = settle(traj)
                 info["replanned"] = info.get("replanned", 0) + pinfo["replanned"]
         info["remaining"] = info.get("violations_after", info["violations"])
         return traj, info
