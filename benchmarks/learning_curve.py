@@ -14,24 +14,9 @@ import csv
 import json
 from pathlib import Path
 
-# how a cascade samples, as opposed to what it is (levels, horizons, networks)
-SAMPLING = (
-    "sampler",
-    "sample_steps",
-    "candidates",
-    "top_candidates",
-    "repair_rounds",
-    "repair_samples",
-    "attempts",
-    "replan_rounds",
-    "observed_guidance",
-    "guidance_clearance",
-    "check_margin",
-)
-
 
 def main() -> None:
-    from cdmp.cascade.model import Cascade, CascadeConfig
+    from cdmp.cascade.model import SAMPLING_FIELDS, Cascade, CascadeConfig
     from cdmp.cascade.planner import CascadePlanner
     from cdmp.evaluation.bench import bench
     from cdmp.io import load_problems
@@ -59,7 +44,7 @@ def main() -> None:
 
         a.settings = Path(bundled_checkpoint("disk2d")) / "cascade.json"
     shipped = json.loads(Path(a.settings).read_text())["config"]
-    for key in SAMPLING:
+    for key in SAMPLING_FIELDS:
         if key in shipped:
             setattr(cfg, key, shipped[key])
     ps = load_problems(a.problems)

@@ -120,6 +120,23 @@ class CascadeConfig:
         return d
 
 
+# the fields of CascadeConfig that say how a cascade samples, as opposed to what it is
+# (levels, horizons, networks): a trained cascade can take another checkpoint's
+SAMPLING_FIELDS = (
+    "sampler",
+    "sample_steps",
+    "candidates",
+    "top_candidates",
+    "repair_rounds",
+    "repair_samples",
+    "attempts",
+    "replan_rounds",
+    "observed_guidance",
+    "guidance_clearance",
+    "check_margin",
+)
+
+
 def make_scheduler(cfg: CascadeConfig, steps: int | None = None):
     s = SAMPLERS[cfg.sampler](cfg.n_train_steps, cfg.schedule, cfg.prediction)
     s.set_timesteps(steps or cfg.sample_steps)

@@ -10,6 +10,7 @@ from cdmp.cascade.model import Cascade
 from cdmp.cascade.observe import TruthChecker, observe, observed_checker, violations
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
+from cdmp.evaluation.metrics import path_length
 from cdmp.planners import PlannerOptions
 
 
@@ -114,7 +115,7 @@ class CascadePlanner:
             # violations of each top-level plan, linearly densified to the dense resolution
             r = c.cfg.T // (coarse.shape[1] - 1)
             lin = c.denorm(densify(coarse, r)).cpu().numpy().astype(np.float64)
-            return np.array([violations(checker, t).sum() + 1e-3 * _length(t) for t in lin])
+            return np.array([violations(checker, t).sum() + 1e-3 * path_length(t) for t in lin])
 
         top_n = self.top_candidates or c.cfg.top_candidates
         if c.cfg.levels == 1:  # a single full-horizon model: nothing cheap to screen
@@ -143,7 +144,7 @@ class CascadePlanner:
         x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen)
         cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
         cands[:, 0], cands[:, -1] = problem.start, problem.goal
-        scores = [(int(violations(checker, t).sum()), _length(t)) for t in cands]
+        scores = [(int(violations(checker, t).sum()), path_length(t)) for t in cands]
         best = min(range(n), key=lambda i: scores[i])
         traj = cands[best]
         info = {"candidates": n, "violations": scores[best][0]}
@@ -216,7 +217,3 @@ def seeded_fallback(
         if whole is not None:
             return whole, "whole"
     return traj, "failed"
-
-
-def _length(traj: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(traj, axis=0), axis=1).sum())

@@ -10,6 +10,7 @@ import torch
 
 from cdmp.cascade.observe import violations
 from cdmp.data.hierarchy import resample_index
+from cdmp.evaluation.metrics import path_length
 
 
 def invalid_segments(bad: np.ndarray) -> list[tuple[int, int]]:
@@ -165,8 +166,7 @@ def splice_best(
         for s in range(n):
             seg = resample_index(torch.as_tensor(out[w * n + s][None]), b - a + 1)[0].numpy()
             seg[0], seg[-1] = traj[a], traj[b]
-            length = float(np.linalg.norm(np.diff(seg, axis=0), axis=1).sum())
-            key = (int(violations(checker, seg).sum()), length)
+            key = (int(violations(checker, seg).sum()), path_length(seg))
             if best is None or key < best_key:
                 best, best_key = seg, key
         if best_key[0] < int(violations(checker, traj[a : b + 1]).sum()):
