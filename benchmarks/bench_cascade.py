@@ -16,9 +16,9 @@ import torch
 
 def main() -> None:
     from cdmp.cascade.model import Cascade
-    from cdmp.cascade.observe import observe_image
-    from cdmp.cascade.planner import bundled_checkpoint
+    from cdmp.learned.observe import observe_image
     from cdmp.planners import PlannerOptions, make_planner
+    from cdmp.planning import bundled_checkpoint
     from cdmp.robots import Disk2D
     from cdmp.scenes.nav2d import make_problem_set
 

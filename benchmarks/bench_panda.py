@@ -58,7 +58,7 @@ def validity(n: int, rng) -> None:
 
 
 def spheres_vs_meshes(n: int, seed: int) -> None:
-    from cdmp.robots.panda.bullet import compare
+    from cdmp.robots.panda.agreement import compare
 
     t = time.perf_counter()
     c = compare(n, max(1, n // 200), seed)

@@ -16,8 +16,8 @@ from pathlib import Path
 
 
 def main() -> None:
-    from cdmp.cascade.model import SAMPLING_FIELDS, Cascade, CascadeConfig
-    from cdmp.cascade.planner import CascadePlanner
+    from cdmp.cascade.model import Cascade, read_configs
+    from cdmp.cascade.planner import CascadePlanner, CascadeVariant
     from cdmp.evaluation.bench import bench
     from cdmp.io import load_problems
     from cdmp.models.denoiser import Denoiser
@@ -38,15 +38,12 @@ def main() -> None:
     ap.add_argument("--vary", choices=("all", "top"), default="all")
     a = ap.parse_args()
     run = Path(a.run)
-    cfg = CascadeConfig(**json.loads((run / "cascade.json").read_text())["config"])
+    cfg, _ = read_configs(run)
     if a.settings is None:
-        from cdmp.cascade.planner import bundled_checkpoint
+        from cdmp.planning import bundled_checkpoint
 
         a.settings = Path(bundled_checkpoint("disk2d")) / "cascade.json"
-    shipped = json.loads(Path(a.settings).read_text())["config"]
-    for key in SAMPLING_FIELDS:
-        if key in shipped:
-            setattr(cfg, key, shipped[key])
+    _, sampling = read_configs(a.settings)
     ps = load_problems(a.problems)
     ps.problems = ps.problems[: a.max]
     top = run / "train" / f"level-{cfg.levels}"
@@ -71,8 +68,8 @@ def main() -> None:
             continue
         planners = {}
         for name, rep in (("cascade", True), ("cascade-norepair", False)):
-            p = CascadePlanner(name, PlannerOptions(), rep)
-            p._cascades[None] = Cascade(cfg, models)
+            p = CascadePlanner(name, CascadeVariant(repair=rep), PlannerOptions())
+            p._cascades[None] = Cascade(cfg, models, sampling=sampling)
             p.cascade_for = lambda robot, p=p: p._cascades[None]
             planners[name] = p
         res, _ = bench(ps, planners)

@@ -78,7 +78,7 @@ def test_learned_planner_options_reach_the_planner(tmp_path):
         == 0
     )
     rows = json.loads(out.read_text())["plans"]
-    assert all(r["info"]["candidates"] == 2 and len(r["trajectory"]) == 65 for r in rows)
+    assert all(r["record"]["candidates"] == 2 and len(r["trajectory"]) == 65 for r in rows)
 
 
 def test_report_from_saved_results_merges_planners(tmp_path):

@@ -16,7 +16,7 @@ from cdmp.io import (
     save_problems,
     write_json,
 )
-from cdmp.types import PlanResult
+from cdmp.types import PlanRecord, PlanResult
 
 GOOD = {
     "format": "cdmp.problems/v1",
@@ -163,11 +163,27 @@ def test_round_trip(tmp_path):
     again = load_problems(tmp_path / "q.json")
     assert json.loads((tmp_path / "q.json").read_text())["problems"] == GOOD["problems"]
     assert again.problems[0].obstacles == ps.problems[0].obstacles
-    plans = [("p-0007", PlanResult(np.zeros((5, 2)), 0.1, {"x": 1})), ("p-8", PlanResult(None))]
+    rec = PlanRecord(candidates=4, violations=3, violations_after=0, fallback="segments")
+    rec.stages = {"observe": 0.01, "sample-L2": 0.02}
+    rec.detail = {"x": 1}
+    plans = [("p-0007", PlanResult(np.zeros((5, 2)), 0.1, rec)), ("p-8", PlanResult(None))]
     save_plans(tmp_path / "pl.json", "rrt-connect", str(f), plans)
     name, back = load_plans(tmp_path / "pl.json", dof=2)
     assert name == "rrt-connect" and back["p-8"].trajectory is None
     assert back["p-0007"].trajectory.shape == (5, 2)
+    assert back["p-0007"].record == rec  # the typed record survives the file
+
+
+def test_plans_written_before_the_record_still_read(tmp_path):
+    f = tmp_path / "old.json"
+    row = {"id": "a", "trajectory": [[0, 0], [1, 1]], "time_s": 0.1, "info": {"candidates": 2}}
+    f.write_text(json.dumps({"format": "cdmp.plans/v1", "planner": "cascade", "plans": [row]}))
+    _, back = load_plans(f, dof=2)
+    assert back["a"].record.detail == {"candidates": 2}
+    row["record"] = "not a record"
+    f.write_text(json.dumps({"format": "cdmp.plans/v1", "planner": "cascade", "plans": [row]}))
+    with pytest.raises(InputError, match="record"):
+        load_plans(f, dof=2)
 
 
 def test_writes_are_atomic(tmp_path, monkeypatch):

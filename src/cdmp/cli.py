@@ -145,6 +145,36 @@ def _int_pair(text: str) -> tuple[int, int]:
     return a, b
 
 
+# the command line's sampling options: the fields of cascade.model.SamplingConfig they set
+SAMPLING_OPTIONS = (
+    "candidates",
+    "top_candidates",
+    "sample_steps",
+    "repair_rounds",
+    "repair_samples",
+    "replan_rounds",
+    "attempts",
+    "observed_guidance",
+    "check_margin",
+)
+
+
+def sampling_overrides(a) -> dict:
+    """The sampling settings the user gave (the one place the command line builds them);
+    each learned planner applies them over its checkpoint's own. Checked here, so that a bad
+    value is an input error before any planning starts."""
+    given = {k: getattr(a, k) for k in SAMPLING_OPTIONS if getattr(a, k, None) is not None}
+    if given:
+        from cdmp.cascade.model import SamplingConfig
+
+        for k, v in given.items():
+            try:
+                SamplingConfig().override({k: v})
+            except ValueError as e:
+                raise InputError(None, str(e), field="--" + k.replace("_", "-")) from None
+    return given
+
+
 def _planners(names: str, a):
     from cdmp.planners import PlannerOptions, make_planner
 
@@ -152,15 +182,9 @@ def _planners(names: str, a):
         time_limit=a.time_limit,
         checkpoint=getattr(a, "checkpoint", None),
         device=getattr(a, "device", None),
-        candidates=getattr(a, "candidates", None),
-        top_candidates=getattr(a, "top_candidates", None),
-        sample_steps=getattr(a, "sample_steps", None),
-        repair_rounds=getattr(a, "repair_rounds", None),
-        replan_rounds=getattr(a, "replan_rounds", None),
-        attempts=getattr(a, "attempts", None),
+        sampling=sampling_overrides(a),
         collision_check=getattr(a, "collision_check", "observed"),
         guidance=getattr(a, "guidance", None),
-        observed_guidance=getattr(a, "observed_guidance", None),
     )
     out = {}
     for name in [n.strip() for n in names.split(",") if n.strip()]:
@@ -176,7 +200,7 @@ def _planners(names: str, a):
 def cmd_bench(a) -> int:
     from rich.console import Console
 
-    from cdmp.evaluation.bench import bench, results_table
+    from cdmp.evaluation.bench import bench, results_table, stages_table
     from cdmp.experts.ompl_planner import seed_ompl
     from cdmp.io import save_plans, save_results
 
@@ -200,7 +224,11 @@ def cmd_bench(a) -> int:
     if a.plans_dir:
         for name, pl in plans.items():
             save_plans(Path(a.plans_dir) / f"{name}.plans.json", name, str(a.problems), pl)
-    Console().print(results_table(results))
+    con = Console()
+    con.print(results_table(results))
+    stages = stages_table(results)
+    if stages is not None:
+        con.print(stages)
     return 0
 
 
@@ -380,7 +408,21 @@ def _learned_options(s) -> None:
         help="top-level plans screened per problem before the best are refined",
     )
     g.add_argument("--sample-steps", type=int, default=None, help="DDIM steps per level")
-    g.add_argument("--repair-rounds", type=int, default=None)
+    g.add_argument(
+        "--repair-rounds",
+        type=int,
+        default=None,
+        help="rounds of lowest-level repair; 0 repairs nothing (default: the checkpoint's)",
+    )
+    g.add_argument(
+        "--repair-samples", type=int, default=None, help="lowest-level samples per repaired window"
+    )
+    g.add_argument(
+        "--check-margin",
+        type=float,
+        default=None,
+        help="clearance the observation check asks for (default: the checkpoint's)",
+    )
     g.add_argument(
         "--replan-rounds",
         type=int,

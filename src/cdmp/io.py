@@ -7,6 +7,7 @@ interrupted write never leaves half a file behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -25,6 +26,7 @@ from cdmp.types import (
     Cuboid,
     Cylinder,
     Obstacle,
+    PlanRecord,
     PlanResult,
     Problem,
     ProblemSet,
@@ -76,22 +78,34 @@ def usual_mode(path: str | os.PathLike) -> None:
     os.chmod(path, 0o666 & ~umask)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """``with atomic_path(p) as tmp: write(tmp)``: the writer fills a temporary file beside
+    ``p`` (same suffix, so writers that look at it are happy), which is renamed onto ``p``
+    only when the block ends without an error; otherwise it is removed. A reader never sees
+    half a file, and an interrupted run leaves the old one in place."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent
+    )
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
+        yield Path(tmp)
         usual_mode(tmp)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def _json_default(o: Any):
@@ -432,7 +446,8 @@ def plans_to_json(
                 "id": pid,
                 "trajectory": None if r.trajectory is None else np.asarray(r.trajectory).tolist(),
                 "time_s": float(r.time_s),
-                "info": _jsonable(r.info),
+                "record": _jsonable(r.record.to_dict()),
+                "info": _jsonable(r.record.detail),  # SPEC's free-form field: planner extras
             }
         )
     return {
@@ -472,7 +487,14 @@ def load_plans(
         if traj is not None:
             traj = pc.matrix(row, "trajectory", (dof,) if dof else (2, 7))
         t = pc.number(row, "time_s", required=False, default=0.0)
-        out[row["id"]] = PlanResult(traj, t, row.get("info") or {})
+        rec = row.get("record")
+        if rec is not None and not isinstance(rec, dict):
+            raise pc.err("record", "not an object")
+        try:  # files written before the record existed have only "info"
+            record = PlanRecord.from_dict(rec) if rec else PlanRecord(detail=row.get("info") or {})
+        except TypeError as e:
+            raise pc.err("record", f"bad plan record ({e})") from None
+        out[row["id"]] = PlanResult(traj, t, record)
     return str(data.get("planner", "?")), out
 
 

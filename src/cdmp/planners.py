@@ -1,138 +1,37 @@
-"""The planner protocol and registry: ``cdmp plan`` and ``cdmp bench`` know planners only
-through this. A planner is anything with ``name`` and ``plan(problem, robot, rng)``."""
+"""The planner registry: ``cdmp plan`` and ``cdmp bench`` know planners only through this.
+A planner is anything with ``name`` and ``plan(problem, robot, rng)``
+(:class:`cdmp.planning.Planner`). This is the one module that imports the planners; each is
+imported only when asked for (torch loads with the first learned one)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
 
-import numpy as np
+from cdmp.planning import Planner, PlannerOptions
 
-from cdmp.robots.base import Robot
-from cdmp.types import PlanResult, Problem
+__all__ = ["REGISTRY", "Planner", "PlannerOptions", "make_planner"]
 
-
-@runtime_checkable
-class Planner(Protocol):
-    name: str
-
-    def plan(self, problem: Problem, robot: Robot, rng: np.random.Generator) -> PlanResult:
-        """Plan one problem. ``PlanResult.trajectory`` is ``(H, D)`` or ``None``."""
-        ...
+OMPL_PLANNERS = ("rrt-connect", "rrt-star", "rrt", "bit-star", "prm", "informed-rrt-star",
+                 "kpiece", "fmt")  # fmt: skip
 
 
-@dataclass(frozen=True)
-class PlannerOptions:
-    """What the command line can say to any planner; each planner takes what it needs."""
+def _ompl(name: str) -> Callable[[PlannerOptions], Planner]:
+    def make(o: PlannerOptions) -> Planner:
+        from cdmp.baselines.ompl import OMPLPlanner
 
-    time_limit: float = 1.0  # seconds, for classical planners
-    checkpoint: str | None = None  # learned planners: a run folder; None = bundled
-    device: str | None = None  # None: picked automatically
-    # learned diffusion planners (None: the checkpoint's own setting)
-    candidates: int | None = None
-    top_candidates: int | None = None
-    sample_steps: int | None = None
-    repair_rounds: int | None = None
-    replan_rounds: int | None = None  # cascade: re-plan what repair leaves invalid
-    attempts: int | None = None  # fresh draws while the plan fails the observation check
-    collision_check: str = "observed"  # or "truth": repair against the true obstacles
-    guidance: str | None = None  # cascade top level: None, "gt" or "noisy"
-    observed_guidance: float | None = None  # cascade: the observation guide's weight (0: off)
+        return OMPLPlanner(name, o)
 
-    def checkpoint_for(self, *names: str) -> str | None:
-        """``--checkpoint RUN`` (one learned planner) or ``--checkpoint a=RUN1,b=RUN2``;
-        the first of ``names`` found wins."""
-        if not self.checkpoint:
-            return None
-        if "=" not in self.checkpoint:
-            return self.checkpoint
-        pairs = dict(p.split("=", 1) for p in self.checkpoint.split(",") if "=" in p)
-        for n in names:
-            if n in pairs:
-                return pairs[n]
-        return None
+    return make
 
 
-class OMPLPlanner:
-    """A classical OMPL planner (shortcut + smoothed), as a benchmark planner."""
-
-    def __init__(self, name: str, options: PlannerOptions):
-        from cdmp.experts.ompl_planner import ExpertConfig
-
-        self.name = name
-        self.config = ExpertConfig(planner=name, time_limit=options.time_limit, n_states=None)
-        self._experts: dict[int, object] = {}
-
-    def plan(self, problem: Problem, robot: Robot, rng: np.random.Generator) -> PlanResult:
-        from cdmp.experts.ompl_planner import OMPLExpert
-
-        expert = self._experts.setdefault(id(robot), OMPLExpert(robot, self.config))
-        traj, info = expert.plan(problem.obstacles, problem.start, problem.goal)
-        return PlanResult(traj, info=info)
-
-
-def _ompl_factory(name: str) -> Callable[[PlannerOptions], Planner]:
-    return lambda options: OMPLPlanner(name, options)
-
-
-# name -> factory(options) -> Planner. Later parts of cdmp add their planners here.
-REGISTRY: dict[str, Callable[[PlannerOptions], Planner]] = {
-    name: _ompl_factory(name)
-    for name in (
-        "rrt-connect",
-        "rrt-star",
-        "rrt",
-        "bit-star",
-        "prm",
-        "informed-rrt-star",
-        "kpiece",
-        "fmt",
-    )
-}
-
-
-def _diffusion(
-    name: str,
-    repair: bool,
-    family: str = "cascade",
-    check: str | None = None,
-    guidance: str | None = None,
-    edmp: bool = False,
-    fallback: bool = False,
-) -> Callable[[PlannerOptions], Planner]:
+def _diffusion(name: str, **variant) -> Callable[[PlannerOptions], Planner]:
     """Learned diffusion planners share one sampler (``CascadePlanner``): the same candidates,
     batching and choice of the best candidate; they differ in checkpoint, repair, guidance."""
 
     def make(o: PlannerOptions) -> Planner:
-        from cdmp.cascade.guidance import collision_guide, ensemble, guidance_factory
-        from cdmp.cascade.planner import CascadePlanner  # torch loads only when asked for
+        from cdmp.cascade.planner import CascadePlanner, CascadeVariant
 
-        guide = None
-        kind = guidance or (o.guidance if family == "cascade" else None)
-        if kind:
-            guide = guidance_factory(kind)
-        if edmp:
-
-            def guide(problem, cascade, radius, gen):
-                clr, w, sm = ensemble(o.candidates or cascade.cfg.candidates)
-                return collision_guide(problem, cascade, radius, clr, w, sm, iters=2)
-
-        return CascadePlanner(
-            name,
-            o,
-            repair,
-            candidates=o.candidates,
-            sample_steps=o.sample_steps,
-            check=check or o.collision_check,
-            repair_rounds=o.repair_rounds,
-            replan_rounds=o.replan_rounds,
-            attempts=o.attempts,
-            fallback=fallback,
-            family=family,
-            guide=guide,
-            top_candidates=o.top_candidates,
-        )
+        return CascadePlanner(name, CascadeVariant(**variant), o)
 
     return make
 
@@ -149,20 +48,26 @@ def _chomp(o: PlannerOptions) -> Planner:
     return CHOMPPlanner()
 
 
+# name -> factory(options) -> Planner
+REGISTRY: dict[str, Callable[[PlannerOptions], Planner]] = {n: _ompl(n) for n in OMPL_PLANNERS}
 REGISTRY.update(
     {
-        "cascade": _diffusion("cascade", True),
-        "cascade-norepair": _diffusion("cascade-norepair", False),
+        "cascade": _diffusion("cascade"),
+        "cascade-norepair": _diffusion("cascade-norepair", repair=False),
         # beyond the paper: what repair leaves invalid is re-planned by RRT-Connect locally
-        "cascade-fallback": _diffusion("cascade-fallback", True, fallback=True),
-        "cascade-gt": _diffusion("cascade-gt", True, guidance="gt"),
-        "cascade-noisy": _diffusion("cascade-noisy", True, guidance="noisy"),
-        "cascade-norepair-gt": _diffusion("cascade-norepair-gt", False, guidance="gt"),
-        "cascade-norepair-noisy": _diffusion("cascade-norepair-noisy", False, guidance="noisy"),
-        "diffuser": _diffusion("diffuser", False, family="diffuser"),
-        "hdiffuser": _diffusion("hdiffuser", False, family="hdiffuser"),
+        "cascade-fallback": _diffusion("cascade-fallback", fallback=True),
+        "cascade-gt": _diffusion("cascade-gt", guidance="gt"),
+        "cascade-noisy": _diffusion("cascade-noisy", guidance="noisy"),
+        "cascade-norepair-gt": _diffusion("cascade-norepair-gt", repair=False, guidance="gt"),
+        "cascade-norepair-noisy": _diffusion(
+            "cascade-norepair-noisy", repair=False, guidance="noisy"
+        ),
+        "diffuser": _diffusion("diffuser", family="diffuser", repair=False),
+        "hdiffuser": _diffusion("hdiffuser", family="hdiffuser", repair=False),
         # EDMP uses the true geometry, for its guides and to pick the best sample
-        "edmp": _diffusion("edmp", False, family="diffuser", check="truth", edmp=True),
+        "edmp": _diffusion(
+            "edmp", family="diffuser", repair=False, check="truth", guidance="edmp"
+        ),  # fmt: skip
         "mpinets": _mpinets,
         "chomp": _chomp,
     }
@@ -174,5 +79,5 @@ def make_planner(name: str, options: PlannerOptions | None = None) -> Planner:
     if name in REGISTRY:
         return REGISTRY[name](options)
     if name.startswith("ompl:"):
-        return OMPLPlanner(name, options)
+        return _ompl(name)(options)
     raise KeyError(f"unknown planner {name!r}; known: {', '.join(sorted(REGISTRY))}")

@@ -7,6 +7,9 @@ Quaternions are ``[w, x, y, z]``.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -120,17 +123,87 @@ class ProblemSet:
 # ---------------------------------------------------------------------------------------------
 
 
+# the stages a learned planner times, in the order they run; ``sample-L{k}`` is level k's
+# sampler (top level first). Classical planners report "plan" alone.
+STAGES = ("observe", "encode", "sample", "screen", "check", "repair", "replan", "fallback")
+
+
+@dataclass
+class PlanRecord:
+    """What a planner reports about one plan, beside the trajectory (``cdmp.plans/v1``:
+    ``record``). Counts are ``None`` where the planner has no such thing.
+
+    Attributes:
+        candidates: dense plans sampled per draw (the best under the planner's check is kept).
+        violations: states the planner's own check flags on the chosen candidate, before
+            repair; ``violations_after``: after repair and re-planning (0: the planner
+            believes its plan valid).
+        attempts: draws made (a fresh batch while the plan fails the check).
+        repair_rounds, repaired_windows: rounds of lowest-level repair, windows re-sampled.
+        replanned_windows, replaced_windows: windows the whole cascade re-planned, and those
+            it spliced in.
+        fallback: the classical fallback's outcome, ``"segments"``, ``"whole"``,
+            ``"failed"``, or ``None`` when it did not run.
+        steps: rollout steps (a policy) or iterations (an optimiser).
+        error: why there is no plan, when there is none.
+        stages: seconds spent per stage (:data:`STAGES`; ``sample-L{k}`` per level).
+        detail: what only this planner reports (e.g. OMPL's own timings).
+    """
+
+    candidates: int | None = None
+    violations: int | None = None
+    violations_after: int | None = None
+    attempts: int | None = None
+    repair_rounds: int = 0
+    repaired_windows: int = 0
+    replanned_windows: int = 0
+    replaced_windows: int = 0
+    fallback: str | None = None
+    steps: int | None = None
+    error: str | None = None
+    stages: dict[str, float] = field(default_factory=dict)
+    detail: dict[str, Any] = field(default_factory=dict)
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        """``with record.stage("repair"): ...`` adds the block's wall time to that stage."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - t0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any] | None) -> PlanRecord:
+        """Reads :meth:`to_dict`'s output; unknown keys (a newer writer's) go to ``detail``."""
+        d = dict(d or {})
+        names = {f.name for f in dataclasses.fields(PlanRecord)}
+        extra = {k: d.pop(k) for k in list(d) if k not in names}
+        rec = PlanRecord(**d)
+        rec.detail.update(extra)
+        return rec
+
+
 @dataclass
 class PlanResult:
     """What every planner returns. ``trajectory`` is ``(H, D)`` or ``None`` (no plan)."""
 
     trajectory: np.ndarray | None
     time_s: float = 0.0
-    info: dict[str, Any] = field(default_factory=dict)
+    record: PlanRecord = field(default_factory=PlanRecord)
 
     @property
     def found(self) -> bool:
         return self.trajectory is not None
+
+
+def path_length(traj: np.ndarray) -> float:
+    """Sum of L2 distances between consecutive states of ``traj (H, D)`` (C-space)."""
+    traj = np.asarray(traj, dtype=np.float64)
+    return float(np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()) if len(traj) > 1 else 0.0
 
 
 @dataclass

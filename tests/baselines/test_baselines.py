@@ -7,10 +7,10 @@ import torch
 from cdmp.baselines.chomp import CHOMPPlanner
 from cdmp.baselines.train import train_baseline
 from cdmp.cascade.guidance import collision_guide
-from cdmp.cascade.model import Cascade, CascadeConfig
-from cdmp.cascade.observe import observe_image
+from cdmp.cascade.model import Cascade, CascadeConfig, SamplingConfig
 from cdmp.data.generate import GenerateConfig, generate
 from cdmp.geometry import Scene2D, sdf
+from cdmp.learned.observe import observe_image
 from cdmp.planners import PlannerOptions, make_planner
 from cdmp.robots import Disk2D
 from cdmp.types import Box2D, Circle, Problem
@@ -55,7 +55,10 @@ def runs(tmp_path_factory):
 )
 def test_each_learned_baseline_plans_through_the_protocol(runs, name, family):
     planner = make_planner(
-        name, PlannerOptions(checkpoint=f"{family}={runs[family]}", candidates=3, sample_steps=3)
+        name,
+        PlannerOptions(
+            checkpoint=f"{family}={runs[family]}", sampling={"candidates": 3, "sample_steps": 3}
+        ),
     )
     r = planner.plan(PROBLEM, Disk2D(0.03), np.random.default_rng(0))
     t = r.trajectory
@@ -79,7 +82,10 @@ def test_chomp_lowers_its_cost_and_clears_a_known_obstacle():
 
 def test_guided_sampling_moves_samples_away_from_an_obstacle():
     torch.manual_seed(0)
-    c = Cascade(CascadeConfig(steps=(1,), dims=(16, 32, 64), obs_dim=32, sample_steps=8))
+    c = Cascade(
+        CascadeConfig(steps=(1,), dims=(16, 32, 64), obs_dim=32),
+        sampling=SamplingConfig(sample_steps=8),
+    )
     p = Problem("g", [Box2D((0.0, 0.0), (0.3, 0.8))], np.array([-0.7, 0.0]), np.array([0.7, 0.0]))
     feats = c.encode(torch.as_tensor(observe_image(p, np.array([[-1, -1], [1, 1]])))[None])
     s, g = torch.tensor([[-0.7, 0.0]]), torch.tensor([[0.7, 0.0]])

@@ -5,13 +5,14 @@ import pytest
 import torch
 
 from cdmp.cascade.model import Cascade
-from cdmp.cascade.observe import ImageChecker, TruthChecker, observe_image, violations
-from cdmp.cascade.planner import CascadePlanner, bundled_checkpoint
+from cdmp.cascade.planner import CascadePlanner, CascadeVariant
 from cdmp.cascade.repair import invalid_segments, reference_variants, repair, repair_windows
 from cdmp.cascade.train import CascadeTrainConfig, train_cascade
 from cdmp.data.generate import GenerateConfig, generate
 from cdmp.evaluation.metrics import score_trajectory
+from cdmp.learned.observe import ImageChecker, TruthChecker, observe_image, violations
 from cdmp.planners import PlannerOptions
+from cdmp.planning import bundled_checkpoint
 from cdmp.robots import Disk2D
 from cdmp.types import Circle, Problem
 
@@ -47,9 +48,8 @@ def test_tiny_end_to_end(tiny_data, tmp_path, levels):
         rows = list(csv.DictReader(open(tmp_path / "train" / f"level-{k}" / "log.csv")))
         first, last = float(rows[0]["diffusion"]), float(rows[-1]["diffusion"])
         assert last < first, f"level {k}: loss {first} -> {last}"
-    planner = CascadePlanner(
-        "cascade", PlannerOptions(checkpoint=str(tmp_path)), True, candidates=2, sample_steps=3
-    )
+    opts = PlannerOptions(checkpoint=str(tmp_path), sampling={"candidates": 2, "sample_steps": 3})
+    planner = CascadePlanner("cascade", CascadeVariant(), opts)
     robot = Disk2D(0.03)
     p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.7, -0.6]), np.array([0.6, 0.7]))
     r = planner.plan(p, robot, np.random.default_rng(0))
@@ -59,9 +59,11 @@ def test_tiny_end_to_end(tiny_data, tmp_path, levels):
 
 
 def test_save_load_gives_identical_samples(tmp_path):
-    from cdmp.cascade.model import CascadeConfig
+    from cdmp.cascade.model import CascadeConfig, SamplingConfig
 
-    c = Cascade(CascadeConfig(dims=(16, 32, 64), obs_dim=32, sample_steps=4))
+    c = Cascade(
+        CascadeConfig(dims=(16, 32, 64), obs_dim=32), sampling=SamplingConfig(sample_steps=4)
+    )
     c.save(tmp_path)
     d = Cascade.load(tmp_path)
     obs = torch.rand(1, 64, 64)
@@ -213,9 +215,8 @@ def test_panda_cascade_trains_and_plans_on_point_clouds(panda_tiny_data, tmp_pat
     d = make_domain("panda-tabletop")
     robot = d.robot()
     p = d.sample(5, 0)
-    planner = CascadePlanner(
-        "cascade", PlannerOptions(checkpoint=str(run)), True, candidates=2, top_candidates=4
-    )
+    opts = PlannerOptions(checkpoint=str(run), sampling={"candidates": 2, "top_candidates": 4})
+    planner = CascadePlanner("cascade", CascadeVariant(), opts)
     r = planner.plan(p, robot, np.random.default_rng(0))
     assert r.trajectory.shape == (49, 7)
     np.testing.assert_allclose(r.trajectory[0], p.start)

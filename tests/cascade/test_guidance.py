@@ -3,9 +3,9 @@ import torch
 
 from cdmp.cascade.guidance import image_distance_field, observed_guide
 from cdmp.cascade.model import Cascade, CascadeConfig
-from cdmp.cascade.observe import observe_image
 from cdmp.geometry import Scene2D
 from cdmp.geometry.shapes2d import sdf
+from cdmp.learned.observe import observe_image
 from cdmp.types import Circle, Problem
 
 BOUNDS = np.array([[-1.0, -1.0], [1.0, 1.0]])

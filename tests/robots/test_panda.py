@@ -4,7 +4,8 @@ import torch
 
 from cdmp.geometry.shapes3d import Scene3D
 from cdmp.robots import make_robot
-from cdmp.robots.panda.bullet import MeshChecker, compare, random_primitives
+from cdmp.robots.panda.agreement import compare
+from cdmp.robots.panda.bullet import MeshChecker, random_primitives
 from cdmp.robots.panda.collision import SphereModel
 from cdmp.robots.panda.ik import grasp_pose, solve
 from cdmp.robots.panda.kinematics import LINKS, LOWER, NEUTRAL, UPPER, TorchFK, fk_numpy

@@ -11,7 +11,7 @@ import torch
 
 from cdmp.geometry.shapes2d import Scene2D
 from cdmp.geometry.torch2d import sdf_torch
-from cdmp.types import PlanResult
+from cdmp.types import PlanRecord, PlanResult
 
 
 @dataclass(frozen=True)
@@ -87,9 +87,15 @@ class CHOMPPlanner:
         return traj, history
 
     def plan(self, problem, robot, rng):
-        traj, hist = self.optimize(
-            problem.obstacles, problem.start, problem.goal, float(getattr(robot, "radius", 0.0))
-        )
+        rec = PlanRecord(steps=self.cfg.iterations)
+        with rec.stage("optimise"):
+            traj, hist = self.optimize(
+                problem.obstacles,
+                problem.start,
+                problem.goal,
+                float(getattr(robot, "radius", 0.0)),
+            )
         lo, hi = robot.lower + robot.radius, robot.upper - robot.radius
         traj[1:-1] = np.clip(traj[1:-1], lo, hi)
-        return PlanResult(traj, info={"final_cost": hist[-1], "first_cost": hist[0]})
+        rec.detail = {"final_cost": hist[-1], "first_cost": hist[0]}
+        return PlanResult(traj, record=rec)

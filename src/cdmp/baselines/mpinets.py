@@ -14,7 +14,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from cdmp.cascade.objectives import TrainingData
+from cdmp.data.normalize import Normalizer
+from cdmp.learned.data import TrainingData
+from cdmp.learned.observe import observe
 from cdmp.models.encoders import (
     POINTNET_DEFAULT,
     ConfigEncoder,
@@ -22,7 +24,8 @@ from cdmp.models.encoders import (
     PointNet2Encoder,
 )
 from cdmp.models.layers import mlp
-from cdmp.types import PlanResult
+from cdmp.planning import PlannerOptions, checkpoint_path
+from cdmp.types import PlanRecord, PlanResult
 
 MPINETS_FORMAT = "cdmp.mpinets/v1"
 
@@ -156,40 +159,38 @@ def load_mpinets(path, device="cpu") -> MPiNetsPolicy:
 class MPiNetsPlanner:
     name = "mpinets"
 
-    def __init__(self, options):
+    def __init__(self, options: PlannerOptions):
         self.options = options
         self._model = None
 
     def model(self, robot_name: str) -> MPiNetsPolicy:
         if self._model is None:
-            from cdmp.cascade.planner import bundled_checkpoint
-
-            self._model = load_mpinets(
-                self.options.checkpoint_for("mpinets") or bundled_checkpoint(robot_name, "mpinets")
-            )
+            path = checkpoint_path(self.options, robot_name, "mpinets", "mpinets")
+            self._model = load_mpinets(path)
         return self._model
 
     @torch.no_grad()
     def plan(self, problem, robot, rng):
-        from cdmp.cascade.observe import observe
-
         m = self.model(robot.name)
         cfg = m.cfg
-        lo, hi = torch.tensor(cfg.lower), torch.tensor(cfg.upper)
-
-        def norm(x):
-            return 2 * (torch.as_tensor(x, dtype=torch.float32) - lo) / (hi - lo) - 1
-
-        feat = m.encode_obs(torch.as_tensor(observe(problem, robot, cfg, rng))[None])
-        q, g = norm(problem.start)[None], norm(problem.goal)[None]
+        nz = Normalizer(cfg.lower, cfg.upper)
+        rec = PlanRecord()
+        with rec.stage("observe"):
+            obs = observe(problem, robot, cfg, rng)
+        with rec.stage("encode"):
+            feat = m.encode_obs(torch.as_tensor(obs)[None])
+        q = nz.norm(torch.as_tensor(problem.start, dtype=torch.float32))[None]
+        g = nz.norm(torch.as_tensor(problem.goal, dtype=torch.float32))[None]
         states = [np.asarray(problem.start, float)]
-        for _ in range(cfg.max_steps):
-            q = (q + m(feat, q, g)).clamp(-1, 1)
-            x = ((q[0] + 1) / 2 * (hi - lo) + lo).numpy().astype(np.float64)
-            states.append(x)
-            if robot.goal_error(x[None], problem.goal)[0] <= robot.goal_tolerance:
-                break
-        return PlanResult(np.stack(states), info={"steps": len(states) - 1})
+        with rec.stage("rollout"):
+            for _ in range(cfg.max_steps):
+                q = (q + m(feat, q, g)).clamp(-1, 1)
+                x = nz.denorm(q[0]).numpy().astype(np.float64)
+                states.append(x)
+                if robot.goal_error(x[None], problem.goal)[0] <= robot.goal_tolerance:
+                    break
+        rec.steps = len(states) - 1
+        return PlanResult(np.stack(states), record=rec)
 
 
 def train_mpinets(
@@ -206,7 +207,6 @@ def train_mpinets(
     points: tuple[int, int] = (4096, 2048),
     pointnet: tuple[int, int, int] = POINTNET_DEFAULT,
 ) -> MPiNetsPolicy:
-    from cdmp.cascade.model import CascadeConfig
     from cdmp.data.dataset import ExpertDataset
     from cdmp.training.loop import TrainConfig, pick_device, train
 
@@ -214,17 +214,6 @@ def train_mpinets(
     robot = ds.domain.robot()
     t = ds.column("trajectory").shape[1] - 1
     obs = "image" if robot.name == "disk2d" else "points"
-    ccfg = CascadeConfig(
-        steps=(1,),
-        T=t,
-        lower=robot.lower.tolist(),
-        upper=robot.upper.tolist(),
-        obs=obs,
-        n_scene_points=points[0],
-        n_robot_points=points[1],
-    )
-    rows = None if limit is None else np.arange(min(limit, len(ds)))
-    data = TrainingData(ds, ccfg, rows=rows)
     cfg = MPiNetsConfig(
         state_dim=robot.dof,
         obs=obs,
@@ -235,6 +224,8 @@ def train_mpinets(
         upper=tuple(robot.upper),
         radius=float(getattr(robot, "radius", 0.0)),
     )
+    rows = None if limit is None else np.arange(min(limit, len(ds)))
+    data = TrainingData(ds, cfg, rows=rows, states=t + 1)
     model = MPiNetsPolicy(cfg)
     tc = TrainConfig(
         steps=steps, batch_size=batch_size, lr=lr, seed=seed, snapshot_every=snapshot_every

@@ -83,6 +83,19 @@ def guidance_factory(kind: str, weight: float = 0.02, clearance: float = 0.02, n
     return make
 
 
+def edmp_guide(problem, cascade, radius: float, generator: torch.Generator | None = None):
+    """EDMP's guide: an ensemble of collision guides with the true geometry over the
+    cascade's candidates, two gradient steps each."""
+    clr, w, sm = ensemble(cascade.sampling.candidates)
+    return collision_guide(problem, cascade, radius, clr, w, sm, iters=2)
+
+
+def guide_factory(kind: str):
+    """``kind`` -> ``make(problem, cascade, radius, generator) -> guide``: ``"gt"``,
+    ``"noisy"`` (:func:`guidance_factory`) or ``"edmp"`` (:func:`edmp_guide`)."""
+    return edmp_guide if kind == "edmp" else guidance_factory(kind)
+
+
 def ensemble(n: int, specs=((0.0, 0.01, 0.0), (0.02, 0.02, 0.05), (0.05, 0.04, 0.1))):
     """Per-row ``(clearance, weight, smooth)`` tensors for ``n`` candidates split into
     ``len(specs)`` sub-batches (EDMP's ensemble of cost guides)."""

@@ -10,14 +10,16 @@ sampler call. Trajectories are ``(B, H, D)``, normalised to [-1, 1] by the robot
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import torch
 
 from cdmp.data.hierarchy import coarse_windows, densify, stitch
+from cdmp.data.normalize import Normalizer
 from cdmp.diffusion.samplers import SAMPLERS
 from cdmp.models.denoiser import Denoiser, DenoiserConfig
 from cdmp.models.encoders import POINTNET_DEFAULT
@@ -25,9 +27,15 @@ from cdmp.models.encoders import POINTNET_DEFAULT
 CASCADE_FORMAT = "cdmp.cascade/v1"
 
 
+@contextlib.contextmanager
+def _no_stage(name: str):
+    yield
+
+
 @dataclass
 class CascadeConfig:
-    """Shape of a cascade and how it samples.
+    """What a cascade is: its levels, horizons, observation and networks (how it samples is
+    :class:`SamplingConfig`, saved beside it).
 
     ``steps``: ``n_k`` for levels ``1..K`` (``n_1 = 1``: the dense plan); ``T`` = motions of
     the expert plan (``T + 1`` states), divisible by every ``n_k``, with ``T / n_k`` even.
@@ -50,23 +58,6 @@ class CascadeConfig:
     prediction: str = "sample"
     dims: tuple[int, ...] = (32, 64, 128)
     obs_dim: int = 256
-    # sampling
-    sampler: str = "ddim"
-    sample_steps: int = 5
-    candidates: int = 4
-    top_candidates: int = 64  # top-level plans screened (cheaply) before the best are refined
-    repair_rounds: int = 1
-    repair_samples: int = 8
-    # after repair: rounds of re-planning the invalid runs with the whole cascade, between
-    # the valid states around them (windows widening each round)
-    replan_rounds: int = 0
-    # top level guided away from what the robot observes (image only; 0: off): the step
-    # weight, and the clearance beyond the radius it asks for, on half of the candidates
-    observed_guidance: float = 0.0
-    guidance_clearance: float = 0.03
-    # fresh draws while the plan still fails the observation check (planners with repair)
-    attempts: int = 1
-    check_margin: float = 0.01
     # "reference": the paper's cascade (windows of 2r + 1 states with reference channels);
     # "subgoals": Hierarchical Diffuser (windows of r + 1 states between consecutive
     # sub-goals, conditioned on the two sub-goals only)
@@ -120,26 +111,74 @@ class CascadeConfig:
         return d
 
 
-# the fields of CascadeConfig that say how a cascade samples, as opposed to what it is
-# (levels, horizons, networks): a trained cascade can take another checkpoint's
-SAMPLING_FIELDS = (
-    "sampler",
-    "sample_steps",
-    "candidates",
-    "top_candidates",
-    "repair_rounds",
-    "repair_samples",
-    "attempts",
-    "replan_rounds",
-    "observed_guidance",
-    "guidance_clearance",
-    "check_margin",
-)
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How a trained cascade samples, screens and repairs a plan: saved with the checkpoint
+    (``cascade.json: sampling``), overridden per run with ``dataclasses.replace`` (the command
+    line's ``--candidates``, ``--repair-rounds`` ...). Every value means what it says: 0
+    repair rounds repairs nothing."""
+
+    sampler: str = "ddim"
+    sample_steps: int = 5  # denoising steps per level
+    candidates: int = 4  # dense plans per problem, in one batch (the best is kept)
+    top_candidates: int = 64  # top-level plans screened (cheaply) before the best are refined
+    repair_rounds: int = 1
+    repair_samples: int = 8  # lowest-level samples per repaired window
+    # after repair: rounds of re-planning the invalid runs with the whole cascade, between
+    # the valid states around them (windows widening each round)
+    replan_rounds: int = 0
+    # top level guided away from what the robot observes (image only; 0: off): the step
+    # weight, and the clearance beyond the radius it asks for, on half of the candidates
+    observed_guidance: float = 0.0
+    guidance_clearance: float = 0.03
+    # fresh draws while the plan still fails the observation check (planners with repair)
+    attempts: int = 1
+    check_margin: float = 0.01  # clearance the observation check asks for
+
+    def __post_init__(self):
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {sorted(SAMPLERS)}, got {self.sampler!r}")
+        at_least = {
+            "sample_steps": 1,
+            "candidates": 1,
+            "top_candidates": 0,
+            "repair_rounds": 0,
+            "repair_samples": 1,
+            "replan_rounds": 0,
+            "attempts": 1,
+        }
+        for name, low in at_least.items():
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise ValueError(f"sampling {name} must be an integer >= {low}, got {v!r}")
+        for name in ("observed_guidance", "guidance_clearance", "check_margin"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"sampling {name} must be >= 0, got {getattr(self, name)!r}")
+
+    @staticmethod
+    def field_names() -> tuple[str, ...]:
+        return tuple(f.name for f in fields(SamplingConfig))
+
+    def override(self, changes: dict) -> SamplingConfig:
+        """A copy with ``changes`` (only fields of this config; None values are left out)."""
+        unknown = set(changes) - set(self.field_names())
+        if unknown:
+            raise ValueError(f"not sampling settings: {', '.join(sorted(unknown))}")
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
 
 
-def make_scheduler(cfg: CascadeConfig, steps: int | None = None):
-    s = SAMPLERS[cfg.sampler](cfg.n_train_steps, cfg.schedule, cfg.prediction)
-    s.set_timesteps(steps or cfg.sample_steps)
+def split_config(d: dict) -> tuple[dict, dict]:
+    """A ``cascade.json`` config of the first layout (sampling fields inside) -> ``(what the
+    cascade is, how it samples)``."""
+    names = set(SamplingConfig.field_names())
+    return {k: v for k, v in d.items() if k not in names}, {
+        k: v for k, v in d.items() if k in names
+    }
+
+
+def make_scheduler(cfg: CascadeConfig, sampling: SamplingConfig, steps: int | None = None):
+    s = SAMPLERS[sampling.sampler](cfg.n_train_steps, cfg.schedule, cfg.prediction)
+    s.set_timesteps(steps or sampling.sample_steps)
     return s
 
 
@@ -151,23 +190,28 @@ class Cascade:
         cfg: CascadeConfig,
         models: dict[int, Denoiser] | None = None,
         device: str | torch.device = "cpu",
+        sampling: SamplingConfig | None = None,
     ):
         self.cfg = cfg
+        self.sampling = sampling or SamplingConfig()
         self.device = torch.device(device)
         self.models = models or {
             k: Denoiser(cfg.denoiser_config(k)) for k in range(1, cfg.levels + 1)
         }
         for m in self.models.values():
             m.to(self.device).eval()
-        self.lo = torch.tensor(cfg.lower, dtype=torch.float32, device=self.device)
-        self.hi = torch.tensor(cfg.upper, dtype=torch.float32, device=self.device)
+        self.normalizer = Normalizer(cfg.lower, cfg.upper, self.device)
+
+    def with_sampling(self, sampling: SamplingConfig) -> Cascade:
+        """The same trained levels, sampling another way (nothing is copied)."""
+        return Cascade(self.cfg, self.models, self.device, sampling)
 
     # normalisation to [-1, 1] by the robot's limits
     def norm(self, q: torch.Tensor) -> torch.Tensor:
-        return 2 * (q - self.lo) / (self.hi - self.lo) - 1
+        return self.normalizer.norm(q)
 
     def denorm(self, x: torch.Tensor) -> torch.Tensor:
-        return (x + 1) / 2 * (self.hi - self.lo) + self.lo
+        return self.normalizer.denorm(x)
 
     # -----------------------------------------------------------------------------------------
     # sampling
@@ -197,7 +241,7 @@ class Cascade:
         values = torch.zeros(b, h, self.cfg.state_dim, device=self.device)
         values[:, 0] = first
         values[:, -1] = last
-        sched = make_scheduler(self.cfg, steps)
+        sched = make_scheduler(self.cfg, self.sampling, steps)
         return sample(
             lambda x, t: model(x, t, feat, q, ref),
             sched,
@@ -290,22 +334,29 @@ class Cascade:
         guide=None,
         top_n: int | None = None,
         screen=None,
+        record=None,
     ):
         """All levels: ``(P * n, T + 1, D)`` normalised dense candidates.
 
         With ``screen`` (``coarse (M, H_K, D) -> scores (M,)``, lower is better) and
         ``top_n > n``, the top level samples ``top_n`` plans per problem (cheap: short
         horizon) and only the ``n`` best-scored ones are refined by the lower levels.
+        ``record`` (a :class:`~cdmp.types.PlanRecord`): where the time of each level
+        (``sample-L{k}``) and of the screen goes.
         """
+        stage = record.stage if record is not None else _no_stage
         p = start.shape[0]
         m = top_n if (screen is not None and top_n and top_n > n) else n
-        x = self.sample_top(feats, start, goal, m, gen, guide)
+        with stage(f"sample-L{self.cfg.levels}"):
+            x = self.sample_top(feats, start, goal, m, gen, guide)
         if m > n:
-            scores = torch.as_tensor(screen(x), dtype=torch.float32).reshape(p, m)
-            keep = scores.argsort(dim=1, stable=True)[:, :n] + m * torch.arange(p)[:, None]
-            x = x[keep.reshape(-1)]
+            with stage("screen"):
+                scores = torch.as_tensor(screen(x), dtype=torch.float32).reshape(p, m)
+                keep = scores.argsort(dim=1, stable=True)[:, :n] + m * torch.arange(p)[:, None]
+                x = x[keep.reshape(-1)]
         for k in range(self.cfg.levels - 1, 0, -1):
-            x = self.refine(k, x, feats[k].repeat_interleave(n, 0), gen)
+            with stage(f"sample-L{k}"):
+                x = self.refine(k, x, feats[k].repeat_interleave(n, 0), gen)
         return x
 
     # -----------------------------------------------------------------------------------------
@@ -313,7 +364,8 @@ class Cascade:
     # -----------------------------------------------------------------------------------------
 
     def save(self, path: str | os.PathLike) -> None:
-        """``path/cascade.json`` + ``path/level-k/{config.json, model.safetensors}``."""
+        """``path/cascade.json`` (``config``: what it is, ``sampling``: how it samples) +
+        ``path/level-k/{config.json, model.safetensors}``."""
         from cdmp.io import atomic_write_text
         from cdmp.training.loop import save_model
 
@@ -323,27 +375,47 @@ class Cascade:
             save_model(path / f"level-{k}", m, m.cfg.to_dict(), level=k)
         atomic_write_text(
             path / "cascade.json",
-            json.dumps({"format": CASCADE_FORMAT, "config": self.cfg.to_dict()}, indent=1),
+            json.dumps(
+                {
+                    "format": CASCADE_FORMAT,
+                    "config": self.cfg.to_dict(),
+                    "sampling": asdict(self.sampling),
+                },
+                indent=1,
+            ),
         )
 
     @staticmethod
     def load(path: str | os.PathLike, device: str | torch.device = "cpu") -> Cascade:
-        from cdmp.io import InputError
         from cdmp.training.loop import load_state
 
         path = Path(path)
-        f = path / "cascade.json"
-        if not f.exists():
-            raise InputError(
-                f, "not a cascade checkpoint (no cascade.json); train one with `cdmp train`"
-            )
-        meta = json.loads(f.read_text())
-        if meta.get("format") != CASCADE_FORMAT:
-            raise InputError(f, f"unknown format tag {meta.get('format')!r}", field="format")
-        cfg = CascadeConfig(**meta["config"])
+        cfg, scfg = read_configs(path)
         models = {}
         for k in range(1, cfg.levels + 1):
             m = Denoiser(cfg.denoiser_config(k))
             m.load_state_dict(load_state(path / f"level-{k}"))
             models[k] = m
-        return Cascade(cfg, models, device)
+        return Cascade(cfg, models, device, scfg)
+
+
+def read_configs(path: str | os.PathLike) -> tuple[CascadeConfig, SamplingConfig]:
+    """``path/cascade.json`` (a checkpoint folder, or the file) -> ``(what the cascade is,
+    how it samples)``; the first layout, with both in ``config``, is read too."""
+    from cdmp.io import InputError
+
+    f = Path(path)
+    f = f / "cascade.json" if f.is_dir() or not f.suffix else f
+    if not f.exists():
+        raise InputError(
+            f, "not a cascade checkpoint (no cascade.json); train one with `cdmp train`"
+        )
+    meta = json.loads(f.read_text())
+    if meta.get("format") != CASCADE_FORMAT:
+        raise InputError(f, f"unknown format tag {meta.get('format')!r}", field="format")
+    structure, sampling = split_config(meta["config"])
+    sampling.update(meta.get("sampling", {}))
+    try:
+        return CascadeConfig(**structure), SamplingConfig(**sampling)
+    except (TypeError, ValueError) as e:
+        raise InputError(f, f"bad cascade config: {e}", field="config") from None

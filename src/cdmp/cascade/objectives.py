@@ -11,9 +11,7 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -22,7 +20,7 @@ import torch.nn.functional as F
 from cdmp.cascade.model import CascadeConfig
 from cdmp.data.hierarchy import densify, subsample_offsets
 from cdmp.diffusion.samplers import DDIMScheduler
-from cdmp.geometry.torch2d import sdf_torch
+from cdmp.learned.data import TrainingData
 
 
 @dataclass
@@ -33,137 +31,6 @@ class LossConfig:
     ref_noise: float = 0.12  # max std of the noise on reference points (normalised units)
     pool_fraction: float = 0.5  # share of lower-level batches whose reference is from the pool
     per_obs: int = 4  # samples (offsets / windows) per observation in a batch
-
-
-class TrainingData:
-    """An expert dataset in memory, normalised, with rendered observations.
-
-    ``traj (N, T + 1, D)`` float32 in [-1, 1]; ``images (N, S, S)`` uint8; obstacle tensors
-    for the collision loss (world units): ``boxes (N, P, 6)``, ``circles (N, Q, 3)`` + masks.
-    """
-
-    def __init__(
-        self, dataset, cfg: CascadeConfig, limit: int | None = None, rows: np.ndarray | None = None
-    ):
-
-        n = len(dataset)
-        rows = np.arange(n if limit is None else min(n, limit)) if rows is None else rows
-        traj = dataset.column("trajectory")[rows]
-        if traj.shape[1] != cfg.T + 1:
-            raise ValueError(
-                f"dataset plans have {traj.shape[1]} states, the cascade expects "
-                f"T + 1 = {cfg.T + 1}"
-            )
-        lo, hi = np.asarray(cfg.lower), np.asarray(cfg.upper)
-        self.traj = torch.tensor(2 * (traj - lo) / (hi - lo) - 1, dtype=torch.float32)
-        self.rows = rows
-        self.cfg = cfg
-        self.lo = torch.tensor(lo, dtype=torch.float32)
-        self.hi = torch.tensor(hi, dtype=torch.float32)
-        if cfg.obs == "image":
-            self._init_image(dataset, rows, cfg)
-        else:
-            self._init_points(dataset, rows)
-
-    def _init_image(self, dataset, rows, cfg):
-        self.images = torch.from_numpy(_images(dataset, cfg.image_size)[rows])
-        b = dataset.column("boxes")[rows]
-        nb = dataset.column("n_boxes")[rows]
-        c = dataset.column("circles")[rows]
-        nc = dataset.column("n_circles")[rows]
-        packed = np.zeros(b.shape[:2] + (6,))
-        packed[..., :2] = b[..., :2]
-        packed[..., 2:4] = b[..., 2:4] / 2
-        packed[..., 4] = np.cos(b[..., 4])
-        packed[..., 5] = np.sin(b[..., 4])
-        self.boxes = torch.tensor(packed, dtype=torch.float32)
-        self.box_mask = torch.from_numpy(np.arange(b.shape[1])[None] < nb[:, None])
-        self.circles = torch.tensor(c, dtype=torch.float32)
-        self.circle_mask = torch.from_numpy(np.arange(c.shape[1])[None] < nc[:, None])
-
-    def _init_points(self, dataset, rows):
-        from cdmp.geometry.shapes3d import pack_rows
-        from cdmp.robots.panda.collision import SphereModel
-
-        keys = ("cuboids", "n_cuboids", "cylinders", "n_cylinders", "spheres", "n_spheres")
-        self.arrays = {k: dataset.column(k)[rows] for k in keys}
-        self.starts = dataset.column("start")[rows]
-        self.packed = pack_rows(*(self.arrays[k] for k in keys))
-        self.spheres = SphereModel()
-
-    def __len__(self) -> int:
-        return len(self.traj)
-
-    def denorm(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalised states ``(..., D)`` in [-1, 1] -> world units."""
-        return (x + 1) / 2 * (self.hi - self.lo) + self.lo
-
-    def image(self, idx) -> torch.Tensor:
-        return self.images[idx].float() / 255.0
-
-    def obs(self, idx, rng: np.random.Generator) -> torch.Tensor:
-        """Observations of rows ``idx``: images ``(P, S, S)`` or labelled clouds
-        ``(P, N, 4)`` (sampled afresh: a new view of the same scene every time)."""
-        if self.cfg.obs == "image":
-            return self.image(idx)
-        from cdmp.geometry.sampling3d import observe_points_rows
-
-        idx = np.asarray(idx)
-        clouds = observe_points_rows(
-            {k: v[idx] for k, v in self.arrays.items()},
-            self.starts[idx],
-            rng,
-            self.cfg.n_scene_points,
-            self.cfg.n_robot_points,
-        )
-        return torch.tensor(clouds, dtype=torch.float32)
-
-    def hinge(self, x: torch.Tensor, rows: torch.Tensor, radius: float, margin: float):
-        """Mean penetration hinge of states and motion midpoints ``x (B, H, D)`` (world units)
-        against rows' true obstacles -> ``(B,)``."""
-        pts = torch.cat([x, (x[:, 1:] + x[:, :-1]) / 2], dim=1)
-        if self.cfg.obs == "image":
-            d = sdf_torch(
-                pts,
-                self.boxes[rows],
-                self.circles[rows],
-                self.box_mask[rows],
-                self.circle_mask[rows],
-            )
-            return F.relu(radius + margin - d).mean(dim=1)
-        from cdmp.geometry.shapes3d import sdf_torch_rows
-
-        w = self.spheres.centres(pts.double()).float()  # (B, M, S, 3)
-        b, m, n_s, _ = w.shape
-        packed = {k: v[rows] for k, v in self.packed.items()}
-        d = sdf_torch_rows(w.reshape(b, m * n_s, 3), packed).reshape(b, m, n_s)
-        r = self.spheres.s_local[:, 3].float()
-        return F.relu(r + margin - d).sum(-1).mean(dim=1)
-
-
-def _images(dataset, size: int) -> np.ndarray:
-    """Top-down images of every row, uint8, cached beside the dataset (rendering 40k scenes
-    takes a while; the cache is written atomically)."""
-    from cdmp.geometry import Scene2D, render_occupancy
-
-    cache = Path(dataset.path) / f"images-{size}.npy"
-    if cache.exists():
-        imgs = np.load(cache)
-        if len(imgs) == len(dataset):
-            return imgs
-    bounds = dataset.domain.config.bounds
-    boxes, nb = dataset.column("boxes"), dataset.column("n_boxes")
-    circles, nc = dataset.column("circles"), dataset.column("n_circles")
-    out = np.empty((len(dataset), size, size), np.uint8)
-    for i in range(len(dataset)):
-        b = boxes[i, : nb[i]]
-        packed = np.c_[b[:, :2], b[:, 2:4] / 2, np.cos(b[:, 4]), np.sin(b[:, 4])]
-        scene = Scene2D(packed.reshape(-1, 6), circles[i, : nc[i]].reshape(-1, 3))
-        out[i] = np.round(render_occupancy(scene, bounds, size) * 255)
-    tmp = cache.with_name(f".{cache.name}.{os.getpid()}.tmp.npy")
-    np.save(tmp, out)
-    os.replace(tmp, cache)
-    return out
 
 
 def collision_hinge(

@@ -1,86 +1,71 @@
-"""``cascade`` and ``cascade-norepair`` as planners for ``cdmp plan`` and ``cdmp bench``."""
+"""The learned diffusion planners (``cascade`` and its variants, ``diffuser``,
+``hdiffuser``, ``edmp``) for ``cdmp plan`` and ``cdmp bench``: one sampler, many variants."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from cdmp.cascade.guidance import observed_guide
+from cdmp.cascade.guidance import guide_factory, observed_guide
 from cdmp.cascade.model import Cascade
-from cdmp.cascade.observe import TruthChecker, observe, observed_checker, violations
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
-from cdmp.evaluation.metrics import path_length
-from cdmp.planners import PlannerOptions
+from cdmp.learned.observe import TruthChecker, observe, observed_checker, violations
+from cdmp.planning import PlannerOptions, checkpoint_path
+from cdmp.types import PlanRecord, PlanResult, path_length
 
 
-def bundled_checkpoint(robot: str, method: str = "cascade") -> str:
-    """The checkpoint shipped in the package for ``robot`` and ``method``."""
-    from importlib import resources
+@dataclass(frozen=True)
+class CascadeVariant:
+    """What makes one learned diffusion planner differ from another (sampling settings are
+    the checkpoint's, see :class:`~cdmp.cascade.model.SamplingConfig`).
 
-    from cdmp.io import InputError
+    ``family``: the checkpoint it loads (``cascade``, ``diffuser``, ``hdiffuser``);
+    ``repair``: repair, re-plan and redraw while the plan fails its check (without: the
+    paper's one-shot ablation, a single draw); ``check``: what it checks against, None for
+    the options' ``collision_check``; ``guidance``: a top-level guide (``gt``, ``noisy``,
+    ``edmp``), None for the options' (cascade family only); ``fallback``: classical
+    re-planning of what is left invalid."""
 
-    path = resources.files("cdmp") / "assets" / "checkpoints" / f"{robot}-{method}"
-    if not path.is_dir():
-        raise InputError(
-            None,
-            f"no bundled {method} checkpoint for robot {robot!r}; pass "
-            f"--checkpoint RUN (see `cdmp train --method {method}`)",
-            field="--checkpoint",
-        )
-    return str(path)
+    family: str = "cascade"
+    repair: bool = True
+    check: str | None = None
+    guidance: str | None = None
+    fallback: bool = False
 
 
 class CascadePlanner:
     """Samples ``candidates`` cascaded plans in one batch, keeps the one with the fewest
     violations under the observation check (then the shortest), and repairs it."""
 
-    def __init__(
-        self,
-        name: str,
-        options: PlannerOptions,
-        do_repair: bool = True,
-        candidates: int | None = None,
-        sample_steps: int | None = None,
-        check: str = "observed",
-        guide=None,
-        repair_rounds: int | None = None,
-        replan_rounds: int | None = None,
-        family: str = "cascade",
-        top_candidates: int | None = None,
-        attempts: int | None = None,
-        fallback: bool = False,
-    ):
+    def __init__(self, name: str, variant: CascadeVariant, options: PlannerOptions):
         from cdmp.training.loop import pick_device
 
         self.name = name
-        self.family = family  # which checkpoint it loads: cascade, diffuser, hdiffuser
+        self.variant = variant
         self.options = options
-        self.do_repair = do_repair
         self.device = pick_device(options.device)
+        self.check = variant.check or options.collision_check
+        if self.check not in ("observed", "truth"):
+            raise ValueError(f"collision check must be 'observed' or 'truth', got {self.check!r}")
+        kind = variant.guidance or (options.guidance if variant.family == "cascade" else None)
+        self.guide = guide_factory(kind) if kind else None  # factory(problem, cascade, r, gen)
         self._cascades: dict[str, Cascade] = {}
-        self.candidates = candidates
-        self.top_candidates = top_candidates
-        self.sample_steps = sample_steps
-        if check not in ("observed", "truth"):
-            raise ValueError(f"collision check must be 'observed' or 'truth', got {check!r}")
-        self.check = check
-        self.repair_rounds = repair_rounds
-        self.replan_rounds = replan_rounds
-        self.attempts = attempts
-        self.fallback = fallback  # classical re-planning of what is left invalid
-        self.guide = guide  # optional factory(problem, cascade) -> guide fn (top level only)
 
     def cascade_for(self, robot_name: str) -> Cascade:
-        path = self.options.checkpoint_for(self.name, self.family) or bundled_checkpoint(
-            robot_name, self.family
-        )
+        """The checkpoint's cascade with the options' sampling overrides applied (once)."""
+        v = self.variant
+        path = checkpoint_path(self.options, robot_name, v.family, self.name, v.family)
         if path not in self._cascades:
             c = Cascade.load(path, self.device)
-            if self.sample_steps:
-                c.cfg.sample_steps = self.sample_steps
-            self._cascades[path] = c
+            self._cascades[path] = c.with_sampling(c.sampling.override(self._overrides(c)))
         return self._cascades[path]
+
+    def _overrides(self, c: Cascade) -> dict:
+        names = set(c.sampling.field_names())
+        return {k: v for k, v in self.options.sampling.items() if k in names}
 
     @staticmethod
     def _clip(traj: np.ndarray, robot) -> np.ndarray:
@@ -89,27 +74,28 @@ class CascadePlanner:
         m = float(getattr(robot, "radius", 0.0)) + 1e-6
         return np.clip(traj, robot.lower + m, robot.upper - m)
 
-    def plan(self, problem, robot, rng: np.random.Generator):
-        from cdmp.types import PlanResult
-
+    def plan(self, problem, robot, rng: np.random.Generator) -> PlanResult:
         c = self.cascade_for(robot.name)
+        sp = c.sampling
+        rec = PlanRecord(candidates=sp.candidates)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-        obs = observe(problem, robot, c.cfg, rng)
-        feats = c.encode(torch.as_tensor(obs)[None])
-        dev = c.device
-        s = c.norm(torch.as_tensor(problem.start, dtype=torch.float32, device=dev))[None]
-        g = c.norm(torch.as_tensor(problem.goal, dtype=torch.float32, device=dev))[None]
-        n = self.candidates or c.cfg.candidates
+        with rec.stage("observe"):
+            obs = observe(problem, robot, c.cfg, rng)
+        with rec.stage("encode"):
+            feats = c.encode(torch.as_tensor(obs)[None])
+            dev = c.device
+            s = c.norm(torch.as_tensor(problem.start, dtype=torch.float32, device=dev))[None]
+            g = c.norm(torch.as_tensor(problem.goal, dtype=torch.float32, device=dev))[None]
         radius = float(getattr(robot, "radius", 0.0))
-        guide = self.guide(problem, c, radius, gen) if self.guide else None
-        w = self.options.observed_guidance
-        w = c.cfg.observed_guidance if w is None else w
-        if guide is None and c.cfg.obs == "image" and w > 0:
-            guide = observed_guide(obs, c, radius, c.cfg.guidance_clearance, w)
-        if self.check == "truth":
-            checker = TruthChecker(robot, problem)
-        else:
-            checker = observed_checker(obs, robot, c.cfg)
+        with rec.stage("observe"):
+            guide = self.guide(problem, c, radius, gen) if self.guide else None
+            if guide is None and c.cfg.obs == "image" and sp.observed_guidance > 0:
+                guide = observed_guide(obs, c, radius, sp.guidance_clearance, sp.observed_guidance)
+        with rec.stage("check"):
+            if self.check == "truth":
+                checker = TruthChecker(robot, problem)
+            else:
+                checker = observed_checker(obs, robot, c.cfg, sp.check_margin)
 
         def screen(coarse: torch.Tensor) -> np.ndarray:
             # violations of each top-level plan, linearly densified to the dense resolution
@@ -117,68 +103,70 @@ class CascadePlanner:
             lin = c.denorm(densify(coarse, r)).cpu().numpy().astype(np.float64)
             return np.array([violations(checker, t).sum() + 1e-3 * path_length(t) for t in lin])
 
-        top_n = self.top_candidates or c.cfg.top_candidates
-        if c.cfg.levels == 1:  # a single full-horizon model: nothing cheap to screen
-            top_n = None
-        # without repair the planner is the paper's one-shot ablation: a single draw
-        attempts = max(1, self.attempts or c.cfg.attempts) if self.do_repair else 1
-        best_traj, best_info = None, None
+        # a single full-horizon model has nothing cheap to screen
+        top_n = sp.top_candidates if c.cfg.levels > 1 else None
+        attempts = sp.attempts if self.variant.repair else 1
+        best_traj, best = None, None
         for attempt in range(attempts):
-            traj, info = self._draw(
-                c, feats, s, g, n, gen, guide, top_n, screen, checker, robot, problem
-            )
-            info["attempts"] = attempt + 1
-            if best_info is None or info["remaining"] < best_info["remaining"]:
-                best_traj, best_info = traj, info
-            if best_info["remaining"] == 0:
+            traj, draw = self._draw(c, feats, s, g, gen, guide, top_n, screen, checker, robot,
+                                    problem, rec)  # fmt: skip
+            if best is None or draw.violations_after < best.violations_after:
+                best_traj, best = traj, draw
+            rec.attempts = attempt + 1
+            if best.violations_after == 0:
                 break
-        if self.fallback and best_info["remaining"] > 0:
-            best_traj, best_info["fallback"] = seeded_fallback(
-                best_traj, checker, robot, self.options.time_limit
-            )
-        return PlanResult(best_traj, info=best_info)
+        for k in ("violations", "violations_after", "repair_rounds", "repaired_windows",
+                  "replanned_windows", "replaced_windows"):  # fmt: skip
+            setattr(rec, k, getattr(best, k))
+        if self.variant.fallback and rec.violations_after > 0:
+            with rec.stage("fallback"):
+                best_traj, rec.fallback = seeded_fallback(
+                    best_traj, checker, robot, self.options.time_limit
+                )
+        return PlanResult(best_traj, record=rec)
 
-    def _draw(self, c, feats, s, g, n, gen, guide, top_n, screen, checker, robot, problem):
-        """One batch of candidates, the best of them repaired: ``(trajectory (H, D), info)``;
-        ``info["remaining"]`` counts the violations left under the planner's check."""
-        x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen)
-        cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
-        cands[:, 0], cands[:, -1] = problem.start, problem.goal
-        scores = [(int(violations(checker, t).sum()), path_length(t)) for t in cands]
+    def _draw(self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec):
+        """One batch of candidates, the best of them repaired: ``(trajectory (H, D), what
+        this draw did)``; its ``violations_after`` counts the violations left under the
+        planner's check. Stage times go to ``rec``."""
+        sp = c.sampling
+        n = sp.candidates
+        x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen, record=rec)
+        with rec.stage("check"):
+            cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
+            cands[:, 0], cands[:, -1] = problem.start, problem.goal
+            scores = [(int(violations(checker, t).sum()), path_length(t)) for t in cands]
         best = min(range(n), key=lambda i: scores[i])
         traj = cands[best]
-        info = {"candidates": n, "violations": scores[best][0]}
+        draw = PlanRecord(candidates=n, violations=scores[best][0])
+        draw.violations_after = draw.violations
 
         def settle(t: np.ndarray) -> np.ndarray:
             # repaired states are projected onto the limits too, and the plan re-counted
             t = self._clip(t, robot)
             t[0], t[-1] = problem.start, problem.goal
-            info["violations_after"] = int(violations(checker, t).sum())
+            draw.violations_after = int(violations(checker, t).sum())
             return t
 
-        if self.do_repair and scores[best][0] > 0:
+        if not (self.variant.repair and draw.violations > 0):
+            return traj, draw
+        with rec.stage("repair"):
             traj, rinfo = repair(
-                c,
-                traj,
-                checker,
-                feats[1],
-                gen,
-                c.cfg.repair_samples,
-                self.repair_rounds or c.cfg.repair_rounds,
+                c, traj, checker, feats[1], gen, sp.repair_samples, sp.repair_rounds
             )
-            info.update(rinfo)
+            draw.repair_rounds, draw.repaired_windows = rinfo["rounds"], rinfo["windows"]
             traj = settle(traj)
-            rounds = c.cfg.replan_rounds if self.replan_rounds is None else self.replan_rounds
-            h1, dense = c.cfg.horizon(1), c.cfg.T + 1
-            for r in range(rounds if c.cfg.levels > 1 else 0):
-                if info["violations_after"] == 0:
+        h1, dense = c.cfg.horizon(1), c.cfg.T + 1
+        with rec.stage("replan"):
+            for r in range(sp.replan_rounds if c.cfg.levels > 1 else 0):
+                if draw.violations_after == 0:
                     break
                 width = min(dense, (r + 2) * (h1 - 1) + 1)  # 2, 3, ... lowest-level spans
                 traj, pinfo = replan(c, traj, checker, feats, gen, width, n, top_n, screen)
                 traj = settle(traj)
-                info["replanned"] = info.get("replanned", 0) + pinfo["replanned"]
-        info["remaining"] = info.get("violations_after", info["violations"])
-        return traj, info
+                draw.replanned_windows += pinfo["replanned"]
+                draw.replaced_windows += pinfo["replaced"]
+        return traj, draw
 
 
 def seeded_fallback(

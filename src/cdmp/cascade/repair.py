@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from cdmp.cascade.observe import violations
 from cdmp.data.hierarchy import resample_index
-from cdmp.evaluation.metrics import path_length
+from cdmp.learned.observe import violations
+from cdmp.types import path_length
 
 
 def invalid_segments(bad: np.ndarray) -> list[tuple[int, int]]:

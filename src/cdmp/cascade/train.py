@@ -11,8 +11,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cdmp.cascade.model import Cascade, CascadeConfig
-from cdmp.cascade.objectives import LossConfig, LowerObjective, TopObjective, TrainingData
+from cdmp.cascade.model import Cascade, CascadeConfig, SamplingConfig
+from cdmp.cascade.objectives import LossConfig, LowerObjective, TopObjective
+from cdmp.io import atomic_path
+from cdmp.learned.data import TrainingData
 from cdmp.models.denoiser import Denoiser
 from cdmp.models.encoders import POINTNET_DEFAULT
 from cdmp.training.loop import TrainConfig, load_state, pick_device, train
@@ -88,7 +90,6 @@ def cascade_config_for(dataset, tcfg: CascadeTrainConfig) -> CascadeConfig:
         n_robot_points=tcfg.robot_points,
         pointnet=tcfg.pointnet,
         dims=tcfg.dims,
-        sample_steps=tcfg.sample_steps,
         lower_mode=tcfg.lower_mode,
     )
 
@@ -155,7 +156,8 @@ def train_cascade(
     ds = ExpertDataset(data_dir)
     cfg = cascade_config_for(ds, tcfg)
     rows = None if tcfg.limit is None else np.arange(min(tcfg.limit, len(ds)))
-    data = TrainingData(ds, cfg, rows=rows)
+    data = TrainingData(ds, cfg, rows=rows, states=cfg.T + 1)
+    sampling = SamplingConfig(sample_steps=tcfg.sample_steps)
     (out / "train").mkdir(parents=True, exist_ok=True)
     (out / "train" / "config.json").write_text(
         json.dumps(
@@ -211,14 +213,16 @@ def train_cascade(
                 p = load_file(str(pool_file))
                 pool = {"rows": p["rows"].numpy(), "coarse": p["coarse"]}
             else:
-                part = Cascade(cfg, {k: model}, dev)
+                part = Cascade(cfg, {k: model}, dev, sampling)
                 pool = build_pool(part, data, tcfg.pool_problems, tcfg.pool_samples, rng)
-                tmp = pool_file.with_name(".pool.tmp.safetensors")
-                save_file(
-                    {"rows": torch.as_tensor(pool["rows"]), "coarse": pool["coarse"].contiguous()},
-                    str(tmp),
-                )
-                os.replace(tmp, pool_file)
-    cascade = Cascade(cfg, models, dev)
+                with atomic_path(pool_file) as tmp:
+                    save_file(
+                        {
+                            "rows": torch.as_tensor(pool["rows"]),
+                            "coarse": pool["coarse"].contiguous(),
+                        },
+                        str(tmp),
+                    )
+    cascade = Cascade(cfg, models, dev, sampling)
     cascade.save(out)
     return cascade

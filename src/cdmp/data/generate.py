@@ -26,7 +26,7 @@ import numpy as np
 
 from cdmp import __version__
 from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert, seed_ompl
-from cdmp.io import InputError, write_json
+from cdmp.io import InputError, atomic_path, write_json
 from cdmp.scenes import make_domain
 
 DATASET_FORMAT = "cdmp.dataset/v1"
@@ -132,13 +132,11 @@ def make_shard(cfg: GenerateConfig, k: int) -> dict[str, np.ndarray]:
 def write_shard(path: Path, arrays: dict[str, np.ndarray], attrs: dict) -> None:
     import h5py
 
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         for key, a in arrays.items():
             f.create_dataset(key, data=a, compression="gzip", compression_opts=4, shuffle=True)
         for key, v in attrs.items():
             f.attrs[key] = v
-    os.replace(tmp, path)
 
 
 def _worker(args) -> tuple[int, int]:

@@ -12,9 +12,9 @@ import numpy as np
 
 from cdmp.evaluation.metrics import score_trajectory
 from cdmp.io import invalid_endpoints
-from cdmp.planners import Planner
+from cdmp.planning import Planner
 from cdmp.robots import make_robot
-from cdmp.types import PlanResult, ProblemSet
+from cdmp.types import STAGES, PlanRecord, PlanResult, ProblemSet
 
 
 def machine_description() -> str:
@@ -43,7 +43,7 @@ def run_planner(
     for k, p in enumerate(ps.problems):
         if p.id in skip:
             rows.append({"id": p.id, "valid": False, "reason": skip[p.id]})
-            plans.append((p.id, PlanResult(None, 0.0, {"error": skip[p.id]})))
+            plans.append((p.id, PlanResult(None, 0.0, PlanRecord(error=skip[p.id]))))
             if progress:
                 progress()
             continue
@@ -58,10 +58,10 @@ def run_planner(
             elapsed = time.perf_counter() - t0
             result = PlanResult(
                 None,
-                info={
-                    "error": f"{type(e).__name__}: {e}",
-                    "traceback": traceback.format_exc(limit=3),
-                },
+                record=PlanRecord(
+                    error=f"{type(e).__name__}: {e}",
+                    detail={"traceback": traceback.format_exc(limit=3)},
+                ),
             )
         result.time_s = elapsed
         score = score_trajectory(robot, p, result.trajectory)
@@ -69,8 +69,9 @@ def run_planner(
             score.success = False
             score.reason = (score.reason + "; " if score.reason else "") + "timed out"
         row = {"id": p.id, **asdict(score), "time_s": elapsed}
-        if "error" in result.info:
-            row["error"] = result.info["error"]
+        if result.record.error:
+            row["error"] = result.record.error
+        row["record"] = {k: v for k, v in result.record.to_dict().items() if k != "detail"}
         rows.append(row)
         plans.append((p.id, result))
         if progress:
@@ -88,6 +89,7 @@ def summarize(rows: Sequence[dict]) -> dict:
 
     times = np.array([r["time_s"] for r in valid])
     lengths = [r["path_length"] for r in valid if r["success"] and r["path_length"] is not None]
+    stages = stage_times(valid)
     return {
         "n_valid": n,
         "success_rate": rate("success"),
@@ -97,6 +99,25 @@ def summarize(rows: Sequence[dict]) -> dict:
         "mean_time_s": float(np.mean(times)) if n else None,
         "p95_time_s": float(np.percentile(times, 95)) if n else None,
         "median_path_length": float(np.median(lengths)) if lengths else None,
+        # per stage, over every valid problem (0 where a plan did not need the stage)
+        "median_stage_s": {k: float(np.median(v)) for k, v in stages.items()},
+        "mean_stage_s": {k: float(np.mean(v)) for k, v in stages.items()},
+    }
+
+
+def stage_times(rows: Sequence[dict]) -> dict[str, np.ndarray]:
+    """``{stage: seconds (n,)}`` over ``rows`` (0 where a plan did not run the stage), in the
+    order the stages run (:data:`~cdmp.types.STAGES`, levels top first)."""
+    names = {k for r in rows for k in ((r.get("record") or {}).get("stages") or {})}
+
+    def order(k: str):
+        base = "sample" if k.startswith("sample-L") else k
+        i = STAGES.index(base) if base in STAGES else len(STAGES)
+        return (i, -int(k[8:]) if k.startswith("sample-L") and k[8:].isdigit() else 0, k)
+
+    return {
+        k: np.array([((r.get("record") or {}).get("stages") or {}).get(k, 0.0) for r in rows])
+        for k in sorted(names, key=order)
     }
 
 
@@ -164,6 +185,36 @@ def results_table(results: dict, title: str | None = None):
     return t
 
 
+def stages_table(results: dict, title: str | None = None):
+    """A rich Table: the median (and mean) seconds of each stage, per planner that reports
+    more than one stage (the learned ones) -> Table or None."""
+    from rich.table import Table
+
+    per = {
+        n: (v.get("median_stage_s") or {}, v.get("mean_stage_s") or {})
+        for n, v in results["planners"].items()
+        if len(v.get("median_stage_s") or {}) > 1
+    }
+    if not per:
+        return None
+    names: list[str] = []
+    for med, _ in per.values():
+        names += [k for k in med if k not in names]
+    t = Table(title=title or "time per stage: median (mean)")
+    t.add_column("planner")
+    for k in names:
+        t.add_column(k, justify="right")
+    for n, (med, mean) in per.items():
+        t.add_row(
+            n,
+            *(
+                "-" if k not in med else f"{_fmt_time(med[k])} ({_fmt_time(mean[k])})"
+                for k in names
+            ),
+        )
+    return t
+
+
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f} %"
 
@@ -171,4 +222,6 @@ def _pct(x: float | None) -> str:
 def _fmt_time(s: float | None) -> str:
     if s is None or not np.isfinite(s):
         return "-"
+    if s == 0:
+        return "0"
     return f"{1000 * s:.1f} ms" if s < 1 else f"{s:.2f} s"

@@ -5,15 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from cdmp.robots.base import Robot
-from cdmp.types import PlanScore, Problem
+from cdmp.types import PlanScore, Problem, path_length
+
+__all__ = ["START_TOLERANCE", "path_length", "score_trajectory"]
 
 START_TOLERANCE = 1e-3  # a plan must begin at the start (learned planners inpaint it)
-
-
-def path_length(traj: np.ndarray) -> float:
-    """Sum of L2 distances between consecutive states of ``traj (H, D)``."""
-    traj = np.asarray(traj, dtype=np.float64)
-    return float(np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()) if len(traj) > 1 else 0.0
 
 
 def score_trajectory(

@@ -8,16 +8,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from cdmp.evaluation.figures import pyplot, save_figure
 from cdmp.types import Box2D, Circle, PlanResult, ProblemSet
-
-
-def _mpl():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def draw_problem_2d(
@@ -83,7 +75,7 @@ def show_problems(
         from cdmp.evaluation.plots3d import show_panda
 
         return show_panda(ps, out, plans, min(max_problems, 4), title)
-    plt = _mpl()
+    plt = pyplot()
     probs = ps.problems[:max_problems]
     n = len(probs)
     cols = min(4, n)
@@ -108,15 +100,5 @@ def show_problems(
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0.04 if plans else 0, 1, 1))
-    _save(fig, out)
+    save_figure(fig, out)
     plt.close(fig)
-
-
-def _save(fig, out) -> None:
-    """Atomic: a reader never sees half a PNG."""
-    out = str(out)
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    base, ext = os.path.splitext(out)
-    tmp = f"{base}.tmp{os.getpid()}{ext or '.png'}"
-    fig.savefig(tmp, dpi=130)
-    os.replace(tmp, out)

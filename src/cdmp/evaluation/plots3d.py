@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from cdmp.evaluation.figures import pyplot, save_figure
 from cdmp.geometry.shapes3d import quat_to_matrix
 from cdmp.types import Cuboid, Cylinder, PlanResult, Problem, Sphere
 
@@ -43,17 +44,8 @@ def _draw_obstacle(ax, o) -> None:
     ax.plot_surface(w[..., 0], w[..., 1], w[..., 2], color="0.6", alpha=0.3, linewidth=0)
 
 
-def _skeleton(q: np.ndarray) -> np.ndarray:
-    """Points along the arm for ``q (7,)``: link origins then the grasp point ``(L + 1, 3)``."""
-    from cdmp.robots.panda.ik import grasp_pose
-    from cdmp.robots.panda.kinematics import fk_numpy
-
-    f = fk_numpy(q[None])[0]
-    return np.vstack([f[:9, :3, 3], grasp_pose(q[None])[0, :3, 3]])
-
-
 def draw_problem_3d(ax, p: Problem, plans: dict[str, PlanResult | None], n_poses: int = 5) -> None:
-    from cdmp.robots.panda.ik import grasp_pose
+    from cdmp.robots.panda.ik import arm_skeleton, grasp_pose
 
     for o in p.obstacles:
         if not (isinstance(o, Cuboid) and o.size[0] > 2.5):  # the floor only clutters
@@ -64,7 +56,7 @@ def draw_problem_3d(ax, p: Problem, plans: dict[str, PlanResult | None], n_poses
         np.linspace(0, len(traj) - 1, n_poses if first is not None else 2).round().astype(int)
     )
     for j, i in enumerate(picks):
-        s = _skeleton(traj[i])
+        s = arm_skeleton(traj[i])
         shade = 0.25 + 0.75 * j / max(1, len(picks) - 1)
         ax.plot(
             *s.T, "-o", color=(0.1, 0.2 + 0.4 * shade, 0.6 + 0.3 * shade), lw=2, ms=2, alpha=shade
@@ -86,9 +78,7 @@ def draw_problem_3d(ax, p: Problem, plans: dict[str, PlanResult | None], n_poses
 
 
 def show_panda(ps, out, plans=None, max_problems: int = 4, title: str | None = None) -> None:
-    from cdmp.evaluation.plots import _mpl, _save
-
-    plt = _mpl()
+    plt = pyplot()
     probs = ps.problems[:max_problems]
     cols = min(2, len(probs))
     rows = math.ceil(len(probs) / cols)
@@ -105,5 +95,5 @@ def show_panda(ps, out, plans=None, max_problems: int = 4, title: str | None = N
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    _save(fig, out)
+    save_figure(fig, out)
     plt.close(fig)

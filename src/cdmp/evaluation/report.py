@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdmp.io import atomic_write_text, save_results
+from cdmp.io import atomic_path, atomic_write_text, save_results
 
 TABLE1 = ["mpinets", "diffuser", "edmp", "hdiffuser", "cascade"]
 TABLE2 = ["rrt-connect", "chomp", "cascade"]
@@ -93,10 +93,8 @@ def _md(rows) -> str:
 
 
 def _csv(path: Path, rows) -> None:
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         csv.writer(f).writerows(rows)
-    os.replace(tmp, path)
 
 
 def plan_cost_figure(results: dict, out: Path, names=("diffuser", "hdiffuser", "cascade")):

@@ -70,9 +70,8 @@ def _densify(traj: np.ndarray, step: float = 0.05) -> np.ndarray:
 
 
 def write_viewer(ps, out, plans: dict | None = None, max_problems: int = 16) -> None:
-    from cdmp.evaluation.plots3d import _skeleton
     from cdmp.io import atomic_write_text
-    from cdmp.robots.panda.ik import grasp_pose
+    from cdmp.robots.panda.ik import arm_skeleton, grasp_pose
 
     scenes = []
     for p in ps.problems[:max_problems]:
@@ -82,13 +81,13 @@ def write_viewer(ps, out, plans: dict | None = None, max_problems: int = 16) -> 
             if r is not None and r.trajectory is not None:
                 t = _densify(np.asarray(r.trajectory))
                 paths[name] = {
-                    "arm": [np.round(_skeleton(q), 4).tolist() for q in t],
+                    "arm": [np.round(arm_skeleton(q), 4).tolist() for q in t],
                     "ee": np.round(grasp_pose(t)[:, :3, 3], 4).tolist(),
                 }
         if not paths:
             t = np.stack([p.start, p.goal])
             paths["start / goal"] = {
-                "arm": [np.round(_skeleton(q), 4).tolist() for q in t],
+                "arm": [np.round(arm_skeleton(q), 4).tolist() for q in t],
                 "ee": [],
             }
         wires = [

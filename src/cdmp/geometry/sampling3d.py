@@ -1,22 +1,18 @@
-"""Points on 3D scenes and on the robot: what a depth camera would give, as MπNets uses.
+"""Points on 3D scenes: what a depth camera would give of the obstacles, as MπNets uses.
 
-``scene_points``: points on the obstacles' surfaces, in proportion to their areas.
-``robot_points``: points on the Panda's link hulls at a configuration (a fixed, area-weighted
-set per link, moved by forward kinematics). ``observe_points``: both, labelled (column 3:
-0 = robot, 1 = obstacle), with optional sensor noise and dropout.
+``scene_points``: points on the obstacles' surfaces, in proportion to their areas;
+``scene_points_rows``: the same for many packed dataset rows at once. (The robot's own points
+are the robot's business: ``cdmp.robots.panda.surface``.)
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 
 import numpy as np
 
 from cdmp.geometry.shapes3d import quat_to_matrix
 from cdmp.types import Cuboid, Cylinder, Obstacle, Sphere
-
-ROBOT, OBSTACLE = 0.0, 1.0
 
 
 def _area(o: Obstacle) -> float:
@@ -65,55 +61,6 @@ def scene_points(obstacles: Sequence[Obstacle], n: int, rng: np.random.Generator
     area = np.array([_area(o) for o in obstacles])
     counts = rng.multinomial(n, area / area.sum())
     return np.concatenate([_on_surface(o, c, rng) for o, c in zip(obstacles, counts) if c])
-
-
-@functools.cache
-def _robot_surface(n: int = 4096, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """A fixed set of ``n`` points on the link hulls (link frames): ``(link (n,), xyz (n, 3))``."""
-    from cdmp.robots.panda.spheres import hull_surface_points, link_hulls
-
-    rng = np.random.default_rng(seed)
-    hulls = link_hulls()
-    area = np.array([h.area for h in hulls])
-    counts = rng.multinomial(n, area / area.sum())
-    link = np.concatenate([np.full(c, i) for i, c in enumerate(counts)])
-    xyz = np.concatenate([hull_surface_points(h, c, rng) for h, c in zip(hulls, counts)])
-    return link, xyz
-
-
-def robot_points(q: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """``n`` points on the Panda's surface at ``q (7,)`` -> ``(n, 3)``."""
-    from cdmp.robots.panda.kinematics import fk_numpy
-
-    link, xyz = _robot_surface()
-    pick = rng.choice(len(link), n, replace=n > len(link))
-    f = fk_numpy(np.asarray(q)[None])[0][link[pick]]
-    return np.einsum("nij,nj->ni", f[:, :3, :3], xyz[pick]) + f[:, :3, 3]
-
-
-def observe_points(
-    obstacles: Sequence[Obstacle],
-    q_start: np.ndarray,
-    rng: np.random.Generator,
-    n_scene: int = 4096,
-    n_robot: int = 2048,
-    noise: float = 0.0,
-    dropout: float = 0.0,
-) -> np.ndarray:
-    """MπNets' observation: labelled points ``(n_scene + n_robot, 4)`` (x, y, z, label).
-
-    ``noise``: std (m) of Gaussian sensor noise; ``dropout``: share of scene points lost (the
-    survivors are resampled with replacement so that the size stays fixed)."""
-    pts = scene_points(obstacles, n_scene, rng)
-    if dropout > 0 and len(pts):
-        keep = pts[rng.random(len(pts)) >= dropout]
-        pts = keep[rng.integers(0, len(keep), n_scene)] if len(keep) else pts
-    if noise > 0:
-        pts = pts + rng.normal(0, noise, pts.shape)
-    rob = robot_points(q_start, n_robot, rng)
-    return np.concatenate(
-        [np.c_[rob, np.full(len(rob), ROBOT)], np.c_[pts, np.full(len(pts), OBSTACLE)]]
-    )
 
 
 def _quats_to_matrices(q: np.ndarray) -> np.ndarray:
@@ -206,39 +153,3 @@ def scene_points_rows(arrays: dict[str, np.ndarray], n: int, rng: np.random.Gene
         out[sel] = g[:, :3] + g[:, 3:4] * v / np.linalg.norm(v, axis=1, keepdims=True)
     out[area.sum(1) <= 0] = 0.0
     return out
-
-
-def robot_points_rows(q: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """:func:`robot_points` for many configurations ``q (P, 7)`` -> ``(P, n, 3)``."""
-    from cdmp.robots.panda.kinematics import fk_numpy
-
-    link, xyz = _robot_surface()
-    if n <= len(link):  # without replacement, as robot_points
-        pick = np.argsort(rng.random((len(q), len(link))), axis=1)[:, :n]
-    else:
-        pick = rng.integers(0, len(link), (len(q), n))
-    f = fk_numpy(q)  # (P, L, 4, 4)
-    fr = f[np.arange(len(q))[:, None], link[pick]]  # (P, n, 4, 4)
-    return np.einsum("pnij,pnj->pni", fr[..., :3, :3], xyz[pick]) + fr[..., :3, 3]
-
-
-def observe_points_rows(
-    arrays: dict[str, np.ndarray],
-    q_start: np.ndarray,
-    rng: np.random.Generator,
-    n_scene: int = 4096,
-    n_robot: int = 2048,
-) -> np.ndarray:
-    """:func:`observe_points` (no noise or dropout) for many rows: packed obstacles as in
-    :func:`scene_points_rows`, ``q_start (P, 7)`` -> labelled clouds ``(P, n_robot + n_scene,
-    4)``, robot points first."""
-    rob = robot_points_rows(np.asarray(q_start, dtype=np.float64), n_robot, rng)
-    pts = scene_points_rows(arrays, n_scene, rng)
-    p = len(rob)
-    return np.concatenate(
-        [
-            np.concatenate([rob, np.full((p, n_robot, 1), ROBOT)], 2),
-            np.concatenate([pts, np.full((p, n_scene, 1), OBSTACLE)], 2),
-        ],
-        1,
-    )

@@ -332,9 +332,9 @@ def _trim_log(path: Path, step: int) -> None:
         return
     keep = [r for r in rows if int(r["step"]) <= step]
     if len(keep) != len(rows):
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "w", newline="") as f:
+        from cdmp.io import atomic_path
+
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(keep)
-        os.replace(tmp, path)

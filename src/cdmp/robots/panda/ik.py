@@ -30,6 +30,12 @@ def grasp_pose(q: np.ndarray) -> np.ndarray:
     return f @ off
 
 
+def arm_skeleton(q: np.ndarray) -> np.ndarray:
+    """Points along the arm for ``q (7,)``: link origins then the grasp point ``(L + 1, 3)``."""
+    f = fk_numpy(q[None])[0]
+    return np.vstack([f[:9, :3, 3], grasp_pose(q[None])[0, :3, 3]])
+
+
 def _rotvec(r: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(N, 3, 3)`` -> rotation vectors ``(N, 3)``."""
     from scipy.spatial.transform import Rotation

@@ -1,4 +1,5 @@
 """What the robot sees, and collision checks against what it sees (not the true geometry).
+Shared by every learned planner (the cascade and the learned baselines).
 
 For ``disk2d`` the observation is a top-down occupancy image (the paper's 2D observation).
 A problem that carries its own ``pointcloud`` is rasterised into such an image (outlines
@@ -7,12 +8,14 @@ filled), so a user's sensor data replaces cdmp's rendering.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from cdmp.geometry import Scene2D, render_occupancy
-from cdmp.types import Problem
+from cdmp.geometry.sampling3d import scene_points, scene_points_rows
+from cdmp.types import Obstacle, Problem
 
 
 def observe_image(problem: Problem, bounds: np.ndarray, size: int = 64) -> np.ndarray:
@@ -135,6 +138,60 @@ def violations(checker, traj: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
+ROBOT, OBSTACLE = 0.0, 1.0  # the label column of a cloud
+
+
+def observe_points(
+    obstacles: Sequence[Obstacle],
+    q_start: np.ndarray,
+    rng: np.random.Generator,
+    n_scene: int = 4096,
+    n_robot: int = 2048,
+    noise: float = 0.0,
+    dropout: float = 0.0,
+) -> np.ndarray:
+    """MπNets' observation: labelled points ``(n_scene + n_robot, 4)`` (x, y, z, label).
+
+    ``noise``: std (m) of Gaussian sensor noise; ``dropout``: share of scene points lost (the
+    survivors are resampled with replacement so that the size stays fixed)."""
+    from cdmp.robots.panda.surface import robot_points  # numba: loaded for the Panda only
+
+    pts = scene_points(obstacles, n_scene, rng)
+    if dropout > 0 and len(pts):
+        keep = pts[rng.random(len(pts)) >= dropout]
+        pts = keep[rng.integers(0, len(keep), n_scene)] if len(keep) else pts
+    if noise > 0:
+        pts = pts + rng.normal(0, noise, pts.shape)
+    rob = robot_points(q_start, n_robot, rng)
+    return np.concatenate(
+        [np.c_[rob, np.full(len(rob), ROBOT)], np.c_[pts, np.full(len(pts), OBSTACLE)]]
+    )
+
+
+def observe_points_rows(
+    arrays: dict[str, np.ndarray],
+    q_start: np.ndarray,
+    rng: np.random.Generator,
+    n_scene: int = 4096,
+    n_robot: int = 2048,
+) -> np.ndarray:
+    """:func:`observe_points` (no noise or dropout) for many rows: packed obstacles as in
+    :func:`~cdmp.geometry.sampling3d.scene_points_rows`, ``q_start (P, 7)`` -> labelled
+    clouds ``(P, n_robot + n_scene, 4)``, robot points first."""
+    from cdmp.robots.panda.surface import robot_points_rows
+
+    rob = robot_points_rows(np.asarray(q_start, dtype=np.float64), n_robot, rng)
+    pts = scene_points_rows(arrays, n_scene, rng)
+    p = len(rob)
+    return np.concatenate(
+        [
+            np.concatenate([rob, np.full((p, n_robot, 1), ROBOT)], 2),
+            np.concatenate([pts, np.full((p, n_scene, 1), OBSTACLE)], 2),
+        ],
+        1,
+    )
+
+
 def observe_cloud(
     problem: Problem, rng: np.random.Generator, n_scene: int = 4096, n_robot: int = 2048
 ) -> np.ndarray:
@@ -143,13 +200,13 @@ def observe_cloud(
     A problem's own ``pointcloud`` is used instead of sampling: with 4 columns as given, with
     3 columns as obstacle points (resampled to ``n_scene``), robot points added at the start.
     """
-    from cdmp.geometry.sampling3d import OBSTACLE, observe_points, robot_points
-
     if problem.pointcloud is None:
         return observe_points(problem.obstacles, problem.start, rng, n_scene, n_robot)
     pc = np.asarray(problem.pointcloud, dtype=np.float64)
     if pc.shape[1] == 4:
         return pc
+    from cdmp.robots.panda.surface import robot_points
+
     pick = rng.choice(len(pc), n_scene, replace=len(pc) < n_scene)
     rob = robot_points(problem.start, n_robot, rng)
     return np.concatenate(
@@ -192,15 +249,18 @@ class CloudChecker:
 
 
 def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarray:
-    """The observation a cascade of config ``cfg`` takes: an image or a labelled cloud."""
+    """The observation a model of config ``cfg`` takes (``cfg.obs``: ``"image"`` of
+    ``cfg.image_size`` pixels, or ``"points"``: a labelled cloud of ``cfg.n_scene_points`` +
+    ``cfg.n_robot_points``) -> ``(S, S)`` or ``(N, 4)`` float32."""
     if cfg.obs == "image":
         return observe_image(problem, robot.bounds, cfg.image_size)
     return observe_cloud(problem, rng, cfg.n_scene_points, cfg.n_robot_points).astype(np.float32)
 
 
-def observed_checker(obs: np.ndarray, robot, cfg):
-    """A checker against what the robot sees (``obs`` from :func:`observe`)."""
+def observed_checker(obs: np.ndarray, robot, cfg, margin: float):
+    """A checker against what the robot sees (``obs`` from :func:`observe`), asking for
+    ``margin`` of clearance."""
     if cfg.obs == "image":
         radius = float(getattr(robot, "radius", 0.0))
-        return ImageChecker.from_image(obs, robot.bounds, radius, cfg.check_margin)
-    return CloudChecker(obs, robot, cfg.check_margin)
+        return ImageChecker.from_image(obs, robot.bounds, radius, margin)
+    return CloudChecker(obs, robot, margin)

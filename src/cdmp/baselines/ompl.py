@@ -1,0 +1,29 @@
+"""OMPL's planners (RRT-Connect, RRT*, BIT*, ...) as benchmark planners: the classical
+baselines, and the expert that labels the data."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert
+from cdmp.planning import PlannerOptions
+from cdmp.robots.base import Robot
+from cdmp.types import PlanRecord, PlanResult, Problem
+
+
+class OMPLPlanner:
+    """A classical OMPL planner (shortcut + smoothed), as a benchmark planner."""
+
+    def __init__(self, name: str, options: PlannerOptions):
+        self.name = name
+        self.config = ExpertConfig(planner=name, time_limit=options.time_limit, n_states=None)
+        self._experts: dict[int, OMPLExpert] = {}
+
+    def plan(self, problem: Problem, robot: Robot, rng: np.random.Generator) -> PlanResult:
+        expert = self._experts.setdefault(id(robot), OMPLExpert(robot, self.config))
+        rec = PlanRecord()
+        with rec.stage("plan"):
+            traj, info = expert.plan(problem.obstacles, problem.start, problem.goal)
+        rec.error = info.pop("error", None) if traj is None else None
+        rec.detail = info
+        return PlanResult(traj, record=rec)

@@ -1,0 +1,44 @@
+"""Points on the Panda's surface, as a depth camera sees the robot (MπNets' robot points):
+a fixed, area-weighted set of points per link hull (link frames), moved by forward
+kinematics."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from cdmp.robots.panda.kinematics import fk_numpy
+from cdmp.robots.panda.spheres import hull_surface_points, link_hulls
+
+
+@functools.cache
+def _robot_surface(n: int = 4096, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed set of ``n`` points on the link hulls (link frames): ``(link (n,), xyz (n, 3))``."""
+    rng = np.random.default_rng(seed)
+    hulls = link_hulls()
+    area = np.array([h.area for h in hulls])
+    counts = rng.multinomial(n, area / area.sum())
+    link = np.concatenate([np.full(c, i) for i, c in enumerate(counts)])
+    xyz = np.concatenate([hull_surface_points(h, c, rng) for h, c in zip(hulls, counts)])
+    return link, xyz
+
+
+def robot_points(q: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` points on the Panda's surface at ``q (7,)`` -> ``(n, 3)``."""
+    link, xyz = _robot_surface()
+    pick = rng.choice(len(link), n, replace=n > len(link))
+    f = fk_numpy(np.asarray(q)[None])[0][link[pick]]
+    return np.einsum("nij,nj->ni", f[:, :3, :3], xyz[pick]) + f[:, :3, 3]
+
+
+def robot_points_rows(q: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """:func:`robot_points` for many configurations ``q (P, 7)`` -> ``(P, n, 3)``."""
+    link, xyz = _robot_surface()
+    if n <= len(link):  # without replacement, as robot_points
+        pick = np.argsort(rng.random((len(q), len(link))), axis=1)[:, :n]
+    else:
+        pick = rng.integers(0, len(link), (len(q), n))
+    f = fk_numpy(q)  # (P, L, 4, 4)
+    fr = f[np.arange(len(q))[:, None], link[pick]]  # (P, n, 4, 4)
+    return np.einsum("pnij,pnj->pni", fr[..., :3, :3], xyz[pick]) + fr[..., :3, 3]
