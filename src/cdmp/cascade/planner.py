@@ -150,22 +150,25 @@ class CascadePlanner:
 
         if not (self.variant.repair and draw.violations > 0):
             return traj, draw
-        with rec.stage("repair"):
-            traj, rinfo = repair(
-                c, traj, checker, feats[1], gen, sp.repair_samples, sp.repair_rounds
-            )
-            draw.repair_rounds, draw.repaired_windows = rinfo["rounds"], rinfo["windows"]
-            traj = settle(traj)
-        h1, dense = c.cfg.horizon(1), c.cfg.T + 1
-        with rec.stage("replan"):
-            for r in range(sp.replan_rounds if c.cfg.levels > 1 else 0):
-                if draw.violations_after == 0:
-                    break
-                width = min(dense, (r + 2) * (h1 - 1) + 1)  # 2, 3, ... lowest-level spans
-                traj, pinfo = replan(c, traj, checker, feats, gen, width, n, top_n, screen)
+        if sp.repair_rounds > 0:
+            with rec.stage("repair"):
+                traj, rinfo = repair(
+                    c, traj, checker, feats[1], gen, sp.repair_samples, sp.repair_rounds
+                )
+                draw.repair_rounds, draw.repaired_windows = rinfo["rounds"], rinfo["windows"]
                 traj = settle(traj)
-                draw.replanned_windows += pinfo["replanned"]
-                draw.replaced_windows += pinfo["replaced"]
+        rounds = sp.replan_rounds if c.cfg.levels > 1 else 0
+        if rounds > 0 and draw.violations_after > 0:
+            h1, dense = c.cfg.horizon(1), c.cfg.T + 1
+            with rec.stage("replan"):
+                for r in range(rounds):
+                    if draw.violations_after == 0:
+                        break
+                    width = min(dense, (r + 2) * (h1 - 1) + 1)  # 2, 3, ... lowest-level spans
+                    traj, pinfo = replan(c, traj, checker, feats, gen, width, n, top_n, screen)
+                    traj = settle(traj)
+                    draw.replanned_windows += pinfo["replanned"]
+                    draw.replaced_windows += pinfo["replaced"]
         return traj, draw
 
 

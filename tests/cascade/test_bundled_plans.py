@@ -1,0 +1,78 @@
+"""The bundled disk2d cascade, run through the planner registry, makes the plans it made
+before the code around it was restructured (recorded in golden/), and its sampling
+overrides mean what they say."""
+
+import hashlib
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdmp.evaluation.bench import run_planner
+from cdmp.io import load_problems
+from cdmp.planners import PlannerOptions, make_planner
+from cdmp.planning import bundled_checkpoint
+
+GOLDEN = Path(__file__).parent / "golden" / "nav2d-demo-seed0.json"
+
+
+def _demo():
+    return load_problems(Path(str(resources.files("cdmp") / "assets" / "nav2d-demo.json")))
+
+
+def _weights_sha256() -> str:
+    h = hashlib.sha256()
+    for f in sorted(Path(bundled_checkpoint("disk2d")).rglob("model.safetensors")):
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.mark.parametrize("name", ["cascade", "cascade-norepair"])
+def test_bundled_cascade_makes_the_recorded_plans(name):
+    golden = json.loads(GOLDEN.read_text())
+    if golden["weights_sha256"] != _weights_sha256():
+        pytest.fail(
+            "the bundled disk2d weights changed since golden/ was recorded: rerun `cdmp plan "
+            "--problems <bundled nav2d-demo.json> --planner NAME --seed 0` with the code of the "
+            f"recording and write the trajectories into {GOLDEN.name}"
+        )
+    ps = _demo()
+    rows, plans = run_planner(make_planner(name, PlannerOptions()), ps, seed=golden["seed"])
+    want = golden["plans"][name]
+    assert set(want) == {pid for pid, _ in plans}
+    for pid, r in plans:
+        assert r.trajectory is not None, pid
+        np.testing.assert_allclose(r.trajectory, np.asarray(want[pid]), atol=1e-5, err_msg=pid)
+
+
+def test_repair_rounds_zero_repairs_nothing():
+    """With no repair, no re-planning and one draw, ``cascade`` is the one-shot ablation:
+    nothing is repaired, and the plan is ``cascade-norepair``'s to the bit."""
+    ps = _demo()
+    ps.problems = [ps.problems[-1]]  # its first draw collides under the planner's check
+    off = {"repair_rounds": 0, "replan_rounds": 0, "attempts": 1}
+    _, none = run_planner(make_planner("cascade", PlannerOptions(sampling=off)), ps)
+    _, one_shot = run_planner(make_planner("cascade-norepair", PlannerOptions()), ps)
+    _, some = run_planner(
+        make_planner("cascade", PlannerOptions(sampling={**off, "repair_rounds": 1})), ps
+    )
+    rec = none[0][1].record
+    assert rec.violations > 0, "the problem no longer needs repair: pick another"
+    assert rec.repair_rounds == 0 and rec.repaired_windows == 0 and rec.replanned_windows == 0
+    assert rec.violations_after == rec.violations
+    np.testing.assert_array_equal(none[0][1].trajectory, one_shot[0][1].trajectory)
+    # and one round does repair (so the zero above is the override's doing)
+    assert some[0][1].record.repair_rounds == 1 and some[0][1].record.repaired_windows >= 1
+    assert "repair" in some[0][1].record.stages and "repair" not in rec.stages
+
+
+def test_overrides_do_not_touch_the_cached_checkpoint():
+    """Two planners on one checkpoint with different overrides: each samples its own way
+    (``--sample-steps`` used to write into the loaded cascade's config)."""
+    a = make_planner("cascade", PlannerOptions(sampling={"sample_steps": 2}))
+    b = make_planner("cascade", PlannerOptions())
+    ca, cb = a.cascade_for("disk2d"), b.cascade_for("disk2d")
+    assert ca.sampling.sample_steps == 2 and cb.sampling.sample_steps == 5
+    assert ca.models is not cb.models or ca.sampling is not cb.sampling
