@@ -363,7 +363,7 @@ def cmd_import(a) -> int:
 def cmd_demo(a) -> int:
     from rich.console import Console
 
-    from cdmp.evaluation.bench import bench, results_table
+    from cdmp.evaluation.bench import bench, results_table, stages_table
     from cdmp.evaluation.plots import show_problems
     from cdmp.experts.ompl_planner import seed_ompl
     from cdmp.io import load_problems, save_plans, save_results
@@ -382,7 +382,11 @@ def cmd_demo(a) -> int:
         save_plans(out / f"{name}.plans.json", name, str(src), pl)
         per[name] = dict(pl)
     show_problems(ps, out / "demo.png", per, title="cdmp demo: bundled nav2d problems")
-    Console().print(results_table(results, title=f"cdmp demo: {len(ps)} bundled nav2d problems"))
+    con = Console()
+    con.print(results_table(results, title=f"cdmp demo: {len(ps)} bundled nav2d problems"))
+    stages = stages_table(results)
+    if stages is not None:
+        con.print(stages)
     print(f"wrote {out / 'demo.png'}, {out / 'results.json'}")
     return 0
 

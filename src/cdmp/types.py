@@ -123,11 +123,6 @@ class ProblemSet:
 # ---------------------------------------------------------------------------------------------
 
 
-# the stages a learned planner times, in the order they run; ``sample-L{k}`` is level k's
-# sampler (top level first). Classical planners report "plan" alone.
-STAGES = ("observe", "encode", "sample", "screen", "check", "repair", "replan", "fallback")
-
-
 @dataclass
 class PlanRecord:
     """What a planner reports about one plan, beside the trajectory (``cdmp.plans/v1``:
@@ -146,7 +141,10 @@ class PlanRecord:
             ``"failed"``, or ``None`` when it did not run.
         steps: rollout steps (a policy) or iterations (an optimiser).
         error: why there is no plan, when there is none.
-        stages: seconds spent per stage (:data:`STAGES`; ``sample-L{k}`` per level).
+        stages: seconds spent per stage, in the order they ran: ``observe``, ``encode``,
+            ``check`` (building the check, scoring candidates), ``sample-L{k}`` (level k's
+            sampler, top first), ``screen``, ``repair``, ``replan``, ``fallback`` for the
+            diffusion planners; ``rollout``, ``optimise`` or ``plan`` for the others.
         detail: what only this planner reports (e.g. OMPL's own timings).
     """
 

@@ -197,3 +197,26 @@ def test_html_viewer_holds_every_state_of_the_plan(tmp_path):
     steps = int(np.ceil(np.abs(np.diff(traj, axis=0)).max(axis=1) / 0.05).clip(min=1).sum())
     assert len(arm) == steps + 1 and len(arm[0]) == 10  # densified for display; 10 points
     assert data[0]["wires"]
+
+
+def test_bench_reports_stage_times_of_learned_planners():
+    from importlib import resources
+
+    from cdmp.evaluation.bench import bench, stages_table
+    from cdmp.io import load_problems
+
+    ps = load_problems(str(resources.files("cdmp") / "assets" / "nav2d-demo.json"))
+    ps.problems = ps.problems[:2]
+    planners = {n: make_planner(n) for n in ("cascade-norepair", "rrt-connect")}
+    res, plans = bench(ps, planners)
+    learned = res["planners"]["cascade-norepair"]
+    for stage in ("observe", "encode", "check", "sample-L2", "screen", "sample-L1"):
+        assert learned["median_stage_s"][stage] > 0, stage
+    assert "repair" not in learned["median_stage_s"]  # the one-shot ablation does not repair
+    row = learned["per_problem"][0]
+    assert row["record"]["candidates"] == 4 and row["record"]["attempts"] == 1
+    # the stages account for the plan's time (nothing big goes untimed)
+    rec = plans["cascade-norepair"][0][1]
+    assert 0.8 * rec.time_s < sum(rec.record.stages.values()) <= rec.time_s
+    assert list(res["planners"]["rrt-connect"]["median_stage_s"]) == ["plan"]
+    assert stages_table(res).row_count == 1  # only the learned planner has stages to show

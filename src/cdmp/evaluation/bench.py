@@ -14,7 +14,7 @@ from cdmp.evaluation.metrics import score_trajectory
 from cdmp.io import invalid_endpoints
 from cdmp.planning import Planner
 from cdmp.robots import make_robot
-from cdmp.types import STAGES, PlanRecord, PlanResult, ProblemSet
+from cdmp.types import PlanRecord, PlanResult, ProblemSet
 
 
 def machine_description() -> str:
@@ -107,18 +107,11 @@ def summarize(rows: Sequence[dict]) -> dict:
 
 def stage_times(rows: Sequence[dict]) -> dict[str, np.ndarray]:
     """``{stage: seconds (n,)}`` over ``rows`` (0 where a plan did not run the stage), in the
-    order the stages run (:data:`~cdmp.types.STAGES`, levels top first)."""
-    names = {k for r in rows for k in ((r.get("record") or {}).get("stages") or {})}
-
-    def order(k: str):
-        base = "sample" if k.startswith("sample-L") else k
-        i = STAGES.index(base) if base in STAGES else len(STAGES)
-        return (i, -int(k[8:]) if k.startswith("sample-L") and k[8:].isdigit() else 0, k)
-
-    return {
-        k: np.array([((r.get("record") or {}).get("stages") or {}).get(k, 0.0) for r in rows])
-        for k in sorted(names, key=order)
-    }
+    order the stages ran (that of the plan that ran the most of them)."""
+    recs = [(r.get("record") or {}).get("stages") or {} for r in rows]
+    names = list(max(recs, key=len, default={}))
+    names += [k for rec in recs for k in rec if k not in names]
+    return {k: np.array([rec.get(k, 0.0) for rec in recs]) for k in dict.fromkeys(names)}
 
 
 def bench(
@@ -186,7 +179,7 @@ def results_table(results: dict, title: str | None = None):
 
 
 def stages_table(results: dict, title: str | None = None):
-    """A rich Table: the median (and mean) seconds of each stage, per planner that reports
+    """A rich Table: the median / mean milliseconds of each stage, per planner that reports
     more than one stage (the learned ones) -> Table or None."""
     from rich.table import Table
 
@@ -200,18 +193,15 @@ def stages_table(results: dict, title: str | None = None):
     names: list[str] = []
     for med, _ in per.values():
         names += [k for k in med if k not in names]
-    t = Table(title=title or "time per stage: median (mean)")
+    t = Table(title=title or "time per stage, ms: median / mean over the problems")
     t.add_column("planner")
     for k in names:
         t.add_column(k, justify="right")
     for n, (med, mean) in per.items():
-        t.add_row(
-            n,
-            *(
-                "-" if k not in med else f"{_fmt_time(med[k])} ({_fmt_time(mean[k])})"
-                for k in names
-            ),
-        )
+        cells = [
+            "-" if k not in med else f"{1000 * med[k]:.1f} / {1000 * mean[k]:.1f}" for k in names
+        ]
+        t.add_row(n, *cells)
     return t
 
 
@@ -222,6 +212,4 @@ def _pct(x: float | None) -> str:
 def _fmt_time(s: float | None) -> str:
     if s is None or not np.isfinite(s):
         return "-"
-    if s == 0:
-        return "0"
     return f"{1000 * s:.1f} ms" if s < 1 else f"{s:.2f} s"
