@@ -141,7 +141,8 @@ class PlanRecord:
             ``"failed"``, or ``None`` when it did not run.
         steps: rollout steps (a policy) or iterations (an optimiser).
         error: why there is no plan, when there is none.
-        stages: seconds spent per stage, in the order they ran: ``observe``, ``encode``,
+        stages: seconds spent per stage, in the order they ran: ``load`` (a checkpoint, first
+            plan only), ``observe``, ``encode``,
             ``check`` (building the check, scoring candidates), ``sample-L{k}`` (level k's
             sampler, top first), ``screen``, ``repair``, ``replan``, ``fallback`` for the
             diffusion planners; ``rollout``, ``optimise`` or ``plan`` for the others.

@@ -171,10 +171,13 @@ class MPiNetsPlanner:
 
     @torch.no_grad()
     def plan(self, problem, robot, rng):
+        rec = PlanRecord()
+        if self._model is None:
+            with rec.stage("load"):  # the checkpoint, on the first plan only
+                self.model(robot.name)
         m = self.model(robot.name)
         cfg = m.cfg
         nz = Normalizer(cfg.lower, cfg.upper)
-        rec = PlanRecord()
         with rec.stage("observe"):
             obs = observe(problem, robot, cfg, rng)
         with rec.stage("encode"):

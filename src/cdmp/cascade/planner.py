@@ -75,9 +75,14 @@ class CascadePlanner:
         return np.clip(traj, robot.lower + m, robot.upper - m)
 
     def plan(self, problem, robot, rng: np.random.Generator) -> PlanResult:
-        c = self.cascade_for(robot.name)
+        rec = PlanRecord()
+        loaded = len(self._cascades)
+        with rec.stage("load"):  # the checkpoint, on the first plan only
+            c = self.cascade_for(robot.name)
+        if len(self._cascades) == loaded:
+            del rec.stages["load"]
         sp = c.sampling
-        rec = PlanRecord(candidates=sp.candidates)
+        rec.candidates = sp.candidates
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         with rec.stage("observe"):
             obs = observe(problem, robot, c.cfg, rng)
