@@ -314,6 +314,11 @@ def obstacle_to_json(o: Obstacle) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 
 
+# the Panda's robot descriptions (cdmp.robots.panda.kinematics.DESCRIPTIONS) and sphere sets
+PANDA_DESCRIPTIONS = ("moveit", "legacy")
+PANDA_SPHERES = ("fitted", "urdf")
+
+
 def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemSet:
     """Validate a decoded ``cdmp.problems/v1`` object into a :class:`ProblemSet`."""
     _check_format(path, data, PROBLEMS_FORMAT)
@@ -327,6 +332,13 @@ def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemS
     params = data.get("robot_params", {})
     if not isinstance(params, dict):
         raise ctx.err("robot_params", f"expected an object, got {_short(params)}")
+    if robot == "panda":
+        for key, allowed in (("description", PANDA_DESCRIPTIONS), ("spheres", PANDA_SPHERES)):
+            if key in params and params[key] not in allowed:
+                raise ctx.err(
+                    f"robot_params.{key}",
+                    f"unknown {key} {params[key]!r} (known: {', '.join(allowed)})",
+                )
     if robot == "disk2d" and "radius" in params:
         r = ctx.number(params, "radius", "robot_params.")
         if r < 0:

@@ -73,8 +73,11 @@ def test_collision_cost_gradcheck():
     rng = np.random.default_rng(4)
     scene = Scene3D.from_obstacles(random_primitives(rng, 20))
     sm = SphereModel().double()
-    q = torch.tensor(rng.uniform(LOWER, UPPER, (3, 7)), requires_grad=True)
-    assert (sm.cost(scene, q) > 0).any()
+    q = torch.tensor(rng.uniform(LOWER, UPPER, (64, 7)))
+    with torch.no_grad():
+        hit = sm.cost(scene, q) > 0
+    assert hit.sum() >= 2  # the check below must see penetrations, not only zeros
+    q = torch.cat([q[hit][:2], q[~hit][:1]]).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda x: sm.cost(scene, x, 0.01), (q,), eps=1e-6, atol=1e-5)
 
 

@@ -178,4 +178,5 @@ def import_moveit(directory: str | Path, tag: str | None = None) -> ProblemSet:
         problems.append(
             Problem(f"{d.name}-{k}".strip("-_"), read_scene(scenes[k]), start, goal, tags=tags)
         )
-    return ProblemSet("panda", {}, problems, None)
+    # MotionBenchMaker's problems were made valid under MoveIt's Panda description
+    return ProblemSet("panda", {"description": "moveit"}, problems, None)

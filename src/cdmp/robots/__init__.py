@@ -20,9 +20,13 @@ def make_robot(
     if name == "disk2d":
         return Disk2D(radius=float(params.get("radius", 0.03)), bounds=bounds)
     if name == "panda":
+        from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION
         from cdmp.robots.panda.robot import Panda  # numba kernels compile on first use
 
-        return Panda()
+        return Panda(
+            description=params.get("description", DEFAULT_DESCRIPTION),
+            spheres=params.get("spheres", "fitted"),
+        )
     raise ValueError(f"unknown robot {name!r}; known: {', '.join(ROBOTS)}")
 
 

@@ -4,31 +4,58 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
-from cdmp.robots.panda.kinematics import LINKS, urdf_path
+from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION, FINGER_OPENING, description, urdf_path
 from cdmp.types import Cuboid, Cylinder, Obstacle, Sphere
 
 
-class MeshChecker:
-    """A DIRECT pybullet world with the Panda (fingers open) and a scene's primitives."""
+def collision_urdf(urdf: Path) -> str:
+    """The URDF's text with visual elements dropped and mesh files made absolute, so that
+    pybullet loads the collision model alone (a description may ship no visual meshes)."""
+    import xml.etree.ElementTree as ET
 
-    def __init__(self, obstacles: Sequence[Obstacle] = ()):
+    root = ET.parse(urdf).getroot()
+    for link in root.findall("link"):
+        for v in link.findall("visual"):
+            link.remove(v)
+        for m in link.iter("mesh"):
+            fn = m.get("filename", "").split("://", 1)[-1]
+            m.set("filename", str((Path(urdf).parent / fn).resolve()))
+    return ET.tostring(root, encoding="unicode")
+
+
+class MeshChecker:
+    """A DIRECT pybullet world with a Panda description's collision meshes (pybullet
+    collides each mesh's convex hull) and a scene's primitives."""
+
+    def __init__(self, obstacles: Sequence[Obstacle] = (), which: str = DEFAULT_DESCRIPTION):
+        import tempfile
+
         import pybullet as pb
 
         self.pb = pb
         self.cid = pb.connect(pb.DIRECT)
-        self.robot = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=self.cid)
+        d = description(which)
+        with tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / "robot.urdf"
+            f.write_text(collision_urdf(urdf_path(which)))
+            self.robot = pb.loadURDF(str(f), useFixedBase=True, physicsClientId=self.cid)
         n = pb.getNumJoints(self.robot, physicsClientId=self.cid)
         info = [pb.getJointInfo(self.robot, i, physicsClientId=self.cid) for i in range(n)]
         jname = [i[1].decode() for i in info]
+        links = d.links
         self.link_of = {-1: 0} | {
-            i: LINKS.index(info[i][12].decode()) for i in range(n) if info[i][12].decode() in LINKS
+            i: links.index(info[i][12].decode()) for i in range(n) if info[i][12].decode() in links
         }
-        self.arm = [jname.index(f"panda_joint{k}") for k in range(1, 8)]
-        for f in ("panda_finger_joint1", "panda_finger_joint2"):
-            pb.resetJointState(self.robot, jname.index(f), 0.04, physicsClientId=self.cid)
+        self.arm = [jname.index(j) for j in d.joints]
+        if which == "legacy":
+            for f in ("panda_finger_joint1", "panda_finger_joint2"):
+                pb.resetJointState(
+                    self.robot, jname.index(f), FINGER_OPENING, physicsClientId=self.cid
+                )
         self.bodies: list[int] = []
         self.set_scene(obstacles)
 
@@ -71,8 +98,18 @@ class MeshChecker:
             pb.getClosestPoints(self.robot, b, 0.0, physicsClientId=self.cid) for b in self.bodies
         )
 
+    def env_distance(self, q: np.ndarray, within: float) -> float:
+        """The meshes' smallest distance to any obstacle (negative: penetration), when it is
+        below ``within``; ``inf`` otherwise."""
+        self.set_config(q)
+        pb, best = self.pb, np.inf
+        for b in self.bodies:
+            for c in pb.getClosestPoints(self.robot, b, within, physicsClientId=self.cid):
+                best = min(best, c[8])
+        return best
+
     def self_pairs(self, q: np.ndarray) -> set[tuple[int, int]]:
-        """Link pairs ``(a, b)`` (ids of :data:`LINKS`, a < b) whose meshes touch."""
+        """Link pairs ``(a, b)`` (link ids of the description, a < b) whose meshes touch."""
         self.set_config(q)
         out = set()
         for c in self.pb.getClosestPoints(self.robot, self.robot, 0.0, physicsClientId=self.cid):

@@ -12,14 +12,25 @@ import numpy as np
 import torch
 
 from cdmp.geometry.shapes3d import Scene3D, obstacle_sdf, sdf_np, sdf_torch
-from cdmp.robots.panda.kinematics import LOWER, UPPER, TorchFK, chain, fk_numpy, link_frames_nb
+from cdmp.robots.panda.kinematics import (
+    DEFAULT_DESCRIPTION,
+    TorchFK,
+    asset_dir,
+    chain,
+    description,
+    fk_numpy,
+    link_frames_nb,
+)
 from cdmp.robots.panda.spheres import pairs, spheres
+from cdmp.robots.urdf import spheres_from_urdf
 
 
 @nb.njit(cache=True)
-def _sphere_centres(q, origin, parent, joint, s_link, s_local, frames, out):
-    """Link frames ``frames (L, 3, 4)`` and world sphere centres ``out (S, 3)`` for ``q (7,)``."""
-    link_frames_nb(q, origin, parent, joint, frames)
+def _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames,
+                    out):  # fmt: skip
+    """Link frames ``frames (L, 3, 4)`` and world sphere centres ``out (S, 3)`` for
+    ``q (dof,)``."""
+    link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
     for k in range(s_link.shape[0]):
         f = frames[s_link[k]]
         x, y, z = s_local[k, 0], s_local[k, 1], s_local[k, 2]
@@ -33,6 +44,10 @@ def _valid_one(
     origin,
     parent,
     joint,
+    kind,
+    axis,
+    scale,
+    offset,
     s_link,
     s_local,
     link_ball,
@@ -49,10 +64,10 @@ def _valid_one(
     w,
     lb,
 ):
-    for j in range(7):
+    for j in range(q.shape[0]):
         if q[j] < lo[j] or q[j] > hi[j]:
             return False
-    _sphere_centres(q, origin, parent, joint, s_link, s_local, frames, w)
+    _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames, w)
     n_obs = bound.shape[0]
     k0 = 0
     for li in range(link_ball.shape[0]):
@@ -105,6 +120,10 @@ def states_valid_nb(
     origin,
     parent,
     joint,
+    kind,
+    axis,
+    scale,
+    offset,
     s_link,
     s_local,
     link_ball,
@@ -129,6 +148,10 @@ def states_valid_nb(
             origin,
             parent,
             joint,
+            kind,
+            axis,
+            scale,
+            offset,
             s_link,
             s_local,
             link_ball,
@@ -174,6 +197,10 @@ def motions_valid_nb(
     origin,
     parent,
     joint,
+    kind,
+    axis,
+    scale,
+    offset,
     s_link,
     s_local,
     link_ball,
@@ -194,23 +221,28 @@ def motions_valid_nb(
     frames = np.empty((origin.shape[0], 3, 4))
     w = np.empty((s_link.shape[0], 3))
     lb = np.empty((origin.shape[0], 3))
-    q = np.empty(7)
+    dof = qa.shape[1]
+    q = np.empty(dof)
     for i in range(n):
         d = 0.0
-        for j in range(7):
+        for j in range(dof):
             d = max(d, abs(qb[i, j] - qa[i, j]))
         steps = max(1, int(np.ceil(d / res)))
         order = _coarse_to_fine(steps)
         ok = True
         for k in order:
             t = k / steps
-            for j in range(7):
+            for j in range(dof):
                 q[j] = qa[i, j] + t * (qb[i, j] - qa[i, j])
             if not _valid_one(
                 q,
                 origin,
                 parent,
                 joint,
+                kind,
+                axis,
+                scale,
+                offset,
                 s_link,
                 s_local,
                 link_ball,
@@ -233,20 +265,120 @@ def motions_valid_nb(
     return out
 
 
-class PandaModel:
-    """The sphere model's constant arrays (shared by every checker)."""
+@nb.njit(cache=True)
+def collision_flags_nb(
+    q,
+    origin,
+    parent,
+    joint,
+    kind,
+    axis,
+    scale,
+    offset,
+    s_link,
+    s_local,
+    prs,
+    cub,
+    cyl,
+    sph,
+    margin,
+    frames,
+    env,
+    self_hit,
+):
+    """What the spheres say collides at ``q (dof,)``: ``env (L, O)`` link-obstacle pairs (pack
+    order) with a sphere closer than its radius + ``margin``, ``self_hit (P,)`` overlapping
+    sphere pairs; ``frames (L, 3, 4)`` the link frames (all written in place)."""
+    w = np.empty((s_link.shape[0], 3))
+    _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames, w)
+    env[:, :] = False
+    n_obs = cub.shape[0] + cyl.shape[0] + sph.shape[0]
+    for k in range(s_link.shape[0]):
+        r = s_local[k, 3] + margin
+        for o in range(n_obs):
+            if not env[s_link[k], o]:
+                if obstacle_sdf(o, cub, cyl, sph, w[k, 0], w[k, 1], w[k, 2]) < r:
+                    env[s_link[k], o] = True
+    for p in range(prs.shape[0]):
+        a, b = prs[p, 0], prs[p, 1]
+        dx, dy, dz = w[a, 0] - w[b, 0], w[a, 1] - w[b, 1], w[a, 2] - w[b, 2]
+        rr = s_local[a, 3] + s_local[b, 3]
+        self_hit[p] = dx * dx + dy * dy + dz * dz < rr * rr
 
-    def __init__(self):
-        ch = chain()
-        self.origin = np.ascontiguousarray(ch.origin[:, :3, :])
-        self.parent = ch.parent.astype(np.int64)
-        self.joint = ch.joint.astype(np.int64)
+
+@nb.njit(cache=True)
+def vertex_certain_nb(frames, env, verts, vstart, cub, cyl, sph, margin):
+    """For each flagged link-obstacle pair of ``env (L, O)``: does a vertex of the link's
+    meshes (``verts[vstart[l]:vstart[l + 1]]``, link frame) lie inside the obstacle (or
+    within ``margin`` of it)? Such a vertex is a point of the mesh surface in the obstacle:
+    a collision for certain, with no exact query. -> ``(L, O)`` bool."""
+    out = np.zeros(env.shape, dtype=np.bool_)
+    for li in range(env.shape[0]):
+        f = frames[li]
+        for o in range(env.shape[1]):
+            if not env[li, o]:
+                continue
+            for v in range(vstart[li], vstart[li + 1]):
+                x, y, z = verts[v, 0], verts[v, 1], verts[v, 2]
+                px = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
+                py = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
+                pz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
+                if obstacle_sdf(o, cub, cyl, sph, px, py, pz) <= margin:
+                    out[li, o] = True
+                    break
+    return out
+
+
+SPHERE_SOURCES = ("fitted", "urdf")
+
+
+def sphere_set(
+    which: str = DEFAULT_DESCRIPTION, source: str = "fitted"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The collision spheres of a Panda description: ``(link (S,), xyzr (S, 4), self pairs
+    (P, 2), where they come from)``. ``legacy``: cdmp's spheres fitted to pybullet's hulls,
+    with their calibrated pairs. ``moveit``: ``source="fitted"``, cdmp's fitter run on its
+    collision meshes (each hull covered: conservative); ``"urdf"``: the 59 spheres of the
+    spherized URDF that VAMP ships (tight, not conservative); self pairs: every sphere pair
+    of the link pairs the SRDF leaves checked."""
+    if which == "legacy":
         link, xyzr = spheres()
+        return link, xyzr, pairs(), "fitted to pybullet's Panda hulls (panda-spheres.json)"
+    if source not in SPHERE_SOURCES:
+        raise ValueError(f"sphere source must be one of {SPHERE_SOURCES}, got {source!r}")
+    d = description(which)
+    if source == "urdf":
+        f = asset_dir() / "panda_spherized.urdf"
+        link, xyzr = spheres_from_urdf(d, f)
+        src = f"{f.name} (VAMP)"
+    else:
+        import json
+
+        f = asset_dir() / "spheres-fitted.json"
+        data = json.loads(f.read_text())
+        link = np.array([li for li, n in enumerate(d.links) for _ in data["links"].get(n, [])])
+        xyzr = np.array([s for n in d.links for s in data["links"].get(n, [])], dtype=np.float64)
+        src = f"{f.name} (cdmp's fitter)"
+    prs = [(a, b) for la, lb in d.self_pairs
+           for a in np.nonzero(link == la)[0] for b in np.nonzero(link == lb)[0]]  # fmt: skip
+    return link, xyzr, np.array(prs, dtype=np.int64).reshape(-1, 2), src
+
+
+class PandaModel:
+    """The sphere model's constant arrays (shared by every checker): a description's chain
+    (:mod:`cdmp.robots.urdf`), its spheres and self-collision sphere pairs."""
+
+    def __init__(self, which: str = DEFAULT_DESCRIPTION, spheres: str = "fitted"):
+        self.which = which
+        self.description = description(which)
+        self.chain = ch = chain(which)
+        (self.origin, self.parent, self.joint, self.kind, self.axis, self.scale,
+         self.offset) = ch.arrays()  # fmt: skip
+        link, xyzr, prs, self.sphere_source = sphere_set(which, spheres)
         self.s_link = link.astype(np.int64)
         self.s_local = np.ascontiguousarray(xyzr)
         # self-collision sphere pairs grouped by link pair: pairs[start[g]:start[g + 1]]
-        prs = pairs()
-        key = self.s_link[prs[:, 0]] * 100 + self.s_link[prs[:, 1]]
+        key = self.s_link[prs[:, 0]] * 1000 + self.s_link[prs[:, 1]]
         order = np.argsort(key, kind="stable")
         self.pairs = np.ascontiguousarray(prs[order])
         _, first = np.unique(key[order], return_index=True)
@@ -255,18 +387,36 @@ class PandaModel:
         self.link_ball = np.zeros((len(self.origin), 4))
         for li in range(len(self.origin)):
             s = self.s_local[self.s_link == li]
-            c = s[:, :3].mean(0)
-            self.link_ball[li] = [*c, (np.linalg.norm(s[:, :3] - c, axis=1) + s[:, 3]).max()]
-        self.lower, self.upper = LOWER.copy(), UPPER.copy()
+            if len(s):
+                c = s[:, :3].mean(0)
+                self.link_ball[li] = [*c, (np.linalg.norm(s[:, :3] - c, axis=1) + s[:, 3]).max()]
+        self.lower = self.description.lower.copy()
+        self.upper = self.description.upper.copy()
+        self.dof = self.description.dof
+
+    def kinematics(self) -> tuple:
+        """The chain arrays the numba kernels take."""
+        return (self.origin, self.parent, self.joint, self.kind, self.axis, self.scale,
+                self.offset)  # fmt: skip
+
+    def fingerprint(self) -> str:
+        """A short hash of the whole collision model: kinematics, limits, spheres, pairs."""
+        import hashlib
+
+        h = hashlib.sha256(self.description.fingerprint().encode())
+        h.update(np.round(self.s_local, 9).tobytes())
+        h.update(self.s_link.tobytes())
+        h.update(np.sort(self.pairs, axis=1).tobytes())
+        return h.hexdigest()[:16]
 
     def centres_np(self, q: np.ndarray) -> np.ndarray:
         """Reference: world sphere centres ``(N, S, 3)`` for ``q (N, 7)``."""
-        f = fk_numpy(q)[:, self.s_link]
+        f = fk_numpy(q, self.chain)[:, self.s_link]
         return np.einsum("nsij,sj->nsi", f[:, :, :3, :3], self.s_local[:, :3]) + f[:, :, :3, 3]
 
     def states_valid_np(self, scene: Scene3D, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Reference validity of ``q (N, 7)`` -> ``(N,)`` (slow, clear)."""
-        q = np.asarray(q, dtype=np.float64).reshape(-1, 7)
+        q = np.asarray(q, dtype=np.float64).reshape(-1, self.dof)
         w = self.centres_np(q)
         r = self.s_local[:, 3]
         env = (sdf_np(scene, w.reshape(-1, 3)).reshape(len(q), -1) >= r + margin).all(axis=1)
@@ -282,7 +432,7 @@ class SphereModel(torch.nn.Module):
     def __init__(self, model: PandaModel | None = None):
         super().__init__()
         m = model or PandaModel()
-        self.fk = TorchFK()
+        self.fk = TorchFK(m.chain)
         self.register_buffer("s_local", torch.as_tensor(m.s_local))
         self.s_link = torch.as_tensor(m.s_link)
         self.pairs = torch.as_tensor(m.pairs)

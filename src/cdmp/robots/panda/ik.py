@@ -124,7 +124,23 @@ def _log_rotation(r, out):
 
 @nb.njit(cache=True)
 def _solve_nb(
-    q, target, origin, parent, joint, hand, joint_links, iters, damping, pos_tol, rot_tol, lo, hi
+    q,
+    target,
+    origin,
+    parent,
+    joint,
+    kind,
+    axis,
+    jscale,
+    joffset,
+    hand,
+    joint_links,
+    iters,
+    damping,
+    pos_tol,
+    rot_tol,
+    lo,
+    hi,
 ):
     """Damped least squares from each row of ``q (S, 7)`` (in place) -> converged ``(S,)``."""
     frames = np.empty((origin.shape[0], 3, 4))
@@ -139,7 +155,7 @@ def _solve_nb(
     for s in range(q.shape[0]):
         qs = q[s]
         for it in range(iters + 1):
-            link_frames_nb(qs, origin, parent, joint, frames)
+            link_frames_nb(qs, origin, parent, joint, kind, axis, jscale, joffset, frames)
             h = frames[hand]
             for i in range(3):
                 g[i] = h[i, 3] + GRASP_OFFSET * h[i, 2]
@@ -203,13 +219,7 @@ def _solve_nb(
 
 @functools.cache
 def _chain_arrays():
-    ch = chain()
-    return (
-        np.ascontiguousarray(ch.origin[:, :3, :]),
-        ch.parent.astype(np.int64),
-        ch.joint.astype(np.int64),
-        np.asarray(JOINT_LINKS, dtype=np.int64),
-    )
+    return chain().arrays(), np.asarray(JOINT_LINKS, dtype=np.int64)
 
 
 def solve(
@@ -234,10 +244,8 @@ def solve(
     if reference:
         ok = _solve_numpy(q, t, iters, damping, pos_tol, rot_tol)
     else:
-        origin, parent, joint, jl = _chain_arrays()
-        ok = _solve_nb(
-            q, t, origin, parent, joint, HAND, jl, iters, damping, pos_tol, rot_tol, LOWER, UPPER
-        )
+        kin, jl = _chain_arrays()
+        ok = _solve_nb(q, t, *kin, HAND, jl, iters, damping, pos_tol, rot_tol, LOWER, UPPER)
     q = q[ok]
     if accept is not None and len(q):
         q = q[accept(q)]

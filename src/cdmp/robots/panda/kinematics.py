@@ -1,150 +1,138 @@
-"""Franka Panda kinematics from pybullet's ``franka_panda/panda.urdf``.
+"""Franka Panda kinematics, from its robot description (:mod:`cdmp.robots.urdf`).
 
-The URDF is parsed once into a chain of fixed transforms; every arm joint of the Panda turns
-about its local z axis, so a link frame is ``T_parent @ origin @ Rz(q_i)``. Forward
-kinematics comes twice: in torch (batched, differentiable: collision cost, guidance, IK) and
-as a numba kernel (validity in a planner's loop); the tests check both against pybullet.
-The fingers are held open at :data:`FINGER_OPENING` (as MπNets does).
+The default description is the one MoveIt's Panda configuration uses, as MotionBenchMaker and
+VAMP ship it (``assets/robots/panda/``: URDF, collision meshes, SRDF; Apache-2.0, see the
+README there); ``legacy`` is pybullet's ``franka_panda/panda.urdf`` with the fingers held open
+at :data:`FINGER_OPENING`, the model cdmp used first. The description becomes a chain of
+fixed transforms and joint motions; forward kinematics comes three times: numpy
+(reference), torch (batched, differentiable: collision cost, guidance) and a numba kernel
+(validity in a planner's loop); the tests check them against each other and pybullet.
 """
 
 from __future__ import annotations
 
 import functools
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numba as nb
 import numpy as np
 import torch
 
-FINGER_OPENING = 0.04  # m, each finger
-# the standard (soft) joint limits of the Franka Panda, as in the URDF's safety controller
-LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
-UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+from cdmp.robots.urdf import PRISMATIC, REVOLUTE_Z, ArmDescription, load_arm
+
+FINGER_OPENING = 0.04  # m, each finger (the legacy description)
 NEUTRAL = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
-# the links with collision geometry, in chain order; index = link id everywhere in cdmp
-LINKS = (
-    "panda_link0",
-    "panda_link1",
-    "panda_link2",
-    "panda_link3",
-    "panda_link4",
-    "panda_link5",
-    "panda_link6",
-    "panda_link7",
-    "panda_hand",
-    "panda_leftfinger",
-    "panda_rightfinger",
-)
+ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+DESCRIPTIONS = ("moveit", "legacy")  # the Panda descriptions cdmp ships or finds
+# what `panda` means when a problem names no description: the model the bundled Panda
+# checkpoints and datasets were made with, until they are remade with MoveIt's
+DEFAULT_DESCRIPTION = "legacy"
 
 
-def urdf_path() -> Path:
-    """pybullet's Panda URDF (with its meshes beside it)."""
-    import pybullet_data
-
-    return Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+def asset_dir() -> Path:
+    """The bundled MoveIt/MotionBenchMaker Panda description."""
+    return Path(str(resources.files("cdmp") / "assets" / "robots" / "panda"))
 
 
-def _rpy(r: float, p: float, y: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+def urdf_path(which: str = DEFAULT_DESCRIPTION) -> Path:
+    """The URDF of a Panda description (with its meshes beside it)."""
+    if which == "legacy":
+        import pybullet_data
+
+        return Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+    return asset_dir() / "panda.urdf"
 
 
-def _origin(el) -> np.ndarray:
-    t = np.eye(4)
-    o = el.find("origin") if el is not None else None
-    if o is not None:
-        t[:3, :3] = _rpy(*[float(v) for v in o.get("rpy", "0 0 0").split()])
-        t[:3, 3] = [float(v) for v in o.get("xyz", "0 0 0").split()]
-    return t
+@functools.cache
+def description(which: str = DEFAULT_DESCRIPTION) -> ArmDescription:
+    """A Panda description by name (:data:`DESCRIPTIONS`), parsed once."""
+    if which == "moveit":
+        return load_arm(urdf_path("moveit"), asset_dir() / "panda.srdf", name="panda")
+    if which == "legacy":
+        held = {"panda_finger_joint1": FINGER_OPENING, "panda_finger_joint2": FINGER_OPENING}
+        # the soft limits of its safety controllers, as cdmp used first
+        return load_arm(urdf_path("legacy"), None, held, "panda-legacy", ARM_JOINTS, True)
+    raise KeyError(f"unknown Panda description {which!r} ({', '.join(DESCRIPTIONS)})")
+
+
+DEFAULT = description()
+LINKS = DEFAULT.links  # the links with collision geometry, in chain order: link ids
+LOWER, UPPER = DEFAULT.lower, DEFAULT.upper  # the URDF's (soft) joint limits
 
 
 @dataclass(frozen=True)
 class Chain:
-    """``parent[l]``: the link id that link ``l`` hangs from (-1 for the base);
-    ``joint[l]``: the arm joint (0..6) that turns it, or -1 when fixed to its parent;
-    ``origin[l] (4, 4)``: parent frame -> link frame at zero joint angle (finger offset in);
-    ``mesh_origin[l] (4, 4)``: link frame -> its collision mesh; ``mesh[l]``: the mesh file."""
+    """The kinematic arrays of a description (:mod:`cdmp.robots.urdf`): ``parent (L,)``,
+    ``joint (L,)`` (-1: not driven), ``origin (L, 4, 4)``, ``kind (L,)``, ``axis (L, 3)``,
+    ``scale, offset (L,)``; per link its first collision mesh ``mesh[l]`` and
+    ``mesh_origin[l] (4, 4)`` (link frame -> mesh)."""
 
-    parent: np.ndarray  # (L,) int
-    joint: np.ndarray  # (L,) int
-    origin: np.ndarray  # (L, 4, 4)
-    mesh_origin: np.ndarray  # (L, 4, 4)
-    mesh: tuple[str, ...]
+    parent: np.ndarray
+    joint: np.ndarray
+    origin: np.ndarray
+    kind: np.ndarray
+    axis: np.ndarray
+    scale: np.ndarray
+    offset: np.ndarray
+    mesh_origin: np.ndarray
+    mesh: tuple[str | None, ...]
+
+    def arrays(self) -> tuple:
+        """What the numba kernels take: ``(origin (L, 3, 4), parent, joint, kind, axis,
+        scale, offset)``."""
+        return (
+            np.ascontiguousarray(self.origin[:, :3, :]),
+            self.parent.astype(np.int64),
+            self.joint.astype(np.int64),
+            self.kind.astype(np.int64),
+            np.ascontiguousarray(self.axis, dtype=np.float64),
+            np.ascontiguousarray(self.scale, dtype=np.float64),
+            np.ascontiguousarray(self.offset, dtype=np.float64),
+        )
+
+
+def chain_of(d: ArmDescription) -> Chain:
+    mesh_origin, meshes = [], []
+    for geoms in d.geometry:
+        m = next((g for g in geoms if g.kind == "mesh"), None)
+        mesh_origin.append(m.origin if m else np.eye(4))
+        meshes.append(m.filename if m else None)
+    return Chain(d.parent, d.joint, d.origin, d.kind, d.axis, d.scale, d.offset,
+                 np.array(mesh_origin), tuple(meshes))  # fmt: skip
 
 
 @functools.cache
-def chain(path: str | None = None) -> Chain:
-    """Parse the URDF (cached). Fixed joints without geometry (``panda_link8``) are folded
-    into their children."""
-    p = Path(path) if path else urdf_path()
-    root = ET.parse(p).getroot()
-    joints = {j.find("child").get("link"): j for j in root.findall("joint")}
-    links = {lk.get("name"): lk for lk in root.findall("link")}
-    arm = [f"panda_joint{i}" for i in range(1, 8)]
-    L = len(LINKS)
-    parent = np.full(L, -1)
-    joint = np.full(L, -1)
-    origin = np.tile(np.eye(4), (L, 1, 1))
-    mesh_origin = np.tile(np.eye(4), (L, 1, 1))
-    meshes = []
-    for li, name in enumerate(LINKS):
-        t = np.eye(4)
-        cur = name
-        while cur in joints:  # walk up through links that carry no geometry
-            j = joints[cur]
-            jt = _origin(j)
-            if j.get("type") == "prismatic":  # fingers: held open
-                slide = np.eye(4)
-                slide[:3, 3] = [
-                    float(v) * FINGER_OPENING for v in j.find("axis").get("xyz").split()
-                ]
-                jt = jt @ slide
-            t = jt @ t
-            par = j.find("parent").get("link")
-            if j.get("name") in arm:
-                joint[li] = arm.index(j.get("name"))
-            if par in LINKS:
-                parent[li] = LINKS.index(par)
-                break
-            cur = par
-        origin[li] = t
-        col = links[name].find("collision")
-        mesh_origin[li] = _origin(col)
-        meshes.append(str(p.parent / col.find("geometry/mesh").get("filename").split("//")[-1]))
-    return Chain(parent, joint, origin, mesh_origin, tuple(meshes))
+def chain(which: str = DEFAULT_DESCRIPTION) -> Chain:
+    return chain_of(description(which))
 
 
 def fk_numpy(q: np.ndarray, ch: Chain | None = None) -> np.ndarray:
-    """Reference forward kinematics: ``q (N, 7)`` -> link frames ``(N, L, 4, 4)``."""
+    """Reference forward kinematics: ``q (N, dof)`` -> link frames ``(N, L, 4, 4)``."""
+    from cdmp.robots.urdf import joint_motion
+
     ch = ch or chain()
-    q = np.asarray(q, dtype=np.float64).reshape(-1, 7)
+    dof = int(ch.joint.max()) + 1
+    q = np.asarray(q, dtype=np.float64).reshape(-1, dof)
     n, L = len(q), len(ch.parent)
     out = np.empty((n, L, 4, 4))
     for li in range(L):
         base = out[:, ch.parent[li]] if ch.parent[li] >= 0 else np.eye(4)[None]
         t = base @ ch.origin[li]
         if ch.joint[li] >= 0:
-            a = q[:, ch.joint[li]]
-            rz = np.tile(np.eye(4), (n, 1, 1))
-            rz[:, 0, 0], rz[:, 0, 1] = np.cos(a), -np.sin(a)
-            rz[:, 1, 0], rz[:, 1, 1] = np.sin(a), np.cos(a)
-            t = t @ rz
+            v = ch.scale[li] * q[:, ch.joint[li]] + ch.offset[li]
+            k, a = int(ch.kind[li]), ch.axis[li]
+            t = t @ np.stack([joint_motion(k, a, x) for x in v])
         out[:, li] = t
     return out
 
 
 @nb.njit(cache=True)
-def link_frames_nb(q, origin, parent, joint, frames):
-    """Fast forward kinematics of one configuration: ``q (7,)``, ``origin (L, 3, 4)`` (the
-    chain's origins, last row dropped) -> ``frames (L, 3, 4)``, written in place."""
+def link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames):
+    """Fast forward kinematics of one configuration: ``q (dof,)`` and the chain's arrays
+    (:meth:`Chain.arrays`; ``origin (L, 3, 4)``, last row dropped) -> ``frames (L, 3, 4)``,
+    written in place."""
     for li in range(origin.shape[0]):
         par = parent[li]
         o = origin[li]
@@ -161,27 +149,68 @@ def link_frames_nb(q, origin, parent, joint, frames):
                         v += f[i, 3]
                     frames[li, i, j] = v
         jn = joint[li]
-        if jn >= 0:
-            c, s = np.cos(q[jn]), np.sin(q[jn])
+        if jn < 0:
+            continue
+        v = scale[li] * q[jn] + offset[li]
+        k = kind[li]
+        if k == 1:  # revolute about z: the fast path
+            c, s = np.cos(v), np.sin(v)
             for i in range(3):
                 a, b = frames[li, i, 0], frames[li, i, 1]
                 frames[li, i, 0] = a * c + b * s
                 frames[li, i, 1] = -a * s + b * c
+        elif k == 2:  # revolute about a unit axis: R = I + sin K + (1 - cos) K^2
+            ax, ay, az = axis[li, 0], axis[li, 1], axis[li, 2]
+            c, s = np.cos(v), np.sin(v)
+            t = 1.0 - c
+            r00, r01, r02 = c + t * ax * ax, t * ax * ay - s * az, t * ax * az + s * ay
+            r10, r11, r12 = t * ax * ay + s * az, c + t * ay * ay, t * ay * az - s * ax
+            r20, r21, r22 = t * ax * az - s * ay, t * ay * az + s * ax, c + t * az * az
+            for i in range(3):
+                a, b, d = frames[li, i, 0], frames[li, i, 1], frames[li, i, 2]
+                frames[li, i, 0] = a * r00 + b * r10 + d * r20
+                frames[li, i, 1] = a * r01 + b * r11 + d * r21
+                frames[li, i, 2] = a * r02 + b * r12 + d * r22
+        elif k == 3:  # prismatic along a unit axis
+            for i in range(3):
+                frames[li, i, 3] += v * (
+                    frames[li, i, 0] * axis[li, 0]
+                    + frames[li, i, 1] * axis[li, 1]
+                    + frames[li, i, 2] * axis[li, 2]
+                )
 
 
 class TorchFK(torch.nn.Module):
-    """Batched differentiable forward kinematics: ``q (..., 7)`` -> ``(..., L, 4, 4)``."""
+    """Batched differentiable forward kinematics: ``q (..., dof)`` -> ``(..., L, 4, 4)``."""
 
     def __init__(self, ch: Chain | None = None):
         super().__init__()
         ch = ch or chain()
         self.parent = [int(v) for v in ch.parent]
         self.joint = [int(v) for v in ch.joint]
+        self.kind = [int(v) for v in ch.kind]
+        self.dof = int(ch.joint.max()) + 1
         self.register_buffer("origin", torch.as_tensor(ch.origin))
+        self.register_buffer("axis", torch.as_tensor(ch.axis))
+        self.scale = [float(v) for v in ch.scale]
+        self.offset = [float(v) for v in ch.offset]
+
+    def _motion(self, li: int, v: torch.Tensor) -> torch.Tensor:
+        n = v.shape[0]
+        eye = torch.eye(4, dtype=v.dtype, device=v.device).expand(n, 4, 4).clone()
+        a = self.axis[li].to(v.dtype)
+        if self.kind[li] == PRISMATIC:
+            eye[:, :3, 3] = v[:, None] * a
+            return eye
+        k = torch.zeros(3, 3, dtype=v.dtype, device=v.device)
+        k[0, 1], k[0, 2], k[1, 0], k[1, 2], k[2, 0], k[2, 1] = -a[2], a[1], a[2], -a[0], -a[1], a[0]
+        s, c = torch.sin(v)[:, None, None], torch.cos(v)[:, None, None]
+        eye[:, :3, :3] = torch.eye(3, dtype=v.dtype, device=v.device) + s * k + (1 - c) * (k @ k)
+        return eye
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         shape = q.shape[:-1]
-        q = q.reshape(-1, 7)
+        q = q.reshape(-1, self.dof)
         origin = self.origin.to(q.dtype)
         n = q.shape[0]
         frames: list[torch.Tensor] = []
@@ -189,28 +218,16 @@ class TorchFK(torch.nn.Module):
         for li, (par, j) in enumerate(zip(self.parent, self.joint)):
             t = origin[li].expand(n, 4, 4) if par < 0 else frames[par] @ origin[li]
             if j >= 0:
-                c, s = torch.cos(q[:, j]), torch.sin(q[:, j])
-                rz = torch.stack(
-                    [
-                        c,
-                        -s,
-                        zero,
-                        zero,
-                        s,
-                        c,
-                        zero,
-                        zero,
-                        zero,
-                        zero,
-                        one,
-                        zero,
-                        zero,
-                        zero,
-                        zero,
-                        one,
-                    ],
-                    dim=-1,
-                ).reshape(n, 4, 4)
-                t = t @ rz
+                v = self.scale[li] * q[:, j] + self.offset[li]
+                if self.kind[li] == REVOLUTE_Z:
+                    c, s = torch.cos(v), torch.sin(v)
+                    rz = torch.stack(
+                        [c, -s, zero, zero, s, c, zero, zero, zero, zero, one, zero,
+                         zero, zero, zero, one],
+                        dim=-1,
+                    ).reshape(n, 4, 4)  # fmt: skip
+                    t = t @ rz
+                else:
+                    t = t @ self._motion(li, v)
             frames.append(t)
         return torch.stack(frames, dim=1).reshape(*shape, len(frames), 4, 4)

@@ -2,16 +2,30 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from cdmp.geometry.shapes3d import Scene3D
-from cdmp.robots.panda.collision import PandaModel, motions_valid_nb, states_valid_nb
+from cdmp.robots.panda.collision import (
+    PandaModel,
+    _coarse_to_fine,
+    collision_flags_nb,
+    motions_valid_nb,
+    states_valid_nb,
+    vertex_certain_nb,
+)
+from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION
 from cdmp.types import Obstacle
 
 MOTION_RESOLUTION = 0.02  # rad, max joint step between checked states of a motion
+
+
+@functools.cache
+def _model(description: str, spheres: str = "fitted") -> PandaModel:
+    return PandaModel(description, spheres)
 
 
 @dataclass(frozen=True)
@@ -31,17 +45,17 @@ class PandaChecker:
             if self.self_collision
             else (m.pairs[:0], m.pairs_start[:1] * 0)
         )
-        robot = (m.origin, m.parent, m.joint, m.s_link, m.s_local, m.link_ball, prs, start)
+        robot = (*m.kinematics(), m.s_link, m.s_local, m.link_ball, prs, start)
         scene = (s.cuboids, s.cylinders, s.spheres, s.balls)
         return (*robot, *scene, m.lower, m.upper, self.margin)
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
-        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 7)
+        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, self.model.dof)
         return states_valid_nb(q, *self._args())
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, 7)
-        qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, 7)
+        qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, self.model.dof)
+        qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, self.model.dof)
         return motions_valid_nb(qa, qb, self.resolution, *self._args())
 
     def with_margin(self, margin: float) -> PandaChecker:
@@ -51,10 +65,11 @@ class PandaChecker:
 
     def state_fn(self):
         args = self._args()
-        q = np.empty((1, 7))
+        dof = self.model.dof
+        q = np.empty((1, dof))
 
         def fn(s) -> bool:
-            for i in range(7):
+            for i in range(dof):
                 q[0, i] = s[i]
             return bool(states_valid_nb(q, *args)[0])
 
@@ -62,10 +77,11 @@ class PandaChecker:
 
     def motion_fn(self):
         args, res = self._args(), self.resolution
-        qa, qb = np.empty((1, 7)), np.empty((1, 7))
+        dof = self.model.dof
+        qa, qb = np.empty((1, dof)), np.empty((1, dof))
 
         def fn(s1, s2) -> bool:
-            for i in range(7):
+            for i in range(dof):
                 qa[0, i] = s1[i]
                 qb[0, i] = s2[i]
             return bool(motions_valid_nb(qa, qb, res, *args)[0])
@@ -73,14 +89,138 @@ class PandaChecker:
         return fn
 
 
+class ConfirmedChecker:
+    """Conservative spheres first, the meshes exactly (FCL) for what they call colliding: a
+    state is valid when the spheres say so (they cover the meshes), or when the meshes, within
+    the limits, touch neither the scene (nor come within ``margin`` of it) nor themselves.
+    Only what the spheres flag pays for the exact check."""
+
+    def __init__(self, spheres: PandaChecker, mesh):
+        self.spheres = spheres
+        self.mesh = mesh  # cdmp.robots.meshes.MeshCollision bound to the same scene
+        self.model = m = spheres.model
+        self.margin = spheres.margin
+        self.resolution = spheres.resolution
+        self.self_collision = spheres.self_collision
+        sc = spheres.scene
+        self._scene = (sc.cuboids, sc.cylinders, sc.spheres)
+        self._frames = np.empty((len(m.origin), 3, 4))
+        self._env = np.empty((len(m.origin), sc.n_obstacles), dtype=np.bool_)
+        self._self = np.empty(len(m.pairs), dtype=np.bool_)
+        self._pair_links = m.s_link[m.pairs] if len(m.pairs) else np.zeros((0, 2), np.int64)
+
+    def _collides(self, q: np.ndarray) -> bool:
+        """The meshes' verdict, asked only of the link-obstacle and link-link pairs whose
+        spheres the kernel flags (the spheres cover the meshes, so no other pair can touch)."""
+        m = self.model
+        collision_flags_nb(
+            np.ascontiguousarray(q, dtype=np.float64), *m.kinematics(), m.s_link, m.s_local,
+            m.pairs, *self._scene, self.margin, self._frames, self._env, self._self,
+        )  # fmt: skip
+        if (
+            self._env.any()
+            and vertex_certain_nb(
+                self._frames,
+                self._env,
+                self.mesh.verts,
+                self.mesh.vstart,
+                *self._scene,
+                self.margin,
+            ).any()
+        ):
+            return True  # a mesh vertex inside an obstacle: certain, no exact query needed
+        links, obs = np.nonzero(self._env)
+        if len(links):
+            self.mesh.place(self._frames, set(links.tolist()))
+        for la, o in zip(links, obs):
+            if self.mesh.link_hits(int(la), int(o), self.margin):
+                return True
+        if self.self_collision and self._self.any():
+            pairs = {(int(a), int(b)) for a, b in self._pair_links[self._self]}
+            self.mesh.place(self._frames, {lk for pr in pairs for lk in pr})
+            return any(self.mesh.links_touch(a, b) for a, b in sorted(pairs))
+        return False
+
+    def _within(self, q: np.ndarray) -> np.ndarray:
+        return np.all((q >= self.model.lower) & (q <= self.model.upper), axis=-1)
+
+    def states_valid(self, q: np.ndarray) -> np.ndarray:
+        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, self.model.dof)
+        ok = self.spheres.states_valid(q)
+        for i in np.nonzero(~ok & self._within(q))[0]:
+            ok[i] = not self._collides(q[i])
+        return ok
+
+    def _motion(self, a: np.ndarray, b: np.ndarray) -> bool:
+        steps = max(1, int(np.ceil(np.abs(b - a).max() / self.resolution)))
+        order = _coarse_to_fine(steps)
+        qs = a + (order / steps)[:, None] * (b - a)
+        if not self._within(qs).all():
+            return False
+        flagged = ~self.spheres.states_valid(qs)
+        return not any(self._collides(qs[k]) for k in np.nonzero(flagged)[0])
+
+    def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, self.model.dof)
+        qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, self.model.dof)
+        ok = self.spheres.motions_valid(qa, qb)
+        for i in np.nonzero(~ok)[0]:
+            ok[i] = self._motion(qa[i], qb[i])
+        return ok
+
+    def with_margin(self, margin: float) -> ConfirmedChecker:
+        return ConfirmedChecker(self.spheres.with_margin(margin), self.mesh)
+
+    def state_fn(self):
+        dof = self.model.dof
+        fast = self.spheres.state_fn()
+        q = np.empty(dof)
+
+        def fn(s) -> bool:
+            if fast(s):
+                return True
+            for i in range(dof):
+                q[i] = s[i]
+            return bool(self._within(q)) and not self._collides(q)
+
+        return fn
+
+    def motion_fn(self):
+        dof = self.model.dof
+        fast = self.spheres.motion_fn()
+        qa, qb = np.empty(dof), np.empty(dof)
+
+        def fn(s1, s2) -> bool:
+            if fast(s1, s2):
+                return True
+            for i in range(dof):
+                qa[i], qb[i] = s1[i], s2[i]
+            return self._motion(qa.copy(), qb.copy())
+
+        return fn
+
+
 class Panda:
-    """7 joint angles; the standard joint limits; the fitted sphere model; fingers open."""
+    """The Panda of a robot description (default: MoveIt's, as MotionBenchMaker uses it):
+    7 joint angles within the URDF's limits, checked by the description's spheres."""
 
     name = "panda"
     dof = 7
 
-    def __init__(self, goal_tolerance: float = 0.01, resolution: float = MOTION_RESOLUTION):
-        self.model = PandaModel()
+    def __init__(
+        self,
+        goal_tolerance: float = 0.01,
+        resolution: float = MOTION_RESOLUTION,
+        description: str = DEFAULT_DESCRIPTION,
+        spheres: str = "fitted",
+        exact: bool | None = None,
+    ):
+        """``description``: ``moveit`` or ``legacy``; ``spheres``: ``fitted`` (conservative)
+        or ``urdf`` (the spherized URDF's); ``exact``: confirm what the spheres call
+        colliding on the meshes (default: for ``moveit``)."""
+        self.description = description
+        self.model = _model(description, spheres)
+        self.exact = (description != "legacy") if exact is None else exact
         self.lower = self.model.lower.copy()
         self.upper = self.model.upper.copy()
         self.bounds = np.stack([self.lower, self.upper])
@@ -91,12 +231,19 @@ class Panda:
         self, obstacles: Sequence[Obstacle] | Scene3D, self_collision: bool = True
     ) -> PandaChecker:
         scene = obstacles if isinstance(obstacles, Scene3D) else Scene3D.from_obstacles(obstacles)
-        return PandaChecker(self.model, scene, 0.0, self.resolution, self_collision)
+        fast = PandaChecker(self.model, scene, 0.0, self.resolution, self_collision)
+        if not self.exact:
+            return fast
+        if isinstance(obstacles, Scene3D):
+            raise ValueError("the exact check needs the obstacles, not a packed scene")
+        from cdmp.robots.meshes import MeshCollision
+
+        return ConfirmedChecker(fast, MeshCollision(self.model.description, obstacles))
 
     def within_limits(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64).reshape(-1, 7)
+        q = np.asarray(q, dtype=np.float64).reshape(-1, self.model.dof)
         return np.all((q >= self.lower) & (q <= self.upper), axis=1)
 
     def goal_error(self, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Largest joint error (rad)."""
-        return np.abs(np.asarray(q, float).reshape(-1, 7) - goal).max(axis=1)
+        return np.abs(np.asarray(q, float).reshape(-1, self.model.dof) - goal).max(axis=1)

@@ -8,7 +8,7 @@ grown by ``h`` so that the hull between the points is covered too. pybullet coll
 hulls, so the model is conservative against it by construction; ``benchmarks/panda_spheres.py``
 measures it (tests/robots/test_panda.py on a small sample).
 
-``python -m cdmp.robots.panda.spheres`` refits and rewrites the asset.
+``python -m cdmp.robots.panda.spheres [moveit|legacy]`` refits and rewrites the asset.
 """
 
 from __future__ import annotations
@@ -17,9 +17,10 @@ import functools
 import json
 from importlib import resources
 
+import numba as nb
 import numpy as np
 
-from cdmp.robots.panda.kinematics import LINKS, chain
+from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION, LINKS, chain
 
 # spheres per link (link0 .. link7, hand, left finger, right finger)
 COUNTS = (4, 5, 5, 5, 5, 8, 5, 4, 6, 2, 2)
@@ -32,11 +33,11 @@ def obj_vertices(path: str) -> np.ndarray:
         return np.array([[float(t) for t in ln.split()[1:4]] for ln in f if ln.startswith("v ")])
 
 
-def link_hulls():
+def link_hulls(which: str = DEFAULT_DESCRIPTION):
     """Per link: its collision mesh's convex hull in the link frame (scipy ``ConvexHull``)."""
     from scipy.spatial import ConvexHull
 
-    ch = chain()
+    ch = chain(which)
     out = []
     for li in range(len(LINKS)):
         v = obj_vertices(ch.mesh[li])
@@ -57,13 +58,16 @@ def hull_surface_points(hull, n: int, rng: np.random.Generator) -> np.ndarray:
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
-def fit(h: float = 0.004, seed: int = 0) -> list[list[list[float]]]:
-    """Per link ``[[x, y, z, r], ...]`` in the link frame."""
+def fit(
+    h: float = 0.004, seed: int = 0, which: str = DEFAULT_DESCRIPTION, counts=COUNTS
+) -> list[list[list[float]]]:
+    """Per link ``[[x, y, z, r], ...]`` in the link frame, ``counts[l]`` balls covering link
+    ``l``'s hull (so the mesh inside it too, to within ``h``)."""
     from scipy.cluster.vq import kmeans2
 
     rng = np.random.default_rng(seed)
     out = []
-    for hull, k in zip(link_hulls(), COUNTS):
+    for hull, k in zip(link_hulls(which), counts):
         lo, hi = hull.points.min(0), hull.points.max(0)
         g = np.stack(np.meshgrid(*[np.arange(a, b + h, h) for a, b in zip(lo, hi)]), -1)
         g = g.reshape(-1, 3)
@@ -80,6 +84,87 @@ def fit(h: float = 0.004, seed: int = 0) -> list[list[list[float]]]:
             m = p.mean(0)
             spheres.append([*m.tolist(), float(np.linalg.norm(p - m, axis=1).max() + h)])
         out.append(spheres)
+    return out
+
+
+def surface_grid(v: np.ndarray, f: np.ndarray, h: float) -> np.ndarray:
+    """Points on every triangle of a mesh (``v (V, 3)``, ``f (F, 3)``) on a barycentric grid
+    fine enough that any point of the surface lies within ``h`` of one -> ``(N, 3)``."""
+    tri = v[f]
+    k_all = np.maximum(1, np.ceil(np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2).max(1) / h))
+    out = [v]
+    for k in np.unique(k_all).astype(int):
+        sel = tri[k_all == k]
+        ii, jj = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        m = ii + jj <= k
+        a, b = (ii[m] / k)[None, :, None], (jj[m] / k)[None, :, None]
+        e1, e2 = (sel[:, 1] - sel[:, 0])[:, None], (sel[:, 2] - sel[:, 0])[:, None]
+        out.append((sel[:, 0, None] + a * e1 + b * e2).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+@nb.njit(cache=True, parallel=False)
+def winding_numbers(points, tri):
+    """Generalised winding number of each point ``(N, 3)`` w.r.t. triangles ``(F, 3, 3)``:
+    about 1 inside a closed mesh, 0 outside (robust to small holes)."""
+    out = np.zeros(points.shape[0])
+    for i in range(points.shape[0]):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        total = 0.0
+        for t in range(tri.shape[0]):
+            ax, ay, az = tri[t, 0, 0] - px, tri[t, 0, 1] - py, tri[t, 0, 2] - pz
+            bx, by, bz = tri[t, 1, 0] - px, tri[t, 1, 1] - py, tri[t, 1, 2] - pz
+            cx, cy, cz = tri[t, 2, 0] - px, tri[t, 2, 1] - py, tri[t, 2, 2] - pz
+            la = np.sqrt(ax * ax + ay * ay + az * az)
+            lb = np.sqrt(bx * bx + by * by + bz * bz)
+            lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+            det = ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+            dot_ab = ax * bx + ay * by + az * bz
+            dot_bc = bx * cx + by * cy + bz * cz
+            dot_ca = cx * ax + cy * ay + cz * az
+            den = la * lb * lc + dot_ab * lc + dot_bc * la + dot_ca * lb
+            total += 2.0 * np.arctan2(det, den)
+        out[i] = total / (4.0 * np.pi)
+    return out
+
+
+def fit_mesh(
+    h: float = 0.003, seed: int = 0, which: str = "moveit", counts=COUNTS, surface: float = 0.002
+) -> list[list[list[float]]]:
+    """Per link ``[[x, y, z, r], ...]`` (link frame): ``counts[l]`` balls covering link
+    ``l``'s collision meshes, tighter than covering their hulls where a mesh is concave.
+    Each cluster of points (the mesh surface on a ``surface`` grid, vertices, and a grid of
+    spacing ``h`` inside the mesh by winding number) gets the smallest ball about its mean
+    holding it, grown by ``h``: every surface point lies within ``surface < h`` of a
+    sample, so the balls cover the whole surface."""
+    from scipy.cluster.vq import kmeans2
+
+    from cdmp.robots.meshes import read_mesh
+    from cdmp.robots.panda.kinematics import description
+
+    if surface >= h:
+        raise ValueError(f"the surface grid ({surface}) must be finer than the growth ({h})")
+    rng = np.random.default_rng(seed)
+    out = []
+    for geoms, k in zip(description(which).geometry, counts):
+        pts = []
+        for g in geoms:
+            v, f = read_mesh(g.filename)
+            v = (v * np.asarray(g.scale)) @ g.origin[:3, :3].T + g.origin[:3, 3]
+            lo, hi = v.min(0), v.max(0)
+            grid = np.stack(np.meshgrid(*[np.arange(a, b + h, h) for a, b in zip(lo, hi)]), -1)
+            grid = grid.reshape(-1, 3)
+            inside = winding_numbers(grid, np.ascontiguousarray(v[f])) > 0.5
+            pts += [surface_grid(v, f, surface), grid[inside]]
+        pts = np.concatenate(pts)
+        _, lab = kmeans2(pts, k, seed=int(rng.integers(2**31)), minit="++")
+        balls = []
+        for c in range(k):
+            p = pts[lab == c]
+            if len(p):
+                m = p.mean(0)
+                balls.append([*m.tolist(), float(np.linalg.norm(p - m, axis=1).max() + h)])
+        out.append(balls)
     return out
 
 
@@ -138,25 +223,45 @@ def pairs() -> np.ndarray:
     return np.array(data["self_pairs"], dtype=np.int64).reshape(-1, 2)
 
 
-def main() -> None:
-    from cdmp.io import atomic_write_text
+FITTED = "spheres-fitted.json"  # beside the MoveIt description (assets/robots/panda/)
 
-    links = fit()
+
+def write_fitted(which: str = "moveit", h: float = 0.003, seed: int = 0) -> str:
+    """Fit spheres to a description's meshes and write them beside it (the MoveIt one) or as
+    the legacy asset. The legacy asset also calibrates its self pairs on pybullet's meshes;
+    the MoveIt one takes the SRDF's link pairs (``collision.sphere_set``)."""
+    from cdmp.io import atomic_write_text
+    from cdmp.robots.panda.kinematics import asset_dir, description
+
+    links = fit(h=h, seed=seed, which=which) if which == "legacy" else fit_mesh(h, seed, which)
+
+    lk = description(which).links
     data = {
         "format": "cdmp.spheres/v1",
         "robot": "panda",
-        "source": "fitted to the convex hulls of pybullet_data/franka_panda collision meshes "
-        "(cdmp.robots.panda.spheres.fit, h = 0.004, seed 0)",
-        "links": {name: s for name, s in zip(LINKS, links)},
+        "description": which,
+        "source": f"fitted to the {which} description's collision meshes (cdmp.robots.panda."
+        f"spheres.{'fit' if which == 'legacy' else 'fit_mesh'}, h = {h}, seed {seed}): each "
+        f"{'hull' if which == 'legacy' else 'mesh'} covered",
+        "links": {name: s for name, s in zip(lk, links)},
     }
-    link = np.array([li for li, s in enumerate(links) for _ in s])
-    xyzr = np.array([x for s in links for x in s])
-    prs, links_checked = self_pairs(link, xyzr)
-    data["self_pairs"] = prs.tolist()
-    data["self_link_pairs"] = [[LINKS[a], LINKS[b]] for a, b in links_checked]
-    path = resources.files("cdmp") / "assets" / ASSET
+    if which == "legacy":
+        link = np.array([li for li, s in enumerate(links) for _ in s])
+        xyzr = np.array([x for s in links for x in s])
+        prs, links_checked = self_pairs(link, xyzr)
+        data["self_pairs"] = prs.tolist()
+        data["self_link_pairs"] = [[lk[a], lk[b]] for a, b in links_checked]
+        path = resources.files("cdmp") / "assets" / ASSET
+    else:
+        path = asset_dir() / FITTED
     atomic_write_text(str(path), json.dumps(data, indent=1))
-    print(f"wrote {sum(map(len, links))} spheres to {path}")
+    return f"wrote {sum(map(len, links))} spheres to {path}"
+
+
+def main() -> None:
+    import sys
+
+    print(write_fitted(sys.argv[1] if len(sys.argv) > 1 else "moveit"))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,205 @@
+"""Exact collision of an arm's collision meshes (triangles, not hulls) with a scene's
+primitives and with itself, by FCL (``python-fcl``): the truth a sphere model is measured
+against, and the confirmation of what the spheres call colliding.
+
+A description (:mod:`cdmp.robots.urdf`) gives each kept link its meshes (OBJ or STL files)
+and primitives; the link frames come from its forward kinematics. A mesh is a surface: FCL
+reports a collision when triangles touch or cross a primitive's volume (or another link's
+triangles), so a link wholly inside a closed mesh of another is not seen (it never happens
+between an arm's own links, whose meshes meet at joints).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+
+import numpy as np
+
+from cdmp.robots.urdf import ArmDescription, Geometry, fk
+from cdmp.types import Cuboid, Cylinder, Obstacle, Sphere
+
+
+@functools.cache
+def read_mesh(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V, 3), triangles (F, 3) int)`` of a Wavefront OBJ (polygons fanned) or
+    an STL file (by trimesh, when the extension says so)."""
+    if not path.lower().endswith(".obj"):
+        import trimesh  # an optional extra: OBJ needs nothing
+
+        m = trimesh.load(path, force="mesh")
+        return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+    v, f = [], []
+    with open(path) as fh:
+        for ln in fh:
+            if ln.startswith("v "):
+                v.append([float(t) for t in ln.split()[1:4]])
+            elif ln.startswith("f "):
+                idx = [int(t.split("/")[0]) for t in ln.split()[1:]]
+                idx = [i - 1 if i > 0 else len(v) + i for i in idx]
+                f += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+    return np.array(v, float), np.array(f, np.int64)
+
+
+def _fcl_geometry(g: Geometry):
+    import fcl
+
+    if g.kind == "mesh":
+        v, f = read_mesh(g.filename)
+        m = fcl.BVHModel()
+        m.beginModel(len(v), len(f))
+        m.addSubModel(v * np.asarray(g.scale), f)
+        m.endModel()
+        return m
+    if g.kind == "sphere":
+        return fcl.Sphere(g.radius)
+    if g.kind == "box":
+        return fcl.Box(*g.size)
+    if g.kind == "cylinder":
+        return fcl.Cylinder(g.radius, g.length)
+    raise ValueError(f"no FCL geometry for {g.kind!r}")
+
+
+def _obstacle(o: Obstacle):
+    import fcl
+
+    t = np.eye(4)
+    t[:3, 3] = o.center
+    if isinstance(o, Sphere):
+        return fcl.Sphere(o.radius), t
+    from cdmp.geometry.shapes3d import quat_to_matrix
+
+    t[:3, :3] = quat_to_matrix(o.quaternion)
+    if isinstance(o, Cuboid):
+        return fcl.Box(*o.size), t
+    if isinstance(o, Cylinder):
+        return fcl.Cylinder(o.radius, o.height), t
+    raise ValueError(f"not a 3D obstacle: {o.type}")
+
+
+def _tf(t: np.ndarray):
+    import fcl
+
+    return fcl.Transform(t[:3, :3], t[:3, 3])
+
+
+class MeshCollision:
+    """An arm's meshes against a scene and itself, exactly (FCL).
+
+    ``env_collides(q)``, ``self_collides(q)``, ``collides(q)``: one configuration ``(dof,)``;
+    ``env_distance(q)``: the meshes' smallest distance to the scene (0 when touching)."""
+
+    def __init__(self, desc: ArmDescription, obstacles: Sequence[Obstacle] = ()):
+        import fcl
+
+        self.fcl = fcl
+        self.desc = desc
+        self.parts: list[tuple[int, object, np.ndarray]] = []  # (link, geometry, link -> geom)
+        for li, geoms in enumerate(desc.geometry):
+            for g in geoms:
+                self.parts.append((li, _fcl_geometry(g), g.origin))
+        self.objects = [fcl.CollisionObject(geom) for _, geom, _ in self.parts]
+        # every link's mesh vertices in its frame, concatenated: verts[vstart[l]:vstart[l + 1]]
+        per = [[] for _ in desc.links]
+        for li, geoms in enumerate(desc.geometry):
+            for g in geoms:
+                if g.kind == "mesh":
+                    v = read_mesh(g.filename)[0] * np.asarray(g.scale)
+                    per[li].append(v @ g.origin[:3, :3].T + g.origin[:3, 3])
+        counts = [sum(len(v) for v in vs) for vs in per]
+        self.vstart = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.verts = np.concatenate([v for vs in per for v in vs] or [np.zeros((0, 3))])
+        checked = set(desc.self_pairs)
+        self.self_pairs = [
+            (i, j)
+            for i in range(len(self.parts))
+            for j in range(i + 1, len(self.parts))
+            if (min(self.parts[i][0], self.parts[j][0]), max(self.parts[i][0], self.parts[j][0]))
+            in checked
+        ]
+        self.set_scene(obstacles)
+
+    def set_scene(self, obstacles: Sequence[Obstacle]) -> None:
+        """The scene's primitives, in :class:`~cdmp.geometry.shapes3d.Scene3D`'s pack order
+        (cuboids, cylinders, spheres), so that obstacle ids agree with the sphere kernels."""
+        ordered = [o for t in (Cuboid, Cylinder, Sphere) for o in obstacles if isinstance(o, t)]
+        if len(ordered) != len(obstacles):
+            raise ValueError("not a 3D obstacle among the obstacles")
+        self.scene = []
+        for o in ordered:
+            geom, t = _obstacle(o)
+            self.scene.append(self.fcl.CollisionObject(geom, _tf(t)))
+        self.link_parts = [
+            [i for i, (li, _, _) in enumerate(self.parts) if li == lk]
+            for lk in range(len(self.desc.links))
+        ]
+
+    def _place(self, q: np.ndarray) -> None:
+        self.place(fk(self.desc, np.asarray(q, float)[None])[0])
+
+    def place(self, frames: np.ndarray, links=None) -> None:
+        """Put the links (all, or those in ``links``) at ``frames (L, 3|4, 4)`` (from any
+        forward kinematics)."""
+        fcl = self.fcl
+        idx = range(len(self.parts)) if links is None else (
+            i for lk in links for i in self.link_parts[lk])  # fmt: skip
+        for i in idx:
+            li, _, off = self.parts[i]
+            f = frames[li]
+            rot = f[:3, :3] @ off[:3, :3]
+            self.objects[i].setTransform(fcl.Transform(rot, f[:3, :3] @ off[:3, 3] + f[:3, 3]))
+
+    def link_hits(self, link: int, obstacle: int, margin: float = 0.0) -> bool:
+        """Placed link ``link``'s meshes touch (or come within ``margin`` of) obstacle
+        ``obstacle`` (pack order)."""
+        fcl, b = self.fcl, self.scene[obstacle]
+        for i in self.link_parts[link]:
+            a = self.objects[i]
+            if margin > 0:
+                d = fcl.distance(a, b, fcl.DistanceRequest(), fcl.DistanceResult())
+                if d <= margin:
+                    return True
+            elif fcl.collide(a, b, fcl.CollisionRequest(), fcl.CollisionResult()):
+                return True
+        return False
+
+    def links_touch(self, la: int, lb: int) -> bool:
+        """Placed links ``la`` and ``lb`` touch each other."""
+        fcl = self.fcl
+        req = fcl.CollisionRequest()
+        return any(
+            fcl.collide(self.objects[i], self.objects[j], req, fcl.CollisionResult())
+            for i in self.link_parts[la]
+            for j in self.link_parts[lb]
+        )
+
+    def env_collides(self, q: np.ndarray) -> bool:
+        self._place(q)
+        fcl = self.fcl
+        req = fcl.CollisionRequest()
+        for a in self.objects:
+            for b in self.scene:
+                if fcl.collide(a, b, req, fcl.CollisionResult()):
+                    return True
+        return False
+
+    def self_collides(self, q: np.ndarray) -> bool:
+        self._place(q)
+        fcl = self.fcl
+        req = fcl.CollisionRequest()
+        return any(
+            fcl.collide(self.objects[i], self.objects[j], req, fcl.CollisionResult())
+            for i, j in self.self_pairs
+        )
+
+    def collides(self, q: np.ndarray) -> bool:
+        return self.env_collides(q) or self.self_collides(q)
+
+    def env_distance(self, q: np.ndarray) -> float:
+        self._place(q)
+        fcl = self.fcl
+        best = np.inf
+        for a in self.objects:
+            for b in self.scene:
+                best = min(best, fcl.distance(a, b, fcl.DistanceRequest(), fcl.DistanceResult()))
+        return max(best, 0.0)
