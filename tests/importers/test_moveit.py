@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -134,3 +135,31 @@ def test_cli_import_then_bench(tmp_path):
     )
     assert r.returncode == 2 and "Traceback" not in r.stderr and "scene0001.yaml" in r.stderr
     assert not (tmp_path / "x.json").exists()
+
+
+MBM = Path(__file__).resolve().parents[2].parent / "shared" / "mbm"
+
+
+@pytest.mark.skipif(not MBM.is_dir(), reason="MotionBenchMaker's problems are in ../shared/mbm")
+@pytest.mark.parametrize("family", ["bookshelf_small_panda", "box_panda", "table_pick_panda"])
+def test_motionbenchmaker_problems_are_accepted_and_solved(family, tmp_path):
+    """A few of each shared MotionBenchMaker family: imported with MoveIt's description,
+    every start and goal valid under it (their grasps end within 1 cm of an object), and
+    RRT-Connect solves them under the same model (scored by the success definition)."""
+    from cdmp.evaluation.bench import run_planner
+    from cdmp.io import invalid_endpoints
+    from cdmp.planners import PlannerOptions, make_planner
+    from cdmp.robots import make_robot
+
+    src = tmp_path / family
+    src.mkdir()
+    for k in (1, 2, 3):
+        for kind in ("scene", "request"):
+            f = MBM / family / f"{kind}{k:04d}.yaml"
+            (src / f.name).write_text(f.read_text())
+    ps = import_moveit(src, family)
+    assert ps.robot_params == {"description": "moveit"}
+    robot = make_robot(ps.robot, ps.robot_params)
+    assert invalid_endpoints(ps, robot) == {}
+    rows, _ = run_planner(make_planner("rrt-connect", PlannerOptions(time_limit=5.0)), ps)
+    assert all(r["success"] for r in rows), [r.get("reason") for r in rows]

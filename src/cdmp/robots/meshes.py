@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -99,6 +100,9 @@ class MeshCollision:
             for g in geoms:
                 self.parts.append((li, _fcl_geometry(g), g.origin))
         self.objects = [fcl.CollisionObject(geom) for _, geom, _ in self.parts]
+        self._part_link = np.array([li for li, _, _ in self.parts], dtype=np.int64)
+        self._part_rot = np.array([o[:3, :3] for _, _, o in self.parts]).reshape(-1, 3, 3)
+        self._part_pos = np.array([o[:3, 3] for _, _, o in self.parts]).reshape(-1, 3)
         # every link's mesh vertices in its frame, concatenated: verts[vstart[l]:vstart[l + 1]]
         per = [[] for _ in desc.links]
         for li, geoms in enumerate(desc.geometry):
@@ -141,13 +145,18 @@ class MeshCollision:
         """Put the links (all, or those in ``links``) at ``frames (L, 3|4, 4)`` (from any
         forward kinematics)."""
         fcl = self.fcl
-        idx = range(len(self.parts)) if links is None else (
-            i for lk in links for i in self.link_parts[lk])  # fmt: skip
-        for i in idx:
-            li, _, off = self.parts[i]
-            f = frames[li]
-            rot = f[:3, :3] @ off[:3, :3]
-            self.objects[i].setTransform(fcl.Transform(rot, f[:3, :3] @ off[:3, 3] + f[:3, 3]))
+        idx = (
+            np.arange(len(self.parts))
+            if links is None
+            else np.array([i for lk in links for i in self.link_parts[lk]], dtype=np.int64)
+        )
+        if not len(idx):
+            return
+        f = frames[self._part_link[idx], :3, :]
+        rot = np.einsum("nij,njk->nik", f[:, :, :3], self._part_rot[idx])
+        pos = np.einsum("nij,nj->ni", f[:, :, :3], self._part_pos[idx]) + f[:, :, 3]
+        for k, i in enumerate(idx):
+            self.objects[i].setTransform(fcl.Transform(rot[k], pos[k]))
 
     def link_hits(self, link: int, obstacle: int, margin: float = 0.0) -> bool:
         """Placed link ``link``'s meshes touch (or come within ``margin`` of) obstacle
@@ -203,3 +212,85 @@ class MeshCollision:
             for b in self.scene:
                 best = min(best, fcl.distance(a, b, fcl.DistanceRequest(), fcl.DistanceResult()))
         return max(best, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# certificates for link pairs that only two joints move against each other
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PairTable:
+    """Exact distances between link ``a``'s and link ``b``'s meshes on a grid of the (at most
+    two) joints between them: ``dist[i, j]`` at ``q[joints[0]] = lo[0] + i * step``, ...
+    ``reach[k]``: how far (m) a point of ``b`` can move per radian of ``joints[k]``
+    (a bound). A configuration whose distance on the nearest grid point exceeds what the
+    joints' offsets from it can move ``b`` is free of that pair, exactly."""
+
+    a: int
+    b: int
+    joints: tuple[int, ...]
+    lo: np.ndarray
+    step: float
+    dist: np.ndarray
+    reach: np.ndarray
+
+    def certainly_free(self, q: np.ndarray) -> bool:
+        x = (np.asarray(q)[list(self.joints)] - self.lo) / self.step
+        i = np.clip(np.rint(x).astype(int), 0, np.array(self.dist.shape) - 1)
+        moved = float(np.sum(self.reach * np.abs(x - i) * self.step))
+        return float(self.dist[tuple(i)]) > moved
+
+
+def _path_joints(desc: ArmDescription, a: int, b: int) -> list[int] | None:
+    """The planned joints that move ``b`` relative to ``a`` when ``a`` is an ancestor of ``b``
+    (else None)."""
+    joints, cur = [], b
+    while cur != a:
+        if cur < 0:
+            return None
+        if desc.joint[cur] >= 0:
+            joints.append(int(desc.joint[cur]))
+        cur = int(desc.parent[cur])
+    return sorted(set(joints))
+
+
+def pair_tables(desc: ArmDescription, step: float = 0.03, max_joints: int = 2, progress=None):
+    """:class:`PairTable` for every checked self pair that at most ``max_joints`` joints move
+    against each other (for the Panda: link5 against link7, the hand and the fingers)."""
+    mc = MeshCollision(desc)
+    out = []
+    for a, b in desc.self_pairs:
+        joints = _path_joints(desc, a, b)
+        if joints is None or not joints or len(joints) > max_joints:
+            continue
+        lo, hi = desc.lower[joints], desc.upper[joints]
+        axes = [np.arange(lo[k], hi[k] + step, step) for k in range(len(joints))]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(joints))
+        q = np.tile((desc.lower + desc.upper) / 2, (len(grid), 1))
+        q[:, joints] = grid
+        frames = fk(desc, q)
+        fcl = mc.fcl
+        dist = np.empty(len(grid))
+        reach = np.zeros(len(joints))
+        vb = mc.verts[mc.vstart[b] : mc.vstart[b + 1]]
+        for n in range(len(grid)):
+            mc.place(frames[n], {a, b})
+            d = np.inf
+            for i in mc.link_parts[a]:
+                for j in mc.link_parts[b]:
+                    d = min(d, fcl.distance(mc.objects[i], mc.objects[j], fcl.DistanceRequest(),
+                                            fcl.DistanceResult()))  # fmt: skip
+            dist[n] = max(d, 0.0)
+            pb = vb @ frames[n, b, :3, :3].T + frames[n, b, :3, 3]
+            for k, jn in enumerate(joints):
+                lk = int(np.nonzero(desc.joint == jn)[0][0])  # the link that joint turns
+                o = frames[n, lk, :3, 3]
+                reach[k] = max(reach[k], float(np.linalg.norm(pb - o, axis=1).max()))
+            if progress:
+                progress()
+        shape = tuple(len(x) for x in axes)
+        # what the grid's sampling of the reach may have missed, and FCL's tolerance
+        out.append(PairTable(a, b, tuple(joints), lo, step, dist.reshape(shape) - 1e-4,
+                             reach + 0.01))  # fmt: skip
+    return out

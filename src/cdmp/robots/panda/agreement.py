@@ -1,8 +1,11 @@
-"""How the sphere model agrees with the truth it stands in for: pybullet's distance between
-the description's collision meshes (their convex hulls, as pybullet collides them) and the
-scene's primitives, and between the robot's own links."""
+"""How a collision model agrees with the truth it stands in for: the exact collision of the
+description's meshes (FCL, :mod:`cdmp.robots.meshes`) with the scene's primitives, and of the
+robot's checked link pairs with each other. ``legacy`` is measured against pybullet's hulls
+of its meshes, as it was fitted to them."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -14,61 +17,86 @@ KEYS = ("configs", "env_hits", "env_missed", "env_extra", "self_hits", "self_mis
         "self_extra")  # fmt: skip
 
 
+def sample_configs(robot, mc: MeshChecker, rng, n: int, near: float) -> np.ndarray:
+    """``n`` configurations uniform in the limits, or with ``near > 0`` only those whose
+    meshes (pybullet's hulls: an independent judge of closeness) come within ``near`` of an
+    obstacle, either side of its surface (rejection sampling)."""
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        q = rng.uniform(robot.lower, robot.upper, (max(n, 64), robot.dof))
+        if near <= 0:
+            out += list(q)
+            continue
+        out += [x for x in q if abs(mc.env_distance(x, near)) <= near]
+    return np.array(out[:n])
+
+
 def compare(
     n_configs: int,
     n_scenes: int,
     seed: int,
     near: float = 0.0,
     which: str = DEFAULT_DESCRIPTION,
+    checkers: dict | None = None,
     margin: float = 0.0,
     progress=None,
 ) -> dict:
-    """The sphere model (inflated by ``margin``) against the meshes on configurations in
-    random scenes of 20 primitives: uniform in the limits, or with ``near > 0`` only those
-    whose meshes come within ``near`` of an obstacle (either side of its surface; rejection
-    sampling). -> counts: ``missed`` (meshes collide, spheres say free: must be 0),
-    ``extra`` (meshes free, spheres say colliding), for the scene and for self-collision
-    (the link pairs the description checks) separately; ``hits``: mesh collisions."""
+    """Collision models against the truth on configurations in random scenes of 20 primitives
+    (see :func:`sample_configs`). ``checkers``: ``{name: Panda}`` (default: the
+    description's robot as cdmp builds it). -> ``{name: counts}`` when ``checkers`` is given,
+    else the counts: ``missed`` (the truth collides, the model says free: must be 0),
+    ``extra`` (the truth is free, the model says colliding), for the scene and for
+    self-collision separately; ``hits``: the truth's collisions; ``us_per_config``: the
+    model's time per configuration (batched, this thread)."""
     rng = np.random.default_rng(seed)
-    robot = Panda(description=which)
-    checked = set(robot.model.description.self_pairs)
-    out = dict.fromkeys(KEYS, 0)
+    single = checkers is None
+    checkers = checkers or {"model": Panda(description=which)}
+    first = next(iter(checkers.values()))
+    checked = set(first.model.description.self_pairs)
+    out = {k: dict.fromkeys(KEYS, 0) | {"seconds": 0.0} for k in checkers}
     mc = MeshChecker(which=which)
+    exact = None
+    if which != "legacy":
+        from cdmp.robots.meshes import MeshCollision
+
+        exact = MeshCollision(first.model.description)
     per = max(1, n_configs // n_scenes)
     for _ in range(n_scenes):
         obs = random_primitives(rng)
         mc.set_scene(obs)
-        env = robot.bind(obs, self_collision=False).with_margin(margin)
-        alone = robot.bind([]).with_margin(margin)
-        qs = []
-        while len(qs) < per:
-            q = rng.uniform(robot.lower, robot.upper, (max(per, 64), robot.dof))
-            if near <= 0:
-                qs += list(q)
-                continue
-            for x in q:
-                if abs(mc.env_distance(x, near)) <= near:
-                    qs.append(x)
-        q = np.array(qs[:per])
-        self_free, env_free = alone.states_valid(q), env.states_valid(q)
-        for i in range(per):
-            mesh_env = mc.env_distance(q[i], 0.0) <= 0.0
-            mesh_self = bool(mc.self_pairs(q[i]) & checked)
-            out["env_hits"] += mesh_env
-            out["env_missed"] += mesh_env and env_free[i]
-            out["env_extra"] += (not mesh_env) and not env_free[i]
-            out["self_hits"] += mesh_self
-            out["self_missed"] += mesh_self and self_free[i]
-            out["self_extra"] += (not mesh_self) and not self_free[i]
-        out["configs"] += per
+        q = sample_configs(first, mc, rng, per, near)
+        if exact is not None:
+            exact.set_scene(obs)
+            truth_env = np.array([exact.env_collides(x) for x in q])
+            truth_self = np.array([exact.self_collides(x) for x in q])
+        else:
+            truth_env = np.array([mc.env_distance(x, 0.0) <= 0.0 for x in q])
+            truth_self = np.array([bool(mc.self_pairs(x) & checked) for x in q])
+        for name, robot in checkers.items():
+            env = robot.bind(obs, self_collision=False).with_margin(margin)
+            alone = robot.bind([]).with_margin(margin)
+            t0 = time.perf_counter()
+            env_free, self_free = env.states_valid(q), alone.states_valid(q)
+            c = out[name]
+            c["seconds"] += time.perf_counter() - t0
+            c["configs"] += per
+            c["env_hits"] += int(truth_env.sum())
+            c["env_missed"] += int((truth_env & env_free).sum())
+            c["env_extra"] += int((~truth_env & ~env_free).sum())
+            c["self_hits"] += int(truth_self.sum())
+            c["self_missed"] += int((truth_self & self_free).sum())
+            c["self_extra"] += int((~truth_self & ~self_free).sum())
         if progress:
             progress(per)
     mc.close()
-    return {k: int(v) for k, v in out.items()}
+    for c in out.values():
+        c["us_per_config"] = 1e6 * c.pop("seconds") / max(1, c["configs"])
+    return out["model"] if single else out
 
 
 def rates(c: dict) -> dict:
-    """Counts of :func:`compare` -> shares: missed of the mesh collisions, extra of the free."""
+    """Counts of :func:`compare` -> shares: missed of the truth's collisions, extra of the
+    truth's free configurations."""
     n = c["configs"]
     return {
         "env_missed": c["env_missed"] / max(1, c["env_hits"]),

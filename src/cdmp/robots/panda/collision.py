@@ -7,6 +7,8 @@ tests. Differentiable: :class:`SphereModel` in torch for a collision cost.
 
 from __future__ import annotations
 
+import functools
+
 import numba as nb
 import numpy as np
 import torch
@@ -285,10 +287,16 @@ def collision_flags_nb(
     frames,
     env,
     self_hit,
+    tab_id,
+    tab_int,
+    tab_float,
+    tab_dist,
 ):
     """What the spheres say collides at ``q (dof,)``: ``env (L, O)`` link-obstacle pairs (pack
     order) with a sphere closer than its radius + ``margin``, ``self_hit (P,)`` overlapping
-    sphere pairs; ``frames (L, 3, 4)`` the link frames (all written in place)."""
+    sphere pairs, less those of link pairs a distance table certifies free (``tab_*``:
+    :meth:`PandaModel.table_arrays`); ``frames (L, 3, 4)`` the link frames (all written in
+    place)."""
     w = np.empty((s_link.shape[0], 3))
     _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames, w)
     env[:, :] = False
@@ -299,11 +307,37 @@ def collision_flags_nb(
             if not env[s_link[k], o]:
                 if obstacle_sdf(o, cub, cyl, sph, w[k, 0], w[k, 1], w[k, 2]) < r:
                     env[s_link[k], o] = True
+    verdict = np.full(tab_int.shape[0], -1)  # per table: -1 not asked, 0 unsure, 1 free
     for p in range(prs.shape[0]):
         a, b = prs[p, 0], prs[p, 1]
         dx, dy, dz = w[a, 0] - w[b, 0], w[a, 1] - w[b, 1], w[a, 2] - w[b, 2]
         rr = s_local[a, 3] + s_local[b, 3]
-        self_hit[p] = dx * dx + dy * dy + dz * dz < rr * rr
+        hit = dx * dx + dy * dy + dz * dz < rr * rr
+        if hit:
+            t = tab_id[s_link[a], s_link[b]]
+            if t >= 0:
+                if verdict[t] < 0:
+                    verdict[t] = _table_free(q, t, tab_int, tab_float, tab_dist)
+                hit = verdict[t] == 0
+        self_hit[p] = hit
+
+
+@nb.njit(cache=True)
+def _table_free(q, t, tab_int, tab_float, tab_dist):
+    """1 when distance table ``t`` certifies its link pair free at ``q``, else 0.
+    ``tab_int[t]``: joint 0, joint 1 (-1: none), cells along each, offset into ``tab_dist``;
+    ``tab_float[t]``: lo 0, lo 1, step, reach 0, reach 1."""
+    j0, j1, n0, n1, off = tab_int[t, 0], tab_int[t, 1], tab_int[t, 2], tab_int[t, 3], tab_int[t, 4]
+    step = tab_float[t, 2]
+    x0 = (q[j0] - tab_float[t, 0]) / step
+    i0 = min(max(int(np.floor(x0 + 0.5)), 0), n0 - 1)
+    moved = tab_float[t, 3] * abs(x0 - i0) * step
+    i1 = 0
+    if j1 >= 0:
+        x1 = (q[j1] - tab_float[t, 1]) / step
+        i1 = min(max(int(np.floor(x1 + 0.5)), 0), n1 - 1)
+        moved += tab_float[t, 4] * abs(x1 - i1) * step
+    return 1 if tab_dist[off + i0 * n1 + i1] > moved else 0
 
 
 @nb.njit(cache=True)
@@ -393,6 +427,53 @@ class PandaModel:
         self.lower = self.description.lower.copy()
         self.upper = self.description.upper.copy()
         self.dof = self.description.dof
+
+    @functools.cached_property
+    def pair_tables(self) -> dict:
+        """``{(a, b): PairTable}``: distance certificates for the self pairs that two joints
+        move against each other (:func:`cdmp.robots.meshes.pair_tables`), shipped for the
+        MoveIt description (``pair-tables.npz``, checked against its fingerprint)."""
+        if self.which == "legacy":
+            return {}
+        from cdmp.robots.meshes import PairTable
+
+        f = asset_dir() / "pair-tables.npz"
+        if not f.exists():
+            return {}
+        z = np.load(f)
+        if str(z["fingerprint"]) != self.description.fingerprint():
+            return {}  # made for another description: no certificates, only exact checks
+        out = {}
+        for k in range(int(z["n"])):
+            a, b = (int(v) for v in z[f"pair{k}"])
+            out[(a, b)] = PairTable(a, b, tuple(int(v) for v in z[f"joints{k}"]), z[f"lo{k}"],
+                                    float(z["step"]), z[f"dist{k}"], z[f"reach{k}"])  # fmt: skip
+        return out
+
+    @functools.cached_property
+    def table_arrays(self) -> tuple:
+        """:attr:`pair_tables` packed for the kernels: ``(tab_id (L, L), tab_int (T, 5),
+        tab_float (T, 5), tab_dist (N,))``."""
+        L = len(self.origin)
+        tab_id = np.full((L, L), -1, dtype=np.int64)
+        ints, floats, dists = [], [], []
+        off = 0
+        for t, ((a, b), tb) in enumerate(self.pair_tables.items()):
+            tab_id[a, b] = tab_id[b, a] = t
+            d = np.asarray(tb.dist, dtype=np.float64).reshape(tb.dist.shape[0], -1)
+            j1 = tb.joints[1] if len(tb.joints) > 1 else -1
+            ints.append([tb.joints[0], j1, d.shape[0], d.shape[1], off])
+            lo1 = tb.lo[1] if len(tb.joints) > 1 else 0.0
+            r1 = tb.reach[1] if len(tb.joints) > 1 else 0.0
+            floats.append([tb.lo[0], lo1, tb.step, tb.reach[0], r1])
+            dists.append(d.ravel())
+            off += d.size
+        return (
+            tab_id,
+            np.array(ints, dtype=np.int64).reshape(-1, 5),
+            np.array(floats, dtype=np.float64).reshape(-1, 5),
+            np.concatenate(dists) if dists else np.zeros(1),
+        )
 
     def kinematics(self) -> tuple:
         """The chain arrays the numba kernels take."""

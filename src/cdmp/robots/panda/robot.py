@@ -116,6 +116,7 @@ class ConfirmedChecker:
         collision_flags_nb(
             np.ascontiguousarray(q, dtype=np.float64), *m.kinematics(), m.s_link, m.s_local,
             m.pairs, *self._scene, self.margin, self._frames, self._env, self._self,
+            *m.table_arrays,
         )  # fmt: skip
         if (
             self._env.any()
@@ -136,9 +137,10 @@ class ConfirmedChecker:
             if self.mesh.link_hits(int(la), int(o), self.margin):
                 return True
         if self.self_collision and self._self.any():
-            pairs = {(int(a), int(b)) for a, b in self._pair_links[self._self]}
+            # the pairs no distance table certified free (the kernel dropped those)
+            pairs = sorted({(int(a), int(b)) for a, b in self._pair_links[self._self]})
             self.mesh.place(self._frames, {lk for pr in pairs for lk in pr})
-            return any(self.mesh.links_touch(a, b) for a, b in sorted(pairs))
+            return any(self.mesh.links_touch(a, b) for a, b in pairs)
         return False
 
     def _within(self, q: np.ndarray) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""The MoveIt Panda's collision model: the fitted spheres cover the meshes (so they never call
+a mesh collision free), the certificates that skip exact queries are sound, and the checker
+as a whole (spheres, then the meshes exactly) agrees with the exact check both ways."""
+
+import numpy as np
+import pytest
+
+from cdmp.robots.meshes import MeshCollision, read_mesh
+from cdmp.robots.panda.bullet import random_primitives
+from cdmp.robots.panda.kinematics import description
+from cdmp.robots.panda.robot import Panda
+from cdmp.robots.panda.spheres import surface_grid
+from cdmp.types import Cuboid, Sphere
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return Panda(description="moveit")
+
+
+def test_fitted_spheres_cover_every_mesh_surface(panda):
+    """Every point of every link's mesh surface (on a 1 mm grid) lies in one of its spheres:
+    what makes the sphere layer safe by construction."""
+    m, d = panda.model, description("moveit")
+    for li, geoms in enumerate(d.geometry):
+        s = m.s_local[m.s_link == li]
+        for g in geoms:
+            v, f = read_mesh(g.filename)
+            v = v @ g.origin[:3, :3].T + g.origin[:3, 3]
+            p = surface_grid(v, f, 0.001)
+            gap = (np.linalg.norm(p[:, None] - s[None, :, :3], axis=2) - s[None, :, 3]).min(1)
+            assert gap.max() <= 0, f"{d.links[li]}: {gap.max():.4f} m outside its spheres"
+
+
+def test_exact_check_sees_touching_and_apart():
+    d = description("moveit")
+    q = np.zeros(7)
+    q[3], q[5] = -1.5, 1.5
+    mc = MeshCollision(d, [])
+    from cdmp.robots.urdf import fk
+
+    hand = fk(d, q[None])[0][d.links.index("panda_hand"), :3, 3]
+    mc.set_scene([Sphere(tuple(hand), 0.01)])
+    assert mc.env_collides(q)
+    mc.set_scene([Sphere(tuple(hand + [0, 0, 0.5]), 0.01), Cuboid((2, 2, 2), (0.1, 0.1, 0.1))])
+    assert not mc.env_collides(q)
+    assert mc.env_distance(q) > 0.2
+
+
+def test_checker_agrees_with_the_exact_meshes_both_ways(panda):
+    rng = np.random.default_rng(11)
+    d = panda.model.description
+    missed = extra = hits = 0
+    for _ in range(3):
+        obs = random_primitives(rng)
+        q = rng.uniform(d.lower, d.upper, (120, 7))
+        got = panda.bind(obs).states_valid(q)
+        truth = MeshCollision(d, obs)
+        coll = np.array([truth.collides(x) for x in q])
+        hits += coll.sum()
+        missed += int((coll & got).sum())
+        extra += int((~coll & ~got).sum())
+    assert hits > 50  # the sample holds collisions to miss
+    assert missed == 0 and extra == 0
+
+
+def test_distance_tables_never_certify_a_self_collision(panda):
+    """Configurations the tables call free of link 5 against link 7, the hand and the
+    fingers: the meshes agree; and the tables do certify most (they save exact queries)."""
+    m = panda.model
+    tables = m.pair_tables
+    assert len(tables) == 4
+    mc = MeshCollision(m.description, [])
+    rng = np.random.default_rng(2)
+    q = rng.uniform(m.lower, m.upper, (400, 7))
+    from cdmp.robots.urdf import fk
+
+    frames = fk(m.description, q)
+    certified = 0
+    for n in range(len(q)):
+        mc.place(frames[n])
+        for (a, b), t in tables.items():
+            if t.certainly_free(q[n]):
+                certified += 1
+                assert not mc.links_touch(a, b), (m.description.links[a], m.description.links[b])
+    assert certified > 0.7 * 4 * len(q)
+
+
+def test_motion_checks_agree_with_dense_exact_states(panda):
+    rng = np.random.default_rng(5)
+    obs = random_primitives(rng)
+    c = panda.bind(obs)
+    truth = MeshCollision(panda.model.description, obs)
+    qa = rng.uniform(panda.lower, panda.upper, (30, 7))
+    qb = np.clip(qa + rng.normal(0, 0.3, qa.shape), panda.lower, panda.upper)
+    got = c.motions_valid(qa, qb)
+    for i in range(len(qa)):
+        n = int(np.ceil(np.abs(qb[i] - qa[i]).max() / panda.resolution)) + 1
+        dense = qa[i] + np.linspace(0, 1, n)[:, None] * (qb[i] - qa[i])
+        assert got[i] == (not any(truth.collides(x) for x in dense))
