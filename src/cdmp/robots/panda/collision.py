@@ -283,6 +283,7 @@ def collision_flags_nb(
     cub,
     cyl,
     sph,
+    bound,
     margin,
     frames,
     env,
@@ -305,6 +306,10 @@ def collision_flags_nb(
         r = s_local[k, 3] + margin
         for o in range(n_obs):
             if not env[s_link[k], o]:
+                ex, ey, ez = w[k, 0] - bound[o, 0], w[k, 1] - bound[o, 1], w[k, 2] - bound[o, 2]
+                rb = r + bound[o, 3]
+                if ex * ex + ey * ey + ez * ez > rb * rb:
+                    continue  # beyond the obstacle's bounding ball
                 if obstacle_sdf(o, cub, cyl, sph, w[k, 0], w[k, 1], w[k, 2]) < r:
                     env[s_link[k], o] = True
     verdict = np.full(tab_int.shape[0], -1)  # per table: -1 not asked, 0 unsure, 1 free
@@ -361,6 +366,140 @@ def vertex_certain_nb(frames, env, verts, vstart, cub, cyl, sph, margin):
                     out[li, o] = True
                     break
     return out
+
+
+@nb.njit(cache=True)
+def resolve_nb(
+    q,
+    origin,
+    parent,
+    joint,
+    kind,
+    axis,
+    scale,
+    offset,
+    s_link,
+    s_local,
+    prs,
+    cub,
+    cyl,
+    sph,
+    bound,
+    margin,
+    self_collision,
+    frames,
+    env,
+    self_hit,
+    tab_id,
+    tab_int,
+    tab_float,
+    tab_dist,
+    verts,
+    vstart,
+):
+    """One configuration the spheres flag, settled as far as the certificates go: 0 free for
+    certain (nothing flagged that a table does not clear), 1 colliding for certain (a mesh
+    vertex in an obstacle), 2 unsure: the flagged pairs left in ``env`` and ``self_hit`` go to
+    the exact check. The joint limits are the caller's."""
+    collision_flags_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
+                       prs, cub, cyl, sph, bound, margin, frames, env, self_hit, tab_id,
+                       tab_int, tab_float, tab_dist)  # fmt: skip
+    unsure = False
+    for li in range(env.shape[0]):
+        f = frames[li]
+        for o in range(env.shape[1]):
+            if not env[li, o]:
+                continue
+            unsure = True
+            for v in range(vstart[li], vstart[li + 1]):
+                x, y, z = verts[v, 0], verts[v, 1], verts[v, 2]
+                px = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
+                py = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
+                pz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
+                dx, dy, dz = px - bound[o, 0], py - bound[o, 1], pz - bound[o, 2]
+                rb = bound[o, 3] + margin
+                if dx * dx + dy * dy + dz * dz > rb * rb:
+                    continue
+                if obstacle_sdf(o, cub, cyl, sph, px, py, pz) <= margin:
+                    return 1
+    if self_collision:
+        for p in range(self_hit.shape[0]):
+            if self_hit[p]:
+                unsure = True
+                break
+    return 2 if unsure else 0
+
+
+@nb.njit(cache=True)
+def motion_resolve_nb(
+    qa,
+    qb,
+    res,
+    first,
+    origin,
+    parent,
+    joint,
+    kind,
+    axis,
+    scale,
+    offset,
+    s_link,
+    s_local,
+    link_ball,
+    prs,
+    prs_start,
+    cub,
+    cyl,
+    sph,
+    bound,
+    lo,
+    hi,
+    margin,
+    self_collision,
+    frames,
+    env,
+    self_hit,
+    tab_id,
+    tab_int,
+    tab_float,
+    tab_dist,
+    verts,
+    vstart,
+    q,
+):
+    """One straight motion ``qa -> qb (dof,)`` at ``res`` rad, coarse to fine, from the
+    ``first``-th state of that order on: ``(0, -1)`` valid, ``(1, k)`` invalid at state k,
+    ``(2, k)``: state k (left in ``q``, ``env``, ``self_hit``, ``frames``) needs the exact
+    check; call again with ``first = k + 1`` when it is free."""
+    dof = qa.shape[0]
+    d = 0.0
+    for j in range(dof):
+        d = max(d, abs(qb[j] - qa[j]))
+    steps = max(1, int(np.ceil(d / res)))
+    order = _coarse_to_fine(steps)
+    w = np.empty((s_link.shape[0], 3))
+    lb = np.empty((origin.shape[0], 3))
+    n_prs = prs_start[-1] if self_collision else 0
+    start = prs_start if self_collision else prs_start[:1] * 0
+    for idx in range(first, order.shape[0]):
+        t = order[idx] / steps
+        for j in range(dof):
+            q[j] = qa[j] + t * (qb[j] - qa[j])
+            if q[j] < lo[j] or q[j] > hi[j]:
+                return 1, idx
+        if _valid_one(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
+                      link_ball, prs[:n_prs], start, cub, cyl, sph, bound, lo, hi, margin,
+                      frames, w, lb):  # fmt: skip
+            continue
+        code = resolve_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
+                          prs, cub, cyl, sph, bound, margin, self_collision, frames, env,
+                          self_hit, tab_id, tab_int, tab_float, tab_dist, verts,
+                          vstart)  # fmt: skip
+        if code == 1:
+            return 1, idx
+        if code == 2:
+            return 2, idx
+    return 0, -1
 
 
 SPHERE_SOURCES = ("fitted", "urdf")

@@ -11,11 +11,10 @@ import numpy as np
 from cdmp.geometry.shapes3d import Scene3D
 from cdmp.robots.panda.collision import (
     PandaModel,
-    _coarse_to_fine,
-    collision_flags_nb,
+    motion_resolve_nb,
     motions_valid_nb,
+    resolve_nb,
     states_valid_nb,
-    vertex_certain_nb,
 )
 from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION
 from cdmp.types import Obstacle
@@ -109,27 +108,16 @@ class ConfirmedChecker:
         self._self = np.empty(len(m.pairs), dtype=np.bool_)
         self._pair_links = m.s_link[m.pairs] if len(m.pairs) else np.zeros((0, 2), np.int64)
 
-    def _collides(self, q: np.ndarray) -> bool:
-        """The meshes' verdict, asked only of the link-obstacle and link-link pairs whose
-        spheres the kernel flags (the spheres cover the meshes, so no other pair can touch)."""
+    def _resolve_args(self):
         m = self.model
-        collision_flags_nb(
-            np.ascontiguousarray(q, dtype=np.float64), *m.kinematics(), m.s_link, m.s_local,
-            m.pairs, *self._scene, self.margin, self._frames, self._env, self._self,
-            *m.table_arrays,
-        )  # fmt: skip
-        if (
-            self._env.any()
-            and vertex_certain_nb(
-                self._frames,
-                self._env,
-                self.mesh.verts,
-                self.mesh.vstart,
-                *self._scene,
-                self.margin,
-            ).any()
-        ):
-            return True  # a mesh vertex inside an obstacle: certain, no exact query needed
+        return (*m.kinematics(), m.s_link, m.s_local, m.pairs, *self._scene,
+                self.spheres.scene.balls, self.margin, self.self_collision, self._frames,
+                self._env, self._self, *m.table_arrays, self.mesh.verts,
+                self.mesh.vstart)  # fmt: skip
+
+    def _exact(self) -> bool:
+        """The meshes' verdict on the pairs :func:`resolve_nb` left flagged (frames placed):
+        the balls cover the meshes, so no other pair can touch."""
         links, obs = np.nonzero(self._env)
         if len(links):
             self.mesh.place(self._frames, set(links.tolist()))
@@ -137,11 +125,15 @@ class ConfirmedChecker:
             if self.mesh.link_hits(int(la), int(o), self.margin):
                 return True
         if self.self_collision and self._self.any():
-            # the pairs no distance table certified free (the kernel dropped those)
             pairs = sorted({(int(a), int(b)) for a, b in self._pair_links[self._self]})
             self.mesh.place(self._frames, {lk for pr in pairs for lk in pr})
             return any(self.mesh.links_touch(a, b) for a, b in pairs)
         return False
+
+    def _collides(self, q: np.ndarray) -> bool:
+        """A state the spheres flag (within the limits): certificates first, then FCL."""
+        code = resolve_nb(np.ascontiguousarray(q, dtype=np.float64), *self._resolve_args())
+        return code == 1 or (code == 2 and self._exact())
 
     def _within(self, q: np.ndarray) -> np.ndarray:
         return np.all((q >= self.model.lower) & (q <= self.model.upper), axis=-1)
@@ -154,13 +146,23 @@ class ConfirmedChecker:
         return ok
 
     def _motion(self, a: np.ndarray, b: np.ndarray) -> bool:
-        steps = max(1, int(np.ceil(np.abs(b - a).max() / self.resolution)))
-        order = _coarse_to_fine(steps)
-        qs = a + (order / steps)[:, None] * (b - a)
-        if not self._within(qs).all():
-            return False
-        flagged = ~self.spheres.states_valid(qs)
-        return not any(self._collides(qs[k]) for k in np.nonzero(flagged)[0])
+        m, sc = self.model, self.spheres.scene
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        q = np.empty(m.dof)
+        first = 0
+        while True:
+            code, k = motion_resolve_nb(
+                a, b, self.resolution, first, *m.kinematics(), m.s_link, m.s_local,
+                m.link_ball, m.pairs, m.pairs_start, *self._scene, sc.balls, m.lower, m.upper,
+                self.margin, self.self_collision, self._frames, self._env, self._self,
+                *m.table_arrays, self.mesh.verts, self.mesh.vstart, q,
+            )  # fmt: skip
+            if code != 2:
+                return code == 0
+            if self._exact():
+                return False
+            first = k + 1
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, self.model.dof)
