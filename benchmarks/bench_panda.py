@@ -57,6 +57,33 @@ def validity(n: int, rng) -> None:
     print(f"motion validity (|dq| <= 0.2 rad, {res} rad resolution): {dt * 1e6:.1f} us/motion")
 
 
+def moveit_validity(n: int, rng) -> None:
+    """MoveIt's Panda (exact meshes behind covering spheres) beside the legacy sphere model,
+    on the same configurations and scenes, as a ratio."""
+    from cdmp.robots.panda.bullet import random_primitives
+    from cdmp.robots.panda.robot import Panda
+
+    models = {
+        "legacy spheres": Panda(description="legacy"),
+        "moveit spheres alone": Panda(description="moveit", exact=False),
+        "moveit (spheres + exact)": Panda(description="moveit"),
+    }
+    times = {k: [] for k in models}
+    for _ in range(5):
+        obs = random_primitives(rng, 20)
+        q = rng.uniform(models["legacy spheres"].lower, models["legacy spheres"].upper, (n, 7))
+        for name, robot in models.items():
+            c = robot.bind(obs)
+            c.states_valid(q[:8])
+            t = time.perf_counter()
+            c.states_valid(q)
+            times[name].append((time.perf_counter() - t) / n)
+    base = np.median(times["legacy spheres"])
+    for name, ts in times.items():
+        print(f"state validity, {name}: {np.median(ts) * 1e6:.2f} us/config "
+              f"(x{np.median(ts) / base:.1f} the legacy spheres)")  # fmt: skip
+
+
 def spheres_vs_meshes(n: int, seed: int) -> None:
     from cdmp.robots.panda.agreement import compare
 
@@ -139,6 +166,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
+    moveit_validity(max(200, a.configs // 10), rng)
     validity(100_000, rng)
     spheres_vs_meshes(a.configs, a.seed + 1)
     inverse_kinematics(a.problems, a.seed + 3)

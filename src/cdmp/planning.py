@@ -24,7 +24,9 @@ class Planner(Protocol):
 
     def plan(self, problem: Problem, robot: Robot, rng: np.random.Generator) -> PlanResult:
         """Plan one problem. ``PlanResult.trajectory`` is ``(H, D)`` or ``None``; its
-        ``record`` says how (counts, stage times, fallback)."""
+        ``record`` says how (counts, stage times, fallback). A planner may also have
+        ``prepare(robot)``, called once before its problems: it loads what it needs and
+        raises :class:`~cdmp.io.InputError` when that cannot serve ``robot``."""
         ...
 
 

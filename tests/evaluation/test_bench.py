@@ -215,11 +215,10 @@ def test_bench_reports_stage_times_of_learned_planners():
     assert "repair" not in learned["median_stage_s"]  # the one-shot ablation does not repair
     row = learned["per_problem"][0]
     assert row["record"]["candidates"] == 4 and row["record"]["attempts"] == 1
-    # the stages account for the plan's time (nothing big goes untimed); the first plan
-    # loads the checkpoint, the second does not
-    first, second = (r for _, r in plans["cascade-norepair"])
-    assert "load" in first.record.stages and "load" not in second.record.stages
-    for r in (first, second):
+    # the stages account for the plan's time (nothing big goes untimed); the checkpoint was
+    # loaded before the first plan (the planner's prepare), so no plan pays for it
+    for _, r in plans["cascade-norepair"]:
+        assert "load" not in r.record.stages
         assert 0.8 * r.time_s < sum(r.record.stages.values()) <= r.time_s
     assert list(res["planners"]["rrt-connect"]["median_stage_s"]) == ["plan"]
     assert stages_table(res).row_count == 1  # only the learned planner has stages to show

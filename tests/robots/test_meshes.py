@@ -98,3 +98,30 @@ def test_motion_checks_agree_with_dense_exact_states(panda):
         n = int(np.ceil(np.abs(qb[i] - qa[i]).max() / panda.resolution)) + 1
         dense = qa[i] + np.linspace(0, 1, n)[:, None] * (qb[i] - qa[i])
         assert got[i] == (not any(truth.collides(x) for x in dense))
+
+
+def test_a_checkpoint_or_dataset_of_another_robot_model_is_refused(tmp_path, panda_tiny_data):
+    """The bundled Panda checkpoints were made with the legacy model: planning MoveIt-model
+    problems with them is an input error naming both models, not a silent mismatch; so is
+    training on a dataset whose recorded model is not its robot's."""
+    import json
+    import shutil
+
+    from cdmp.cli import main
+    from cdmp.data.dataset import ExpertDataset
+    from cdmp.io import InputError, save_problems
+    from cdmp.robots.panda.kinematics import NEUTRAL
+    from cdmp.types import Problem, ProblemSet
+
+    f = tmp_path / "p.json"
+    q = NEUTRAL.copy()
+    save_problems(f, ProblemSet("panda", {"description": "moveit"}, [Problem("a", [], q, q)]))
+    assert main(["bench", "--problems", str(f), "--planner", "cascade"]) == 2
+    d = tmp_path / "data"
+    shutil.copytree(panda_tiny_data, d)
+    ExpertDataset(d).check_robot_model()  # as made
+    man = json.loads((d / "manifest.json").read_text())
+    man["robot_model"] = Panda(description="moveit").model_id
+    (d / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(InputError, match="robot model"):
+        ExpertDataset(d).check_robot_model()

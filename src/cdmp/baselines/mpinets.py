@@ -51,6 +51,7 @@ class MPiNetsConfig:
     collision_margin: float = 0.01
     max_steps: int = 150
     per_obs: int = 4
+    robot_model: str | None = None  # the robot's collision model (None: disk2d / legacy)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -169,6 +170,14 @@ class MPiNetsPlanner:
             self._model = load_mpinets(path)
         return self._model
 
+    def prepare(self, robot) -> None:
+        """Load the checkpoint for ``robot`` and refuse one made with another robot model."""
+        from cdmp.robots import check_model
+
+        m = self.model(robot.name)
+        src = checkpoint_path(self.options, robot.name, "mpinets", "mpinets")
+        check_model(m.cfg.robot_model, robot, src, "checkpoint")
+
     @torch.no_grad()
     def plan(self, problem, robot, rng):
         rec = PlanRecord()
@@ -214,6 +223,7 @@ def train_mpinets(
     from cdmp.training.loop import TrainConfig, pick_device, train
 
     ds = ExpertDataset(data_dir)
+    ds.check_robot_model()
     robot = ds.domain.robot()
     t = ds.column("trajectory").shape[1] - 1
     obs = "image" if robot.name == "disk2d" else "points"
@@ -226,6 +236,7 @@ def train_mpinets(
         lower=tuple(robot.lower),
         upper=tuple(robot.upper),
         radius=float(getattr(robot, "radius", 0.0)),
+        robot_model=getattr(robot, "model_id", None),
     )
     rows = None if limit is None else np.arange(min(limit, len(ds)))
     data = TrainingData(ds, cfg, rows=rows, states=t + 1)

@@ -3,6 +3,8 @@ baselines, and the expert that labels the data."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert
@@ -20,7 +22,13 @@ class OMPLPlanner:
         self._experts: dict[int, OMPLExpert] = {}
 
     def plan(self, problem: Problem, robot: Robot, rng: np.random.Generator) -> PlanResult:
-        expert = self._experts.setdefault(id(robot), OMPLExpert(robot, self.config))
+        if id(robot) not in self._experts:
+            cfg = self.config
+            if cfg.range is None and getattr(robot, "planner_range", None):
+                # the robot's own range for tree planners (the Panda: 0.5 rad, as its expert)
+                cfg = replace(cfg, range=robot.planner_range)
+            self._experts[id(robot)] = OMPLExpert(robot, cfg)
+        expert = self._experts[id(robot)]
         rec = PlanRecord()
         with rec.stage("plan"):
             traj, info = expert.plan(problem.obstacles, problem.start, problem.goal)

@@ -63,6 +63,15 @@ class CascadePlanner:
             self._cascades[path] = c.with_sampling(c.sampling.override(self._overrides(c)))
         return self._cascades[path]
 
+    def prepare(self, robot) -> None:
+        """Load the checkpoint for ``robot`` and refuse one made with another robot model."""
+        from cdmp.robots import check_model
+
+        c = self.cascade_for(robot.name)
+        v = self.variant
+        src = checkpoint_path(self.options, robot.name, v.family, self.name, v.family)
+        check_model(c.cfg.robot_params.get("model"), robot, src, "checkpoint")
+
     def _overrides(self, c: Cascade) -> dict:
         names = set(c.sampling.field_names())
         return {k: v for k, v in self.options.sampling.items() if k in names}

@@ -84,7 +84,13 @@ def cascade_config_for(dataset, tcfg: CascadeTrainConfig) -> CascadeConfig:
         lower=robot.lower.tolist(),
         upper=robot.upper.tolist(),
         robot=robot.name,
-        robot_params={"radius": robot.radius} if hasattr(robot, "radius") else {},
+        robot_params=(
+            {"radius": robot.radius}
+            if hasattr(robot, "radius")
+            else {"model": robot.model_id}
+            if hasattr(robot, "model_id")
+            else {}
+        ),
         obs="image" if robot.name == "disk2d" else "points",
         n_scene_points=tcfg.scene_points,
         n_robot_points=tcfg.robot_points,
@@ -154,6 +160,7 @@ def train_cascade(
     out = Path(out)
     dev = pick_device(device)
     ds = ExpertDataset(data_dir)
+    ds.check_robot_model()
     cfg = cascade_config_for(ds, tcfg)
     rows = None if tcfg.limit is None else np.arange(min(tcfg.limit, len(ds)))
     data = TrainingData(ds, cfg, rows=rows, states=cfg.T + 1)

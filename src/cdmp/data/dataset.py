@@ -44,6 +44,7 @@ class ExpertDataset:
                 field="complete",
             )
         self.domain = make_domain(self.manifest["config"]["domain"])
+        self.manifest_path = man
         self.files = [self.path / s["file"] for s in self.manifest["shards"]]
         self.files.sort()
         self._handles: dict[int, object] = {}
@@ -60,6 +61,18 @@ class ExpertDataset:
             with h5py.File(f, "r") as h:
                 self._sizes.append(len(h["start"]))
         self._offsets = np.concatenate([[0], np.cumsum(self._sizes)]).astype(int)
+
+    @property
+    def robot_model(self) -> str | None:
+        """The robot model the plans were made under (None where not recorded: disk2d, or a
+        Panda dataset from before models were recorded, i.e. the legacy Panda)."""
+        return self.manifest.get("robot_model")
+
+    def check_robot_model(self) -> None:
+        """Refuse a dataset made with another collision model than its domain's robot now."""
+        from cdmp.robots import check_model
+
+        check_model(self.robot_model, self.domain.robot(), self.manifest_path, "dataset")
 
     def __len__(self) -> int:
         return int(self._offsets[-1])

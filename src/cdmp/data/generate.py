@@ -176,6 +176,8 @@ def _manifest(cfg: GenerateConfig, done: list[int]) -> dict:
         "fingerprint": cfg.fingerprint(),
         "robot": domain.problem_set([]).robot,
         "robot_params": domain.problem_set([]).robot_params,
+        # the collision model the expert's plans are valid under (None: disk2d)
+        "robot_model": getattr(domain.robot(), "model_id", None),
         "seeds": {
             "seed": cfg.seed,
             "problem_rng": "SeedSequence([seed, index])",
@@ -216,6 +218,11 @@ def generate(
                 "configuration; choose another --out or pass --overwrite",
                 field="fingerprint",
             )
+        from cdmp.robots import check_model
+
+        robot = make_domain(cfg.domain).robot()
+        if getattr(robot, "model_id", None):  # finishing it must not mix two robot models
+            check_model(old.get("robot_model"), robot, man_path, "dataset")
     fp = cfg.fingerprint()
     done = [
         k

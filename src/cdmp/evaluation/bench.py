@@ -39,6 +39,8 @@ def run_planner(
     """
     robot = robot or make_robot(ps.robot, ps.robot_params, ps.bounds)
     skip = skip or {}
+    if hasattr(planner, "prepare"):  # a learned planner loads and checks its checkpoint once
+        planner.prepare(robot)
     rows, plans = [], []
     for k, p in enumerate(ps.problems):
         if p.id in skip:
@@ -135,6 +137,9 @@ def bench(
         "planners": {},
     }
     all_plans = {}
+    for planner in planners.values():  # every checkpoint loaded and checked before any runs
+        if hasattr(planner, "prepare"):
+            planner.prepare(robot)
     for name, planner in planners.items():
         progress = progress_factory(name, len(ps)) if progress_factory else None
         rows, plans = run_planner(planner, ps, seed, timeout, skip, progress, robot)

@@ -30,4 +30,40 @@ def make_robot(
     raise ValueError(f"unknown robot {name!r}; known: {', '.join(ROBOTS)}")
 
 
-__all__ = ["ROBOTS", "Disk2D", "Robot", "SceneChecker", "make_robot", "path_valid"]
+def legacy_model_id() -> str:
+    """What a Panda dataset or checkpoint that records no robot model was made with."""
+    from cdmp.robots.panda.robot import Panda
+
+    return Panda(description="legacy").model_id
+
+
+def check_model(recorded: str | None, robot: Robot, source, what: str) -> None:
+    """Refuse ``what`` (a dataset, a checkpoint) at ``source`` made with another collision
+    model than ``robot``'s; ``recorded`` None means the legacy Panda (made before models were
+    recorded). Robots without a ``model_id`` (disk2d) have nothing to compare."""
+    current = getattr(robot, "model_id", None)
+    if current is None:
+        return
+    recorded = recorded or legacy_model_id()
+    if recorded != current:
+        from cdmp.io import InputError
+
+        raise InputError(
+            source,
+            f"this {what} was made with robot model {recorded!r}, the problems use "
+            f"{current!r}; make one with this model (`cdmp generate`, `cdmp train`) or plan "
+            f"for the model it was made with (robot_params.description)",
+            field="robot_model",
+        )
+
+
+__all__ = [
+    "ROBOTS",
+    "Disk2D",
+    "Robot",
+    "SceneChecker",
+    "check_model",
+    "legacy_model_id",
+    "make_robot",
+    "path_valid",
+]

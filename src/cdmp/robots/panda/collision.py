@@ -431,6 +431,16 @@ def resolve_nb(
 
 
 @nb.njit(cache=True)
+def resolve_many_nb(qs, *args):
+    """:func:`resolve_nb` for each row of ``qs (N, dof)`` -> codes ``(N,)`` (the buffers in
+    ``args`` hold the last row's flags)."""
+    out = np.empty(qs.shape[0], dtype=np.int64)
+    for i in range(qs.shape[0]):
+        out[i] = resolve_nb(qs[i], *args)
+    return out
+
+
+@nb.njit(cache=True)
 def motion_resolve_nb(
     qa,
     qb,
@@ -547,6 +557,7 @@ class PandaModel:
         self.chain = ch = chain(which)
         (self.origin, self.parent, self.joint, self.kind, self.axis, self.scale,
          self.offset) = ch.arrays()  # fmt: skip
+        self.sphere_kind = "fitted" if which == "legacy" else spheres
         link, xyzr, prs, self.sphere_source = sphere_set(which, spheres)
         self.s_link = link.astype(np.int64)
         self.s_local = np.ascontiguousarray(xyzr)

@@ -13,6 +13,7 @@ from cdmp.robots.panda.collision import (
     PandaModel,
     motion_resolve_nb,
     motions_valid_nb,
+    resolve_many_nb,
     resolve_nb,
     states_valid_nb,
 )
@@ -141,8 +142,15 @@ class ConfirmedChecker:
     def states_valid(self, q: np.ndarray) -> np.ndarray:
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, self.model.dof)
         ok = self.spheres.states_valid(q)
-        for i in np.nonzero(~ok & self._within(q))[0]:
-            ok[i] = not self._collides(q[i])
+        cand = np.nonzero(~ok & self._within(q))[0]
+        if not len(cand):
+            return ok
+        args = self._resolve_args()
+        codes = resolve_many_nb(np.ascontiguousarray(q[cand]), *args)
+        ok[cand[codes == 0]] = True
+        for i in cand[codes == 2]:  # what the certificates leave to the exact check
+            resolve_nb(q[i], *args)
+            ok[i] = not self._exact()
         return ok
 
     def _motion(self, a: np.ndarray, b: np.ndarray) -> bool:
@@ -210,6 +218,10 @@ class Panda:
 
     name = "panda"
     dof = 7
+    # the longest edge a tree planner (RRT-Connect) grows by default, rad: 2.7x the plans/s
+    # of OMPL's default on panda-mixed, and it solves 9 of the 10 MotionBenchMaker bookshelf
+    # problems that timed out with it (docs/panda.md)
+    planner_range = 0.5
 
     def __init__(
         self,
@@ -243,6 +255,13 @@ class Panda:
         from cdmp.robots.meshes import MeshCollision
 
         return ConfirmedChecker(fast, MeshCollision(self.model.description, obstacles))
+
+    @property
+    def model_id(self) -> str:
+        """What this robot's collision model is, as datasets and checkpoints record it:
+        ``description/spheres[+exact]:fingerprint``."""
+        exact = "+exact" if self.exact else ""
+        return f"{self.description}/{self.model.sphere_kind}{exact}:{self.model.fingerprint()}"
 
     def within_limits(self, q: np.ndarray) -> np.ndarray:
         q = np.asarray(q, dtype=np.float64).reshape(-1, self.model.dof)
