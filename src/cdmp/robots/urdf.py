@@ -114,15 +114,21 @@ def _origin(path, el) -> np.ndarray:
     return t
 
 
-def joint_motion(kind: int, axis: np.ndarray, value: float) -> np.ndarray:
-    """``(4, 4)``: the motion of a joint of ``kind`` about/along ``axis`` by ``value``."""
-    t = np.eye(4)
-    if kind in (REVOLUTE_Z, REVOLUTE):
+def joint_motion(kind: int, axis: np.ndarray, value):
+    """The motion of a joint of ``kind`` about/along ``axis`` by ``value`` (a number:
+    ``(4, 4)``; an array ``(N,)``: ``(N, 4, 4)``)."""
+    v = np.asarray(value, dtype=np.float64)
+    t = np.broadcast_to(np.eye(4), v.shape + (4, 4)).copy()
+    if kind == REVOLUTE_Z:  # the common case, exactly as a rotation about z is written
+        c, s = np.cos(v), np.sin(v)
+        t[..., 0, 0], t[..., 0, 1], t[..., 1, 0], t[..., 1, 1] = c, -s, s, c
+    elif kind == REVOLUTE:
         a = axis / np.linalg.norm(axis)
         k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        t[:3, :3] = np.eye(3) + np.sin(value) * k + (1 - np.cos(value)) * (k @ k)
+        s, c = np.sin(v)[..., None, None], np.cos(v)[..., None, None]
+        t[..., :3, :3] = np.eye(3) + s * k + (1 - c) * (k @ k)
     elif kind == PRISMATIC:
-        t[:3, 3] = axis * value
+        t[..., :3, 3] = v[..., None] * axis
     return t
 
 
@@ -388,7 +394,7 @@ def fk(desc: ArmDescription, q: np.ndarray) -> np.ndarray:
         t = (out[:, par] if par >= 0 else np.eye(4)[None]) @ desc.origin[li]
         if desc.joint[li] >= 0:
             v = desc.scale[li] * q[:, desc.joint[li]] + desc.offset[li]
-            t = t @ np.stack([joint_motion(int(desc.kind[li]), desc.axis[li], x) for x in v])
+            t = t @ joint_motion(int(desc.kind[li]), desc.axis[li], v)
         out[:, li] = t
     return out
 

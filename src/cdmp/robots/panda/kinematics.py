@@ -122,8 +122,7 @@ def fk_numpy(q: np.ndarray, ch: Chain | None = None) -> np.ndarray:
         t = base @ ch.origin[li]
         if ch.joint[li] >= 0:
             v = ch.scale[li] * q[:, ch.joint[li]] + ch.offset[li]
-            k, a = int(ch.kind[li]), ch.axis[li]
-            t = t @ np.stack([joint_motion(k, a, x) for x in v])
+            t = t @ joint_motion(int(ch.kind[li]), ch.axis[li], v)
         out[:, li] = t
     return out
 
