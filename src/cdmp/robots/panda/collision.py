@@ -346,29 +346,6 @@ def _table_free(q, t, tab_int, tab_float, tab_dist):
 
 
 @nb.njit(cache=True)
-def vertex_certain_nb(frames, env, verts, vstart, cub, cyl, sph, margin):
-    """For each flagged link-obstacle pair of ``env (L, O)``: does a vertex of the link's
-    meshes (``verts[vstart[l]:vstart[l + 1]]``, link frame) lie inside the obstacle (or
-    within ``margin`` of it)? Such a vertex is a point of the mesh surface in the obstacle:
-    a collision for certain, with no exact query. -> ``(L, O)`` bool."""
-    out = np.zeros(env.shape, dtype=np.bool_)
-    for li in range(env.shape[0]):
-        f = frames[li]
-        for o in range(env.shape[1]):
-            if not env[li, o]:
-                continue
-            for v in range(vstart[li], vstart[li + 1]):
-                x, y, z = verts[v, 0], verts[v, 1], verts[v, 2]
-                px = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
-                py = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
-                pz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
-                if obstacle_sdf(o, cub, cyl, sph, px, py, pz) <= margin:
-                    out[li, o] = True
-                    break
-    return out
-
-
-@nb.njit(cache=True)
 def resolve_nb(
     q,
     origin,
