@@ -221,4 +221,5 @@ def test_bench_reports_stage_times_of_learned_planners():
         assert "load" not in r.record.stages
         assert 0.8 * r.time_s < sum(r.record.stages.values()) <= r.time_s
     assert list(res["planners"]["rrt-connect"]["median_stage_s"]) == ["plan"]
-    assert stages_table(res).row_count == 1  # only the learned planner has stages to show
+    table = stages_table(res)  # only the learned planner has stages to show: one column
+    assert [c.header for c in table.columns] == ["stage", "cascade-norepair"]

@@ -198,15 +198,19 @@ def stages_table(results: dict, title: str | None = None):
     names: list[str] = []
     for med, _ in per.values():
         names += [k for k in med if k not in names]
+    # a row per stage, a column per planner: narrow terminals keep it readable
     t = Table(title=title or "time per stage, ms: median / mean over the problems")
-    t.add_column("planner")
+    t.add_column("stage")
+    for n in per:
+        t.add_column(n, justify="right")
     for k in names:
-        t.add_column(k, justify="right")
-    for n, (med, mean) in per.items():
-        cells = [
-            "-" if k not in med else f"{1000 * med[k]:.1f} / {1000 * mean[k]:.1f}" for k in names
-        ]
-        t.add_row(n, *cells)
+        t.add_row(
+            k,
+            *(
+                "-" if k not in med else f"{1000 * med[k]:.1f} / {1000 * mean[k]:.1f}"
+                for med, mean in per.values()
+            ),
+        )
     return t
 
 
