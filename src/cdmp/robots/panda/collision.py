@@ -346,6 +346,96 @@ def _table_free(q, t, tab_int, tab_float, tab_dist):
 
 
 @nb.njit(cache=True)
+def _tri_box(t, b, margin):
+    """Triangle ``t (3, 3)`` (world) against packed cuboid ``b`` grown by ``margin`` on every
+    side (separating axes: the box's 3, the triangle's normal, 9 edge products) -> overlap."""
+    v = np.empty((3, 3))
+    for i in range(3):
+        dx, dy, dz = t[i, 0] - b[0], t[i, 1] - b[1], t[i, 2] - b[2]
+        v[i, 0] = dx * b[3] + dy * b[6] + dz * b[9]
+        v[i, 1] = dx * b[4] + dy * b[7] + dz * b[10]
+        v[i, 2] = dx * b[5] + dy * b[8] + dz * b[11]
+    h0, h1, h2 = b[12] + margin, b[13] + margin, b[14] + margin
+    for a, h in ((0, h0), (1, h1), (2, h2)):
+        lo = min(v[0, a], min(v[1, a], v[2, a]))
+        hi = max(v[0, a], max(v[1, a], v[2, a]))
+        if lo > h or hi < -h:
+            return False
+    e = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            e[i, j] = v[(i + 1) % 3, j] - v[i, j]
+    nx = e[0, 1] * e[1, 2] - e[0, 2] * e[1, 1]
+    ny = e[0, 2] * e[1, 0] - e[0, 0] * e[1, 2]
+    nz = e[0, 0] * e[1, 1] - e[0, 1] * e[1, 0]
+    d = nx * v[0, 0] + ny * v[0, 1] + nz * v[0, 2]
+    if abs(d) > h0 * abs(nx) + h1 * abs(ny) + h2 * abs(nz):
+        return False
+    for i in range(3):
+        ex, ey, ez = e[i, 0], e[i, 1], e[i, 2]
+        for a in range(3):  # axis = e_i x unit_a
+            if a == 0:
+                ax, ay, az = 0.0, ez, -ey
+            elif a == 1:
+                ax, ay, az = -ez, 0.0, ex
+            else:
+                ax, ay, az = ey, -ex, 0.0
+            p0 = ax * v[0, 0] + ay * v[0, 1] + az * v[0, 2]
+            p1 = ax * v[1, 0] + ay * v[1, 1] + az * v[1, 2]
+            p2 = ax * v[2, 0] + ay * v[2, 1] + az * v[2, 2]
+            r = h0 * abs(ax) + h1 * abs(ay) + h2 * abs(az)
+            if min(p0, min(p1, p2)) > r or max(p0, max(p1, p2)) < -r:
+                return False
+    return True
+
+
+@nb.njit(cache=True)
+def _tri_point_dist2(t, px, py, pz):
+    """Squared distance from a point to triangle ``t (3, 3)`` (Ericson's closest point)."""
+    ax, ay, az = t[0, 0], t[0, 1], t[0, 2]
+    abx, aby, abz = t[1, 0] - ax, t[1, 1] - ay, t[1, 2] - az
+    acx, acy, acz = t[2, 0] - ax, t[2, 1] - ay, t[2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0 and d2 <= 0:
+        cx, cy, cz = ax, ay, az
+    else:
+        bpx, bpy, bpz = px - t[1, 0], py - t[1, 1], pz - t[1, 2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        cpx, cpy, cpz = px - t[2, 0], py - t[2, 1], pz - t[2, 2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vc = d1 * d4 - d3 * d2
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0 and d4 <= d3:
+            cx, cy, cz = t[1, 0], t[1, 1], t[1, 2]
+        elif d6 >= 0 and d5 <= d6:
+            cx, cy, cz = t[2, 0], t[2, 1], t[2, 2]
+        elif vc <= 0 and d1 >= 0 and d3 <= 0:
+            w = d1 / (d1 - d3)
+            cx, cy, cz = ax + w * abx, ay + w * aby, az + w * abz
+        elif vb <= 0 and d2 >= 0 and d6 <= 0:
+            w = d2 / (d2 - d6)
+            cx, cy, cz = ax + w * acx, ay + w * acy, az + w * acz
+        elif va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
+            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            cx = t[1, 0] + w * (t[2, 0] - t[1, 0])
+            cy = t[1, 1] + w * (t[2, 1] - t[1, 1])
+            cz = t[1, 2] + w * (t[2, 2] - t[1, 2])
+        else:
+            den = 1.0 / (va + vb + vc)
+            v_, w_ = vb * den, vc * den
+            cx = ax + abx * v_ + acx * w_
+            cy = ay + aby * v_ + acy * w_
+            cz = az + abz * v_ + acz * w_
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    return dx * dx + dy * dy + dz * dz
+
+
+@nb.njit(cache=True)
 def resolve_nb(
     q,
     origin,
@@ -371,34 +461,65 @@ def resolve_nb(
     tab_int,
     tab_float,
     tab_dist,
-    verts,
-    vstart,
+    tris,
+    sph_tri_start,
+    sph_tri,
 ):
-    """One configuration the spheres flag, settled as far as the certificates go: 0 free for
-    certain (nothing flagged that a table does not clear), 1 colliding for certain (a mesh
-    vertex in an obstacle), 2 unsure: the flagged pairs left in ``env`` and ``self_hit`` go to
-    the exact check. The joint limits are the caller's."""
+    """One configuration the spheres flag, settled as far as the kernel can: 0 free, 1
+    colliding, 2 unsure: the pairs left in ``env`` (a cylinder) and ``self_hit`` (a link pair
+    no table clears) go to FCL. Against boxes and balls the mesh triangles each flagged
+    sphere holds (``tris[sph_tri[sph_tri_start[k]:sph_tri_start[k + 1]]]``, link frame) are
+    tested exactly (separating axes; closest point), grown by ``margin``; self pairs use the
+    distance tables. The joint limits are the caller's."""
     collision_flags_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
                        prs, cub, cyl, sph, bound, margin, frames, env, self_hit, tab_id,
                        tab_int, tab_float, tab_dist)  # fmt: skip
     unsure = False
-    for li in range(env.shape[0]):
+    n_cub, n_cyl = cub.shape[0], cyl.shape[0]
+    world = np.empty((3, 3))
+    for k in range(s_link.shape[0]):
+        li = s_link[k]
         f = frames[li]
+        x, y, z = s_local[k, 0], s_local[k, 1], s_local[k, 2]
+        cx = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
+        cy = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
+        cz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
+        r = s_local[k, 3] + margin
         for o in range(env.shape[1]):
             if not env[li, o]:
                 continue
-            unsure = True
-            for v in range(vstart[li], vstart[li + 1]):
-                x, y, z = verts[v, 0], verts[v, 1], verts[v, 2]
-                px = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
-                py = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
-                pz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
-                dx, dy, dz = px - bound[o, 0], py - bound[o, 1], pz - bound[o, 2]
-                rb = bound[o, 3] + margin
-                if dx * dx + dy * dy + dz * dz > rb * rb:
-                    continue
-                if obstacle_sdf(o, cub, cyl, sph, px, py, pz) <= margin:
-                    return 1
+            ex, ey, ez = cx - bound[o, 0], cy - bound[o, 1], cz - bound[o, 2]
+            if ex * ex + ey * ey + ez * ez > (r + bound[o, 3]) ** 2:
+                continue
+            if obstacle_sdf(o, cub, cyl, sph, cx, cy, cz) >= r:
+                continue
+            # the sphere touches the obstacle: ask the mesh triangles it holds
+            for m in range(sph_tri_start[k], sph_tri_start[k + 1]):
+                tri = tris[sph_tri[m]]
+                for i in range(3):
+                    for j in range(3):
+                        world[i, j] = (f[j, 0] * tri[i, 0] + f[j, 1] * tri[i, 1]
+                                       + f[j, 2] * tri[i, 2] + f[j, 3])  # fmt: skip
+                if o < n_cub:
+                    if _tri_box(world, cub[o], margin):
+                        return 1
+                elif o < n_cub + n_cyl:
+                    for i in range(3):  # a vertex inside: certain; else FCL decides
+                        if obstacle_sdf(o, cub, cyl, sph, world[i, 0], world[i, 1],
+                                        world[i, 2]) <= margin:  # fmt: skip
+                            return 1
+                else:
+                    b = sph[o - n_cub - n_cyl]
+                    rr = b[3] + margin
+                    if _tri_point_dist2(world, b[0], b[1], b[2]) <= rr * rr:
+                        return 1
+            if n_cub <= o < n_cub + n_cyl:
+                unsure = True  # a cylinder the vertices did not settle
+            # boxes and balls: no triangle of the sphere touches it, so this pair is free
+    for li in range(env.shape[0]):
+        for o in range(env.shape[1]):
+            if env[li, o] and not (n_cub <= o < n_cub + n_cyl):
+                env[li, o] = False  # settled exactly above (a hit returned already)
     if self_collision:
         for p in range(self_hit.shape[0]):
             if self_hit[p]:
@@ -450,8 +571,9 @@ def motion_resolve_nb(
     tab_int,
     tab_float,
     tab_dist,
-    verts,
-    vstart,
+    tris,
+    sph_tri_start,
+    sph_tri,
     q,
 ):
     """One straight motion ``qa -> qb (dof,)`` at ``res`` rad, coarse to fine, from the
@@ -480,8 +602,8 @@ def motion_resolve_nb(
             continue
         code = resolve_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
                           prs, cub, cyl, sph, bound, margin, self_collision, frames, env,
-                          self_hit, tab_id, tab_int, tab_float, tab_dist, verts,
-                          vstart)  # fmt: skip
+                          self_hit, tab_id, tab_int, tab_float, tab_dist, tris,
+                          sph_tri_start, sph_tri)  # fmt: skip
         if code == 1:
             return 1, idx
         if code == 2:
@@ -576,6 +698,42 @@ class PandaModel:
             out[(a, b)] = PairTable(a, b, tuple(int(v) for v in z[f"joints{k}"]), z[f"lo{k}"],
                                     float(z["step"]), z[f"dist{k}"], z[f"reach{k}"])  # fmt: skip
         return out
+
+    @functools.cached_property
+    def sphere_triangles(self) -> tuple:
+        """The mesh triangles each sphere may hold, for the kernel's exact tests: ``(tris
+        (T, 3, 3) link frames, start (S + 1,), index (M,))``: triangle ``t`` of link ``l``
+        is listed under every sphere of ``l`` that meets the triangle's bounding ball (the
+        spheres cover the surface, so a triangle's part inside an obstacle lies in a listed
+        sphere that touches the obstacle)."""
+        from cdmp.robots.meshes import read_mesh
+
+        tris, owner = [], []
+        for li, geoms in enumerate(self.description.geometry):
+            for g in geoms:
+                if g.kind != "mesh":
+                    continue
+                v, f = read_mesh(g.filename)
+                v = (v * np.asarray(g.scale)) @ g.origin[:3, :3].T + g.origin[:3, 3]
+                tris.append(v[f])
+                owner.append(np.full(len(f), li))
+        if not tris:
+            return (
+                np.zeros((0, 3, 3)),
+                np.zeros(len(self.s_link) + 1, np.int64),
+                np.zeros(0, np.int64),
+            )
+        tris_a, owner_a = np.concatenate(tris), np.concatenate(owner)
+        centre = tris_a.mean(1)
+        radius = np.linalg.norm(tris_a - centre[:, None], axis=2).max(1)
+        lists = []
+        for k in range(len(self.s_link)):
+            mine = np.nonzero(owner_a == self.s_link[k])[0]
+            d = np.linalg.norm(centre[mine] - self.s_local[k, :3], axis=1)
+            lists.append(mine[d <= radius[mine] + self.s_local[k, 3]])
+        start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
+        index = np.concatenate(lists).astype(np.int64) if lists else np.zeros(0, np.int64)
+        return np.ascontiguousarray(tris_a), start, index
 
     @functools.cached_property
     def table_arrays(self) -> tuple:
