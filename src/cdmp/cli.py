@@ -59,7 +59,10 @@ def cmd_problems(a) -> int:
     solvable = None
     if not a.no_verify:
         seed_ompl(a.seed)
-        expert = OMPLExpert(domain.robot(), ExpertConfig(time_limit=a.verify_time, n_states=None))
+        # a work budget, not the clock: the same problems on any machine under any load
+        its = a.verify_iterations if a.verify_iterations > 0 else None
+        cfg = ExpertConfig(time_limit=a.verify_time, n_states=None, iterations=its)
+        expert = OMPLExpert(domain.robot(), cfg)
 
         def solvable(p):
             return expert.plan(p.obstacles, p.start, p.goal)[0] is not None
@@ -88,8 +91,10 @@ def cmd_generate(a) -> int:
     try:
         if a.expert:
             expert = replace(expert, planner=a.expert)
-        if a.expert_time:
-            expert = replace(expert, time_limit=a.expert_time)
+        if a.expert_time:  # a clock budget asked for: the shards then depend on the machine
+            expert = replace(expert, time_limit=a.expert_time, iterations=None)
+        if a.expert_iterations:
+            expert = replace(expert, iterations=a.expert_iterations)
         if a.hybrid:
             expert = replace(expert, spline=True)
     except ValueError as e:
@@ -487,7 +492,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip the check that the expert solves each problem",
     )
-    s.add_argument("--verify-time", type=float, default=0.5)
+    s.add_argument(
+        "--verify-iterations",
+        type=int,
+        default=20_000,
+        help="the solvability check's work budget (RRT-Connect iterations; not the clock, so "
+        "the same command gives the same problems anywhere)",
+    )
+    s.add_argument(
+        "--verify-time", type=float, default=0.5, help="(unused with --verify-iterations > 0)"
+    )
     s.set_defaults(func=cmd_problems)
 
     s = common(sub.add_parser("generate", help="expert dataset (sharded, resumable)"))
@@ -503,7 +517,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="OMPL planner for the labels (default rrt-connect: shortcut + smoothed); an "
         "optimising one (bit-star, aorrtc, rrt-star) uses all of --expert-time",
     )
-    s.add_argument("--expert-time", type=float, default=None, help="seconds per plan")
+    s.add_argument(
+        "--expert-time",
+        type=float,
+        default=None,
+        help="seconds per plan: a clock budget instead of the work budget (shards then depend "
+        "on the machine's speed and load)",
+    )
+    s.add_argument(
+        "--expert-iterations",
+        type=int,
+        default=None,
+        help="the expert's work budget (planner iterations; default: the domain's)",
+    )
     s.add_argument(
         "--hybrid",
         action="store_true",

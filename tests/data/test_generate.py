@@ -104,3 +104,49 @@ def test_missing_shard_is_refused_then_remade(tmp_path):
     assert ExpertDataset(tmp_path).manifest["complete"]
     with h5py.File(shard_path(Path(tmp_path), 0), "r") as f:
         assert f.attrs["shard"] == 0
+
+
+def test_the_expert_budget_is_work_not_time():
+    """With an iteration budget the clock does not decide: a budget of a microsecond gives
+    the plan ten seconds give; with the clock's budget the same squeeze loses the plan."""
+    from dataclasses import replace
+
+    from cdmp.experts.ompl_planner import OMPLExpert, seed_ompl
+    from cdmp.scenes import make_domain
+
+    d = make_domain("nav2d")
+    p = next(p for p in (d.sample(3, i, None) for i in range(20)) if len(p.obstacles) > 8)
+    cfg = d.expert_config()
+    assert cfg.iterations is not None
+    seed_ompl(5)
+    plans = []
+    for t in (10.0, 1e-6):
+        ex = OMPLExpert(d.robot(), replace(cfg, time_limit=t))
+        plans.append(ex.plan(p.obstacles, p.start, p.goal)[0])
+    assert plans[0] is not None and plans[1] is not None
+    clock = OMPLExpert(d.robot(), replace(cfg, time_limit=1e-6, iterations=None))
+    assert clock.plan(p.obstacles, p.start, p.goal)[0] is None  # the squeeze does bite
+
+
+def test_a_shard_is_the_same_under_load(tmp_path):
+    """The same config and seed give the same shard bytes whether the machine is idle or
+    busy (two processes spinning on its cores): what makes a retried cluster task safe."""
+    import subprocess
+    import sys
+
+    cfg = GenerateConfig(domain="nav2d", num=60, seed=4, shard_size=30)
+    generate(cfg, tmp_path / "quiet", workers=1)
+    hogs = [
+        subprocess.Popen(
+            [sys.executable, "-c", "import time\nt=time.time()\nwhile time.time()-t<60: pass"]
+        )
+        for _ in range(2)
+    ]
+    try:
+        generate(cfg, tmp_path / "busy", workers=1)
+    finally:
+        for h in hogs:
+            h.kill()
+    for k in range(2):
+        name = f"shard-{k:05d}.h5"
+        assert (tmp_path / "quiet" / name).read_bytes() == (tmp_path / "busy" / name).read_bytes()

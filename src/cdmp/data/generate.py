@@ -32,7 +32,7 @@ from cdmp.scenes import make_domain
 DATASET_FORMAT = "cdmp.dataset/v1"
 
 
-_LATER_EXPERT_DEFAULTS = {"spline": False, "range": None}
+_LATER_EXPERT_DEFAULTS = {"spline": False, "range": None, "iterations": None}
 
 
 @dataclass(frozen=True)

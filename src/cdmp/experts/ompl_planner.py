@@ -34,6 +34,9 @@ PLANNERS = {
 OPTIMIZING = {"RRTstar", "InformedRRTstar", "SORRTstar", "BITstar", "PRMstar", "AORRTC"}
 
 
+HANG_GUARD_S = 120.0  # with an iteration budget: the clock only stops a hung planner
+
+
 @dataclass(frozen=True)
 class ExpertConfig:
     """How the OMPL expert plans and post-processes.
@@ -66,6 +69,10 @@ class ExpertConfig:
     # longest edge a tree-growing planner adds (C-space units); None: OMPL's own choice (a
     # fifth of the space's extent: ~2.6 rad for the Panda, whose long edges cost many checks)
     range: float | None = None
+    # a work budget instead of the clock: the planner stops after this many iterations (its
+    # termination checks), so the same seed gives the same plan on any machine under any
+    # load (a guard of HANG_GUARD_S seconds stays). None: the wall-clock time_limit.
+    iterations: int | None = None
 
     def __post_init__(self):
         if self.planner not in PLANNERS and not self.planner.startswith("ompl:"):
@@ -75,6 +82,8 @@ class ExpertConfig:
             )
         if self.time_limit <= 0:
             raise ValueError("time_limit must be > 0")
+        if self.iterations is not None and self.iterations < 1:
+            raise ValueError("iterations must be >= 1")
         if self.n_states is not None and self.n_states < 2:
             raise ValueError("n_states must be >= 2")
 
@@ -242,7 +251,19 @@ class OMPLExpert:
             if inflated.states_valid(np.stack([start, goal])).all():
                 planning = inflated
         ss, si, _mv = self._setup(planning, start, goal)
-        status = ss.solve(cfg.time_limit)
+        if cfg.iterations is None:
+            status = ss.solve(cfg.time_limit)
+        else:
+            ob, _, _ = _ompl()
+            count = [0]
+            hang = time.perf_counter() + HANG_GUARD_S
+
+            def done() -> bool:
+                count[0] += 1
+                return count[0] > cfg.iterations or time.perf_counter() > hang
+
+            status = ss.solve(ob.PlannerTerminationCondition(done))
+            info["iterations"] = count[0]
         info["plan_time_s"] = time.perf_counter() - t0
         if not ss.haveExactSolutionPath():
             info["error"] = f"no exact solution ({status})"

@@ -16,6 +16,10 @@ from cdmp.scenes.nav2d import Nav2DConfig, problem_rng, sample_problem
 from cdmp.scenes.panda import PandaSceneConfig
 from cdmp.types import Box2D, Circle, Cuboid, Cylinder, Problem, ProblemSet, Sphere
 
+# the experts' work budget (RRT-Connect iterations): several times what solvable problems
+# of both domains took, so that success does not hang on the clock
+EXPERT_ITERATIONS = 20_000
+
 
 @dataclass
 class Nav2DDomain:
@@ -39,9 +43,11 @@ class Nav2DDomain:
     def expert_config(self):
         from cdmp.experts.ompl_planner import ExpertConfig
 
-        # a little clearance makes labels that do not graze obstacles; short budget: in 2D a
-        # solvable problem is solved in milliseconds, and an unsolvable one is redrawn anyway
-        return ExpertConfig(planner="rrt-connect", time_limit=0.1, clearance=0.01, n_states=65)
+        # a little clearance makes labels that do not graze obstacles; a work budget, not the
+        # clock, so that a shard is the same on any machine under any load: 300 fresh
+        # problems needed at most 3,981 iterations (p99 2,277), an unsolvable one is redrawn
+        return ExpertConfig(planner="rrt-connect", time_limit=0.1, clearance=0.01, n_states=65,
+                            iterations=EXPERT_ITERATIONS)  # fmt: skip
 
     # dataset packing: boxes (P, 5) cx, cy, sx, sy, angle; circles (P, 3) cx, cy, r
     def pack(self, problems: list[Problem]) -> dict[str, np.ndarray]:
@@ -103,13 +109,15 @@ class PandaDomain:
     def expert_config(self):
         from cdmp.experts.ompl_planner import ExpertConfig
 
-        # a 0.5 rad range: 2.7x the plans/s of OMPL's default range here, and shorter paths
+        # a 0.5 rad range: 2.7x the plans/s of OMPL's default range here, and shorter paths;
+        # a work budget (80 fresh panda-mixed problems: at most 2,279 iterations when solved)
         return ExpertConfig(
             planner="rrt-connect",
             time_limit=2.0,
             clearance=0.01,
             n_states=self.n_states,
             range=0.5,
+            iterations=EXPERT_ITERATIONS,
         )
 
     # dataset packing: cuboids (P, 10) centre, size, quaternion; cylinders (P, 9) centre,
