@@ -699,7 +699,13 @@ def main(argv: list[str] | None = None) -> int:
     if "ompl" in sys.modules or a.command in ("problems", "generate", "bench", "plan", "demo"):
         _quiet_exit()
     try:
-        return a.func(a)
+        rc = a.func(a)
+        sys.stdout.flush()  # here, so that a closed pipe is caught below
+        return rc
+    except BrokenPipeError:  # `cdmp check F.json | head`: the reader has all it wanted
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        return 0
     except InputError as e:
         print(f"cdmp: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -199,6 +199,43 @@ def test_html_viewer_holds_every_state_of_the_plan(tmp_path):
     assert data[0]["wires"]
 
 
+def test_html_viewer_keeps_a_hostile_id_a_string(tmp_path):
+    import json
+    import re
+
+    from cdmp.evaluation.viewer import _PAGE, write_viewer
+    from cdmp.scenes import make_domain
+
+    d = make_domain("panda-tabletop")
+    p = d.sample(2, 0)
+    p.id = 'x</script><script>alert("hi")</script>&'
+    out = tmp_path / "v.html"
+    write_viewer(d.problem_set([p]), out)
+    page = out.read_text()
+    assert page.lower().count("</script") == _PAGE.lower().count("</script")
+    data = json.loads(re.search(r"const S=(.*?);let yaw", page, re.S).group(1))
+    assert data[0]["id"] == p.id
+
+
+def test_check_into_a_closed_pipe_is_quiet(tmp_path, monkeypatch):
+    """`cdmp check F.json | head`: the reader leaves; cdmp stops quietly (no traceback)."""
+    import io
+    import os
+    import sys
+
+    from cdmp.cli import main
+    from cdmp.io import save_problems
+    from cdmp.scenes.nav2d import make_problem_set
+
+    f = tmp_path / "p.json"
+    save_problems(f, make_problem_set(4, seed=3))
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone: every write fails with EPIPE
+    out = io.TextIOWrapper(os.fdopen(write, "wb"), line_buffering=True)
+    monkeypatch.setattr(sys, "stdout", out)
+    assert main(["check", str(f)]) == 0
+
+
 def test_bench_reports_stage_times_of_learned_planners():
     from importlib import resources
 

@@ -98,7 +98,18 @@ def write_viewer(ps, out, plans: dict | None = None, max_problems: int = 16) -> 
         ]
         wires = [[[round(v, 4) for v in pt] for pt in w] for w in wires]
         scenes.append({"id": p.id, "wires": wires, "paths": paths})
-    atomic_write_text(out, _PAGE.replace("__DATA__", json.dumps(scenes)))
+    atomic_write_text(out, _PAGE.replace("__DATA__", script_json(scenes)))
+
+
+def script_json(obj) -> str:
+    """JSON safe inside a ``<script>`` block: ``<``, ``>`` and ``&`` (and the two line
+    separators JavaScript rejects) written as escapes, so a problem id holding
+    ``</script>`` stays a string."""
+    text = json.dumps(obj)
+    for ch, esc in (("<", "\\u003c"), (">", "\\u003e"), ("&", "\\u0026"),
+                    ("\u2028", "\\u2028"), ("\u2029", "\\u2029")):  # fmt: skip
+        text = text.replace(ch, esc)
+    return text
 
 
 _PAGE = """<!doctype html><html><head><meta charset="utf-8"><title>cdmp: Panda plans</title>
