@@ -268,36 +268,19 @@ def motions_valid_nb(
 
 
 @nb.njit(cache=True)
-def collision_flags_nb(
-    q,
-    origin,
-    parent,
-    joint,
-    kind,
-    axis,
-    scale,
-    offset,
-    s_link,
-    s_local,
-    prs,
-    cub,
-    cyl,
-    sph,
-    bound,
-    margin,
-    frames,
-    env,
-    self_hit,
-    tab_id,
-    tab_int,
-    tab_float,
-    tab_dist,
-):
+def collision_flags_nb(q, kin, balls, scene, margin, bufs, tabs):
     """What the spheres say collides at ``q (dof,)``: ``env (L, O)`` link-obstacle pairs (pack
     order) with a sphere closer than its radius + ``margin``, ``self_hit (P,)`` overlapping
-    sphere pairs, less those of link pairs a distance table certifies free (``tab_*``:
-    :meth:`PandaModel.table_arrays`); ``frames (L, 3, 4)`` the link frames (all written in
-    place)."""
+    sphere pairs, less those of link pairs a distance table certifies free; ``frames (L, 3,
+    4)`` the link frames (all written in place). Grouped arguments: ``kin`` the chain
+    (:meth:`PandaModel.kinematics`), ``balls = (s_link, s_local, pairs)``, ``scene = (cub,
+    cyl, sph, bound)``, ``bufs = (frames, env, self_hit)``, ``tabs`` the distance tables
+    (:attr:`PandaModel.table_arrays`)."""
+    origin, parent, joint, kind, axis, scale, offset = kin
+    s_link, s_local, prs = balls
+    cub, cyl, sph, bound = scene
+    frames, env, self_hit = bufs
+    tab_id, tab_int, tab_float, tab_dist = tabs
     w = np.empty((s_link.shape[0], 3))
     _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames, w)
     env[:, :] = False
@@ -436,44 +419,20 @@ def _tri_point_dist2(t, px, py, pz):
 
 
 @nb.njit(cache=True)
-def resolve_nb(
-    q,
-    origin,
-    parent,
-    joint,
-    kind,
-    axis,
-    scale,
-    offset,
-    s_link,
-    s_local,
-    prs,
-    cub,
-    cyl,
-    sph,
-    bound,
-    margin,
-    self_collision,
-    frames,
-    env,
-    self_hit,
-    tab_id,
-    tab_int,
-    tab_float,
-    tab_dist,
-    tris,
-    sph_tri_start,
-    sph_tri,
-):
+def resolve_nb(q, kin, balls, scene, margin, self_collision, bufs, tabs, tri):
     """One configuration the spheres flag, settled as far as the kernel can: 0 free, 1
     colliding, 2 unsure: the pairs left in ``env`` (a cylinder) and ``self_hit`` (a link pair
     no table clears) go to FCL. Against boxes and balls the mesh triangles each flagged
     sphere holds (``tris[sph_tri[sph_tri_start[k]:sph_tri_start[k + 1]]]``, link frame) are
     tested exactly (separating axes; closest point), grown by ``margin``; self pairs use the
-    distance tables. The joint limits are the caller's."""
-    collision_flags_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
-                       prs, cub, cyl, sph, bound, margin, frames, env, self_hit, tab_id,
-                       tab_int, tab_float, tab_dist)  # fmt: skip
+    distance tables. The joint limits are the caller's. Arguments grouped as in
+    :func:`collision_flags_nb`; ``tri = (tris, sph_tri_start, sph_tri)``
+    (:attr:`PandaModel.sphere_triangles`)."""
+    collision_flags_nb(q, kin, balls, scene, margin, bufs, tabs)
+    s_link, s_local, _ = balls
+    cub, cyl, sph, bound = scene
+    frames, env, self_hit = bufs
+    tris, sph_tri_start, sph_tri = tri
     unsure = False
     n_cub, n_cyl = cub.shape[0], cyl.shape[0]
     world = np.empty((3, 3))
@@ -529,57 +488,28 @@ def resolve_nb(
 
 
 @nb.njit(cache=True)
-def resolve_many_nb(qs, *args):
-    """:func:`resolve_nb` for each row of ``qs (N, dof)`` -> codes ``(N,)`` (the buffers in
-    ``args`` hold the last row's flags)."""
+def resolve_many_nb(qs, kin, balls, scene, margin, self_collision, bufs, tabs, tri):
+    """:func:`resolve_nb` for each row of ``qs (N, dof)`` -> codes ``(N,)`` (the buffers
+    hold the last row's flags)."""
     out = np.empty(qs.shape[0], dtype=np.int64)
     for i in range(qs.shape[0]):
-        out[i] = resolve_nb(qs[i], *args)
+        out[i] = resolve_nb(qs[i], kin, balls, scene, margin, self_collision, bufs, tabs, tri)
     return out
 
 
 @nb.njit(cache=True)
 def motion_resolve_nb(
-    qa,
-    qb,
-    res,
-    first,
-    origin,
-    parent,
-    joint,
-    kind,
-    axis,
-    scale,
-    offset,
-    s_link,
-    s_local,
-    link_ball,
-    prs,
-    prs_start,
-    cub,
-    cyl,
-    sph,
-    bound,
-    lo,
-    hi,
-    margin,
-    self_collision,
-    frames,
-    env,
-    self_hit,
-    tab_id,
-    tab_int,
-    tab_float,
-    tab_dist,
-    tris,
-    sph_tri_start,
-    sph_tri,
-    q,
-):
+    qa, qb, res, first, kin, balls, link_ball, prs_start, scene, lo, hi, margin,
+    self_collision, bufs, tabs, tri, q,
+):  # fmt: skip
     """One straight motion ``qa -> qb (dof,)`` at ``res`` rad, coarse to fine, from the
     ``first``-th state of that order on: ``(0, -1)`` valid, ``(1, k)`` invalid at state k,
     ``(2, k)``: state k (left in ``q``, ``env``, ``self_hit``, ``frames``) needs the exact
     check; call again with ``first = k + 1`` when it is free."""
+    origin, parent, joint, kind, axis, scale, offset = kin
+    s_link, s_local, prs = balls
+    cub, cyl, sph, bound = scene
+    frames = bufs[0]
     dof = qa.shape[0]
     d = 0.0
     for j in range(dof):
@@ -600,10 +530,7 @@ def motion_resolve_nb(
                       link_ball, prs[:n_prs], start, cub, cyl, sph, bound, lo, hi, margin,
                       frames, w, lb):  # fmt: skip
             continue
-        code = resolve_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
-                          prs, cub, cyl, sph, bound, margin, self_collision, frames, env,
-                          self_hit, tab_id, tab_int, tab_float, tab_dist, tris,
-                          sph_tri_start, sph_tri)  # fmt: skip
+        code = resolve_nb(q, kin, balls, scene, margin, self_collision, bufs, tabs, tri)
         if code == 1:
             return 1, idx
         if code == 2:

@@ -111,9 +111,10 @@ class ConfirmedChecker:
 
     def _resolve_args(self):
         m = self.model
-        return (*m.kinematics(), m.s_link, m.s_local, m.pairs, *self._scene,
-                self.spheres.scene.balls, self.margin, self.self_collision, self._frames,
-                self._env, self._self, *m.table_arrays, *m.sphere_triangles)  # fmt: skip
+        return (m.kinematics(), (m.s_link, m.s_local, m.pairs),
+                (*self._scene, self.spheres.scene.balls), self.margin, self.self_collision,
+                (self._frames, self._env, self._self), m.table_arrays,
+                m.sphere_triangles)  # fmt: skip
 
     def _exact(self) -> bool:
         """The meshes' verdict on the pairs :func:`resolve_nb` left flagged (frames placed):
@@ -160,10 +161,10 @@ class ConfirmedChecker:
         first = 0
         while True:
             code, k = motion_resolve_nb(
-                a, b, self.resolution, first, *m.kinematics(), m.s_link, m.s_local,
-                m.link_ball, m.pairs, m.pairs_start, *self._scene, sc.balls, m.lower, m.upper,
-                self.margin, self.self_collision, self._frames, self._env, self._self,
-                *m.table_arrays, *m.sphere_triangles, q,
+                a, b, self.resolution, first, m.kinematics(), (m.s_link, m.s_local, m.pairs),
+                m.link_ball, m.pairs_start, (*self._scene, sc.balls), m.lower, m.upper,
+                self.margin, self.self_collision, (self._frames, self._env, self._self),
+                m.table_arrays, m.sphere_triangles, q,
             )  # fmt: skip
             if code != 2:
                 return code == 0
