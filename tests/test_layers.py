@@ -23,6 +23,7 @@ LAYERS = [
     ["baselines"],
     ["planners"],  # the registry: the one module that imports the planners
     ["evaluation"],
+    ["api"],  # cdmp from Python
     ["cli"],
 ]
 ROOT = Path(cdmp.__file__).parent
