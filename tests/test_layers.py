@@ -71,8 +71,8 @@ def _graph() -> dict[str, set[str]]:
 
 def _layer(module: str) -> int | None:
     parts = module.split(".")
-    if len(parts) == 1:
-        return None  # the package itself (its version): free for all
+    if len(parts) == 1 or parts[1] == "__main__":
+        return None  # the package itself (its version) and `python -m cdmp`: free for all
     for i, names in enumerate(LAYERS):
         if parts[1] in names:
             return i

@@ -256,6 +256,10 @@ def cmd_plan(a) -> int:
 def cmd_train(a) -> int:
     import time
 
+    from cdmp.training.loop import maybe_init_distributed
+
+    rank, _world = maybe_init_distributed()  # under torchrun: data-parallel, global batch
+
     from cdmp.cascade.train import train_cascade, train_config_from_args
 
     if a.method != "cascade":
@@ -265,7 +269,10 @@ def cmd_train(a) -> int:
     tcfg = train_config_from_args(a)
     t0 = time.perf_counter()
     train_cascade(a.data, a.out, tcfg, device=a.device)
-    print(f"trained a {a.levels}-level cascade into {a.out} in {time.perf_counter() - t0:.0f} s")
+    if rank == 0:
+        print(
+            f"trained a {a.levels}-level cascade into {a.out} in {time.perf_counter() - t0:.0f} s"
+        )
     return 0
 
 

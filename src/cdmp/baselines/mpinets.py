@@ -253,5 +253,8 @@ def train_mpinets(
         pick_device(device),
         progress=progress,
     )
-    save_mpinets(out, ema)
+    from cdmp.training.loop import _dist
+
+    if _dist()[0] == 0:  # under DDP only rank 0 writes
+        save_mpinets(out, ema)
     return ema

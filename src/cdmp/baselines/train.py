@@ -24,8 +24,14 @@ def train_baseline(a) -> int:
             if not (src / "final" / "model.safetensors").exists():
                 raise InputError(src, "no trained top level to reuse", field="--reuse-top")
             dst = Path(a.out) / "train" / "level-2"
-            if not dst.exists():
+            from cdmp.training.loop import _dist
+
+            if not dst.exists() and _dist()[0] == 0:
                 shutil.copytree(src, dst)
+            if _dist()[1] > 1:
+                import torch
+
+                torch.distributed.barrier()  # the other ranks wait for the copy
         tcfg = train_config_from_args(a, levels=2, lower_mode="subgoals")
         train_cascade(a.data, a.out, tcfg, device=a.device)
     elif a.method == "mpinets":

@@ -17,7 +17,7 @@ from cdmp.io import atomic_path
 from cdmp.learned.data import TrainingData
 from cdmp.models.denoiser import Denoiser
 from cdmp.models.encoders import POINTNET_DEFAULT
-from cdmp.training.loop import TrainConfig, load_state, pick_device, train
+from cdmp.training.loop import TrainConfig, _dist, load_state, pick_device, train
 
 
 @dataclass
@@ -165,19 +165,21 @@ def train_cascade(
     rows = None if tcfg.limit is None else np.arange(min(tcfg.limit, len(ds)))
     data = TrainingData(ds, cfg, rows=rows, states=cfg.T + 1)
     sampling = SamplingConfig(sample_steps=tcfg.sample_steps)
+    rank = _dist()[0]  # under DDP only rank 0 writes
     (out / "train").mkdir(parents=True, exist_ok=True)
-    (out / "train" / "config.json").write_text(
-        json.dumps(
-            {
-                "cascade": cfg.to_dict(),
-                "train": asdict(tcfg),
-                "data": str(data_dir),
-                "n_rows": len(data),
-            },
-            indent=1,
-            default=str,
+    if rank == 0:
+        (out / "train" / "config.json").write_text(
+            json.dumps(
+                {
+                    "cascade": cfg.to_dict(),
+                    "train": asdict(tcfg),
+                    "data": str(data_dir),
+                    "n_rows": len(data),
+                },
+                indent=1,
+                default=str,
+            )
         )
-    )
     models: dict[int, Denoiser] = {}
     rng = np.random.default_rng(np.random.SeedSequence([tcfg.seed, 99]))
     pool = None
@@ -222,14 +224,16 @@ def train_cascade(
             else:
                 part = Cascade(cfg, {k: model}, dev, sampling)
                 pool = build_pool(part, data, tcfg.pool_problems, tcfg.pool_samples, rng)
-                with atomic_path(pool_file) as tmp:
-                    save_file(
-                        {
-                            "rows": torch.as_tensor(pool["rows"]),
-                            "coarse": pool["coarse"].contiguous(),
-                        },
-                        str(tmp),
-                    )
+                if rank == 0:
+                    with atomic_path(pool_file) as tmp:
+                        save_file(
+                            {
+                                "rows": torch.as_tensor(pool["rows"]),
+                                "coarse": pool["coarse"].contiguous(),
+                            },
+                            str(tmp),
+                        )
     cascade = Cascade(cfg, models, dev, sampling)
-    cascade.save(out)
+    if rank == 0:
+        cascade.save(out)
     return cascade

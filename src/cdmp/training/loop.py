@@ -2,8 +2,10 @@
 
 AdamW, EMA, warm-up + cosine learning rate, gradient clipping, a progress bar with the loss,
 a CSV log, checkpoints (``config.json`` + ``model.safetensors`` + ``ema.safetensors`` +
-optimiser state, no pickles) and resume after a kill. Ready for DDP under ``torchrun``: no
-global state, each rank draws its own batches from ``(seed, rank)``, only rank 0 writes.
+optimiser state, no pickles) and resume after a kill. Data-parallel under ``torchrun``
+(gloo on CPUs, NCCL on GPUs): every rank draws the same global batch and trains on its
+share, gradients averaged over ranks each step, only rank 0 writes; N ranks take the steps
+one process takes with the same batch size (tested).
 
 An *objective* is anything with ``batch(rng, batch_size) -> dict`` and
 ``loss(model, batch, generator) -> (loss, {name: float})``.
@@ -69,6 +71,36 @@ def _dist():
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank(), torch.distributed.get_world_size()
     return 0, 1
+
+
+def maybe_init_distributed() -> tuple[int, int]:
+    """Under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment): join the process group
+    (NCCL on GPUs, gloo on CPUs) once -> ``(rank, world size)``."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and torch.distributed.is_available() and not torch.distributed.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+        if backend == "nccl":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    return _dist()
+
+
+def shard_batch(batch: dict[str, Any], rank: int, world: int) -> dict[str, Any]:
+    """Rank ``rank``'s part of a global batch: every tensor or array cut into ``world``
+    contiguous, equal chunks along its first axis (rows that belong together, like the
+    samples of one observation, stay together when the counts divide)."""
+    if world == 1:
+        return batch
+    out = {}
+    for k, v in batch.items():
+        if torch.is_tensor(v) or isinstance(v, np.ndarray):
+            n = v.shape[0]
+            if n % world:
+                raise ValueError(f"batch field {k!r} has {n} rows, not divisible by {world}")
+            out[k] = v[rank * n // world : (rank + 1) * n // world]
+        else:
+            out[k] = v
+    return out
 
 
 class EMA:
@@ -170,6 +202,34 @@ def load_state(path: str | os.PathLike, file: str = "model.safetensors") -> dict
     return load_file(str(Path(path) / file))
 
 
+def _average_gradients(model: nn.Module, world: int) -> None:
+    """Data parallelism: each rank's gradients replaced by the mean over ranks (one
+    all-reduce of one flat buffer), what DDP does; done after the backward pass rather than
+    by wrapping the model, since objectives call its encoders directly."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+    flat = torch.cat([g.reshape(-1) for g in grads])
+    torch.distributed.all_reduce(flat)
+    flat /= world
+    k = 0
+    for p, g in zip(params, grads):
+        n = g.numel()
+        p.grad = flat[k : k + n].view_as(g).clone()
+        k += n
+
+
+def _gather_generators(gen: torch.Generator, world: int) -> dict[str, torch.Tensor]:
+    """Every rank's torch stream, for rank 0's checkpoint: ``{"torch_rng_r": state}`` (and
+    ``"torch_rng"``: rank 0's, as one process writes it)."""
+    states = [gen.get_state()]
+    if world > 1:
+        states = [None] * world
+        torch.distributed.all_gather_object(states, gen.get_state())
+    out = {f"torch_rng_{r}": st.contiguous() for r, st in enumerate(states)}
+    out["torch_rng"] = states[0].clone()  # safetensors refuses two names for one tensor
+    return out
+
+
 def _save_checkpoint(
     path: Path,
     model,
@@ -179,7 +239,7 @@ def _save_checkpoint(
     model_config: dict,
     cfg: TrainConfig,
     rng: np.random.Generator,
-    gen: torch.Generator,
+    gens: dict[str, torch.Tensor],
     extra: dict,
 ) -> None:
     from safetensors.torch import save_file
@@ -189,7 +249,7 @@ def _save_checkpoint(
     save_file(_tensors(ema.model), tmp / "ema.safetensors")
     ot, om = _flatten_optimizer(opt)
     save_file(ot, tmp / "optimizer.safetensors")
-    save_file({"torch_rng": gen.get_state()}, tmp / "rng.safetensors")
+    save_file(gens, tmp / "rng.safetensors")
     (tmp / "config.json").write_text(
         json.dumps(
             {
@@ -232,8 +292,13 @@ def train(
     model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ema = EMA(model, cfg.ema_decay)
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, rank]))
-    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    # every rank draws the same global batch (the shared stream) and trains on its part, so
+    # N ranks take the steps one process takes with the same batch size; the torch stream
+    # (noise, diffusion steps) is each rank's own
+    if cfg.batch_size % world:
+        raise ValueError(f"batch size {cfg.batch_size} is not divisible by {world} ranks")
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0]))
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62)) + rank)
     step = 0
     ck = out / "checkpoint"
     if (ck / "config.json").exists():
@@ -242,14 +307,18 @@ def train(
         ema.model.load_state_dict(load_state(ck, "ema.safetensors"))
         _unflatten_optimizer(opt, load_state(ck, "optimizer.safetensors"), meta["optimizer"])
         rng.bit_generator.state = meta["numpy_rng"]
-        gen.set_state(load_state(ck, "rng.safetensors")["torch_rng"])
+        gens = load_state(ck, "rng.safetensors")
+        gen.set_state(gens.get(f"torch_rng_{rank}", gens["torch_rng"]))
         step = int(meta["step"])
-    ddp_model = model
-    if world > 1:
-        ddp_model = torch.nn.parallel.DistributedDataParallel(model)
+    if world > 1:  # every rank starts from rank 0's weights (as DDP does)
+        for t in [*model.parameters(), *model.buffers()]:
+            torch.distributed.broadcast(t.data, 0)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         _trim_log(out / "log.csv", step)
+        if world > 1:
+            print(f"DDP: {world} ranks x {cfg.batch_size // world} = effective batch "
+                  f"{cfg.batch_size}", flush=True)  # fmt: skip
     bar = None
     if progress and rank == 0:
         from tqdm import tqdm
@@ -266,13 +335,15 @@ def train(
     done_here = 0
     model.train()
     while step < cfg.steps:
-        batch = objective.batch(rng, cfg.batch_size)
+        batch = shard_batch(objective.batch(rng, cfg.batch_size), rank, world)
         batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, step)
-        loss, logs = objective.loss(ddp_model, batch, gen)
+        loss, logs = objective.loss(model, batch, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        if world > 1:
+            _average_gradients(model, world)
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         opt.step()
         ema.update(model, step)
@@ -300,10 +371,14 @@ def train(
                 )
                 if on_snapshot:
                     on_snapshot(step, ema.model)
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            gens = _gather_generators(gen, world)
+            if rank == 0:
                 _save_checkpoint(
-                    ck, model, ema, opt, step, model_config, cfg, rng, gen, extra or {}
+                    ck, model, ema, opt, step, model_config, cfg, rng, gens, extra or {}
                 )
+            if world > 1:
+                torch.distributed.barrier()  # a resumed rank reads what rank 0 wrote
         if stop_after is not None and done_here >= stop_after:
             break
     if bar is not None:

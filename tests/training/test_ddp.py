@@ -1,0 +1,90 @@
+"""The training loop under DDP (gloo, two CPU processes): two ranks with a global batch take
+the steps one process takes with that batch, rank 0 alone writes, and a killed two-rank run
+resumes where it stopped."""
+
+import os
+import socket
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+from torch import nn
+
+from cdmp.training.loop import TrainConfig, load_state, train
+
+pytestmark = pytest.mark.skipif(
+    not torch.distributed.is_available(), reason="torch built without distributed"
+)
+
+
+class Toy:
+    """Linear regression on fixed data, no randomness in the loss: what the ranks compute is
+    exactly a split of what one process computes."""
+
+    def __init__(self):
+        g = np.random.default_rng(0)
+        self.x = torch.tensor(g.normal(size=(64, 4)), dtype=torch.float32)
+        self.y = self.x @ torch.tensor([[1.0], [-2.0], [0.5], [3.0]]) + 0.1
+
+    def batch(self, rng, n):
+        idx = torch.from_numpy(rng.integers(0, len(self.x), n))
+        return {"x": self.x[idx], "y": self.y[idx]}
+
+    def loss(self, model, batch, generator):
+        dist = torch.distributed
+        world = dist.get_world_size() if dist.is_initialized() else 1
+        assert len(batch["x"]) * world == CFG.batch_size  # each rank its share, no more
+        loss = ((model(batch["x"]) - batch["y"]) ** 2).mean()
+        return loss, {"mse": loss.item()}
+
+
+CFG = TrainConfig(steps=6, batch_size=8, lr=0.05, warmup=1, log_every=1, checkpoint_every=1)
+
+
+def _model() -> nn.Module:
+    torch.manual_seed(0)
+    return nn.Linear(4, 1)
+
+
+def _rank(rank, world, port, out, stop_after):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
+    try:
+        train(_model(), Toy(), CFG, out, {}, torch.device("cpu"), progress=False,
+              stop_after=stop_after)  # fmt: skip
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp(out, stop_after=None):
+    mp.spawn(_rank, args=(2, _port(), str(out), stop_after), nprocs=2, join=True)
+
+
+def _final(out):
+    return load_state(out / "final")
+
+
+def test_two_ranks_take_the_steps_of_one_process(tmp_path):
+    train(_model(), Toy(), CFG, tmp_path / "one", {}, torch.device("cpu"), progress=False)
+    _ddp(tmp_path / "two")
+    one, two = _final(tmp_path / "one"), _final(tmp_path / "two")
+    for k in one:
+        torch.testing.assert_close(two[k], one[k], rtol=0, atol=1e-6)
+    assert (tmp_path / "two" / "log.csv").read_text().count("\n") == CFG.steps + 1  # rank 0
+
+
+def test_a_killed_two_rank_run_resumes(tmp_path):
+    _ddp(tmp_path / "run", stop_after=3)  # as if killed after step 3
+    assert not (tmp_path / "run" / "final").exists()
+    _ddp(tmp_path / "run")
+    train(_model(), Toy(), CFG, tmp_path / "one", {}, torch.device("cpu"), progress=False)
+    one, two = _final(tmp_path / "one"), _final(tmp_path / "run")
+    for k in one:
+        torch.testing.assert_close(two[k], one[k], rtol=0, atol=1e-6)
