@@ -22,6 +22,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 test-all: $(STAMP)
+	$(BIN)/pip install -q -c constraints.txt -e '.[test,cluster]'
 	$(BIN)/python -m pytest -q -m "" --timeout 3600
 
 lint: $(STAMP)

@@ -104,7 +104,8 @@ def cmd_generate(a) -> int:
     )
     t0 = time.perf_counter()
     with _progress(a.num, f"generate {a.domain}") as bar:
-        man = generate(cfg, a.out, workers=a.workers, progress=bar.update, overwrite=a.overwrite)
+        man = generate(cfg, a.out, workers=a.workers, progress=bar.update,
+                       overwrite=a.overwrite, ray=a.ray)  # fmt: skip
     dt = time.perf_counter() - t0
     n = sum(s["range"][1] - s["range"][0] for s in man["shards"])
     print(
@@ -518,6 +519,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--shard-size", type=int, default=500)
     s.add_argument("--overwrite", action="store_true")
+    s.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run the shards as Ray tasks: on the cluster at ADDRESS, or on a local one "
+        "(--workers CPUs) without it; the same bytes as a local run (pip install "
+        "'cdmp[cluster]')",
+    )
     s.add_argument(
         "--expert",
         default=None,

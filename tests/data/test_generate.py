@@ -150,3 +150,19 @@ def test_a_shard_is_the_same_under_load(tmp_path):
     for k in range(2):
         name = f"shard-{k:05d}.h5"
         assert (tmp_path / "quiet" / name).read_bytes() == (tmp_path / "busy" / name).read_bytes()
+
+
+def test_ray_tasks_make_the_same_bytes(tmp_path):
+    """`cdmp generate --ray`: shards as Ray tasks on a local cluster of 2 CPUs, the same
+    bytes as a local run (skipped without the cluster extra)."""
+    ray = pytest.importorskip("ray")
+    cfg = GenerateConfig(domain="nav2d", num=40, seed=6, shard_size=20)
+    generate(cfg, tmp_path / "local", workers=1)
+    try:
+        man = generate(cfg, tmp_path / "ray", workers=2, ray="local")
+    finally:
+        ray.shutdown()
+    assert man["complete"]
+    for k in range(2):
+        name = f"shard-{k:05d}.h5"
+        assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "ray" / name).read_bytes()

@@ -139,6 +139,11 @@ def write_shard(path: Path, arrays: dict[str, np.ndarray], attrs: dict) -> None:
             f.attrs[key] = v
 
 
+def _shard_attrs(cfg: GenerateConfig, k: int) -> dict:
+    return {"fingerprint": cfg.fingerprint(), "shard": k, "seed": cfg.seed,
+            "cdmp_version": __version__}  # fmt: skip
+
+
 def _worker(args) -> tuple[int, int]:
     cfg_dict, k, out = args
     cfg = GenerateConfig.from_dict(cfg_dict)
@@ -146,12 +151,7 @@ def _worker(args) -> tuple[int, int]:
     write_shard(
         shard_path(Path(out), k),
         arrays,
-        {
-            "fingerprint": cfg.fingerprint(),
-            "shard": k,
-            "seed": cfg.seed,
-            "cdmp_version": __version__,
-        },
+        _shard_attrs(cfg, k),
     )
     return k, len(arrays["start"])
 
@@ -192,16 +192,50 @@ def _manifest(cfg: GenerateConfig, done: list[int]) -> dict:
     }
 
 
+def _ray_shard(cfg_dict: dict, k: int) -> tuple[int, dict]:
+    """A Ray task: shard ``k``'s arrays, made where the task runs (returned to the driver,
+    which writes them: no shared file system needed)."""
+    return k, make_shard(GenerateConfig.from_dict(cfg_dict), k)
+
+
+def _run_on_ray(cfg: GenerateConfig, todo: list[int], out: Path, address: str, workers,
+                on_done) -> None:  # fmt: skip
+    """Shards as Ray tasks, on the cluster at ``address`` or (``"local"``) a local one with
+    ``workers`` CPUs; each task in a fresh worker process (OMPL's seed is the shard's own).
+    Each finished shard is written at once, so an interrupted run keeps it."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError(
+            None, "Ray is not installed: pip install 'cdmp[cluster]'", field="--ray"
+        ) from None
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
+                     log_to_driver=False)  # fmt: skip
+        else:
+            ray.init(address=address, log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_calls=1)(_ray_shard)
+    pending = [task.remote(cfg.to_dict(), k) for k in todo]
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        k, arrays = ray.get(ready[0])
+        write_shard(shard_path(out, k), arrays, _shard_attrs(cfg, k))
+        on_done(k, len(arrays["start"]))
+
+
 def generate(
     cfg: GenerateConfig,
     out: str | os.PathLike,
     workers: int | None = None,
     progress=None,
     overwrite: bool = False,
+    ray: str | None = None,
 ) -> dict:
     """Make (or finish) the dataset ``cfg`` in ``out``; returns the manifest.
 
     ``progress(n)`` is called with the number of trajectories of each finished shard.
+    ``ray``: run the shards as Ray tasks (a cluster's address, or ``"local"``).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -236,7 +270,16 @@ def generate(
         progress(sum(len(range(*cfg.shard_range(k))) for k in done))
     workers = workers or os.cpu_count() or 1
     jobs = [(cfg.to_dict(), k, str(out)) for k in todo]
-    if jobs:
+    if jobs and ray is not None:
+
+        def on_done(k: int, n: int) -> None:
+            done.append(k)
+            write_json(man_path, _manifest(cfg, done))
+            if progress:
+                progress(n)
+
+        _run_on_ray(cfg, todo, out, ray, workers, on_done)
+    elif jobs:
         ctx = mp.get_context("forkserver")
         ctx.set_forkserver_preload(["cdmp.data.generate"])
         # maxtasksperchild=1: a fresh process per shard, so OMPL's seed is the shard's own
