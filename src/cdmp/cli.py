@@ -181,10 +181,11 @@ def sampling_overrides(a) -> dict:
     return given
 
 
-def _planners(names: str, a):
-    from cdmp.planners import PlannerOptions, make_planner
+def _options(a):
+    """The command line's :class:`~cdmp.planning.PlannerOptions` (one place for all)."""
+    from cdmp.planning import PlannerOptions
 
-    opts = PlannerOptions(
+    return PlannerOptions(
         time_limit=a.time_limit,
         checkpoint=getattr(a, "checkpoint", None),
         device=getattr(a, "device", None),
@@ -192,6 +193,12 @@ def _planners(names: str, a):
         collision_check=getattr(a, "collision_check", "observed"),
         guidance=getattr(a, "guidance", None),
     )
+
+
+def _planners(names: str, a):
+    from cdmp.planners import make_planner
+
+    opts = _options(a)
     out = {}
     for name in [n.strip() for n in names.split(",") if n.strip()]:
         try:
@@ -212,19 +219,26 @@ def cmd_bench(a) -> int:
 
     ps, _robot, _bad = _load_checked(a.problems, a.strict)
     planners = _planners(a.planner, a)
-    seed_ompl(a.seed)
-    bars: list = []
-    factory = _bar_factory(bars, "bench")
-    results, plans = bench(
-        ps,
-        planners,
-        problems_file=str(a.problems),
-        seed=a.seed,
-        timeout=a.timeout,
-        progress_factory=factory,
-    )
-    for b in bars:
-        b.close()
+    if a.ray is not None:
+        from cdmp.evaluation.bench import bench_ray
+
+        names = list(planners)
+        results, plans = bench_ray(ps, names, _options(a), a.ray, a.workers,
+                                   str(a.problems), a.seed, a.timeout)  # fmt: skip
+    else:
+        seed_ompl(a.seed)
+        bars: list = []
+        factory = _bar_factory(bars, "bench")
+        results, plans = bench(
+            ps,
+            planners,
+            problems_file=str(a.problems),
+            seed=a.seed,
+            timeout=a.timeout,
+            progress_factory=factory,
+        )
+        for b in bars:
+            b.close()
     if a.out:
         save_results(a.out, results)
     if a.plans_dir:
@@ -575,6 +589,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="an invalid start/goal is an input error (exit 2), not skipped",
     )
+    s.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="split the problems over Ray workers (the cluster at ADDRESS, or a local one of "
+        "--workers CPUs) and merge one results file (pip install 'cdmp[cluster]')",
+    )
+    s.add_argument("--workers", type=int, default=None, help="with --ray: local CPUs")
     _learned_options(s)
     s.set_defaults(func=cmd_bench)
 

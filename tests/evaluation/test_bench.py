@@ -260,3 +260,30 @@ def test_bench_reports_stage_times_of_learned_planners():
     assert list(res["planners"]["rrt-connect"]["median_stage_s"]) == ["plan"]
     table = stages_table(res)  # only the learned planner has stages to show: one column
     assert [c.header for c in table.columns] == ["stage", "cascade-norepair"]
+
+
+def test_bench_over_ray_merges_one_results_file(tmp_path):
+    """`cdmp bench --ray`: the problems split over two local Ray workers, one results file
+    in the set's order, and a learned planner's plans as in a local run (each problem draws
+    its own stream); skipped without the cluster extra."""
+    ray = pytest.importorskip("ray")
+    from importlib import resources
+
+    from cdmp.evaluation.bench import bench, bench_ray
+    from cdmp.io import load_problems
+
+    ps = load_problems(str(resources.files("cdmp") / "assets" / "nav2d-demo.json"))
+    ps.problems = ps.problems[:6]
+    names = ["cascade-norepair", "rrt-connect"]
+    try:
+        res, plans = bench_ray(ps, names, PlannerOptions(), "local", 2, parts=2)
+    finally:
+        ray.shutdown()
+    local, local_plans = bench(ps, {n: make_planner(n) for n in names})
+    for n in names:
+        rows = res["planners"][n]["per_problem"]
+        assert [r["id"] for r in rows] == [p.id for p in ps.problems]
+    for (i, a), (j, b) in zip(plans["cascade-norepair"], local_plans["cascade-norepair"]):
+        assert i == j
+        np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-6)
+    assert res["planners"]["rrt-connect"]["success_rate"] == 1.0

@@ -31,9 +31,11 @@ def run_planner(
     skip: dict[str, str] | None = None,
     progress=None,
     robot=None,
+    offset: int = 0,
 ) -> tuple[list[dict], list[tuple[str, PlanResult]]]:
     """Plan and score every problem. A planner that raises, or overruns ``timeout`` seconds,
-    fails that problem; it never stops the run.
+    fails that problem; it never stops the run. ``offset``: the index of the first problem
+    in the whole set (a part of a set planned elsewhere draws the same streams).
 
     Returns ``(per_problem rows, [(id, PlanResult)])``.
     """
@@ -51,7 +53,7 @@ def run_planner(
             continue
         # Each problem gets its own stream, so a planner's result on problem k does not depend
         # on which problems came before it.
-        rng = np.random.default_rng(np.random.SeedSequence([seed, k]))
+        rng = np.random.default_rng(np.random.SeedSequence([seed, offset + k]))
         t0 = time.perf_counter()
         try:
             result = planner.plan(p, robot, rng)
@@ -143,6 +145,94 @@ def bench(
     for name, planner in planners.items():
         progress = progress_factory(name, len(ps)) if progress_factory else None
         rows, plans = run_planner(planner, ps, seed, timeout, skip, progress, robot)
+        results["planners"][name] = {**summarize(rows), "per_problem": rows}
+        all_plans[name] = plans
+    return results, all_plans
+
+
+def _bench_part(ps: ProblemSet, names: list[str], options, seed: int, timeout, offset: int):
+    """A Ray task: every planner on a part of a problem set -> ``{name: (rows, plans)}``."""
+    from cdmp.experts.ompl_planner import seed_ompl
+    from cdmp.planners import make_planner
+
+    seed_ompl(seed + offset)  # this worker's OMPL stream
+    robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
+    skip = invalid_endpoints(ps, robot)
+    out = {}
+    for name in names:
+        planner = make_planner(name, options)
+        out[name] = run_planner(planner, ps, seed, timeout, skip, None, robot, offset)
+    return out
+
+
+def bench_ray(
+    ps: ProblemSet,
+    names: list[str],
+    options,
+    address: str = "local",
+    workers: int | None = None,
+    problems_file: str | None = None,
+    seed: int = 0,
+    timeout: float | None = None,
+    parts: int | None = None,
+) -> tuple[dict, dict[str, list[tuple[str, PlanResult]]]]:
+    """:func:`bench` with the problems split over Ray workers (a cluster's ``address`` or a
+    local one of ``workers`` CPUs), merged into one ``cdmp.results/v1`` in the set's order.
+    Problem ``k`` draws the stream it draws in a local run; a classical planner's OMPL
+    stream is its worker's own."""
+    import dataclasses
+    import os
+
+    try:
+        import ray
+    except ImportError:
+        from cdmp.io import InputError
+
+        raise InputError(
+            None, "Ray is not installed: pip install 'cdmp[cluster]'", field="--ray"
+        ) from None
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
+                     log_to_driver=False)  # fmt: skip
+        else:
+            ray.init(address=address, log_to_driver=False)
+    robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
+    for name in names:  # refuse a checkpoint of another robot here, before any task runs
+        from cdmp.planners import make_planner
+
+        planner = make_planner(name, options)
+        if hasattr(planner, "prepare"):
+            planner.prepare(robot)
+    n = parts or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    bounds = np.linspace(0, len(ps), n + 1).astype(int)
+    task = ray.remote(num_cpus=1, max_calls=1)(_bench_part)
+    refs = [
+        task.remote(
+            dataclasses.replace(ps, problems=ps.problems[a:b]),
+            names,
+            options,
+            seed,
+            timeout,
+            int(a),
+        )  # fmt: skip
+        for a, b in zip(bounds[:-1], bounds[1:])
+        if b > a
+    ]
+    outs = ray.get(refs)
+    results = {
+        "format": "cdmp.results/v1",
+        "problems_file": problems_file,
+        "n_problems": len(ps),
+        "n_invalid": len(invalid_endpoints(ps, robot)),
+        "machine": f"ray ({len(refs)} parts): " + machine_description(),
+        "seed": seed,
+        "planners": {},
+    }
+    all_plans = {}
+    for name in names:
+        rows = [r for o in outs for r in o[name][0]]
+        plans = [pl for o in outs for pl in o[name][1]]
         results["planners"][name] = {**summarize(rows), "per_problem": rows}
         all_plans[name] = plans
     return results, all_plans
