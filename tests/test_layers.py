@@ -10,7 +10,7 @@ import cdmp
 # lowest first; a name is a top-level module or package of cdmp
 LAYERS = [
     ["types"],
-    ["io"],
+    ["io", "cluster"],
     ["geometry"],
     ["robots"],
     ["experts"],

@@ -492,6 +492,18 @@ def _learned_options(s) -> None:
     )
 
 
+def _ray_option(s, what: str) -> None:
+    s.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help=f"{what}: on the Ray cluster at ADDRESS, or without it on a local one of "
+        "--workers CPUs (pip install 'cdmp[cluster]')",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cdmp", description="Neural motion planning with cascaded diffusion models."
@@ -533,16 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--shard-size", type=int, default=500)
     s.add_argument("--overwrite", action="store_true")
-    s.add_argument(
-        "--ray",
-        nargs="?",
-        const="local",
-        default=None,
-        metavar="ADDRESS",
-        help="run the shards as Ray tasks: on the cluster at ADDRESS, or on a local one "
-        "(--workers CPUs) without it; the same bytes as a local run (pip install "
-        "'cdmp[cluster]')",
-    )
+    _ray_option(s, "run the shards as Ray tasks; the same bytes as a local run")
     s.add_argument(
         "--expert",
         default=None,
@@ -589,15 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="an invalid start/goal is an input error (exit 2), not skipped",
     )
-    s.add_argument(
-        "--ray",
-        nargs="?",
-        const="local",
-        default=None,
-        metavar="ADDRESS",
-        help="split the problems over Ray workers (the cluster at ADDRESS, or a local one of "
-        "--workers CPUs) and merge one results file (pip install 'cdmp[cluster]')",
-    )
+    _ray_option(s, "split the problems over Ray workers and merge one results file")
     s.add_argument("--workers", type=int, default=None, help="with --ray: local CPUs")
     _learned_options(s)
     s.set_defaults(func=cmd_bench)

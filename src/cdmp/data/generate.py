@@ -203,18 +203,9 @@ def _run_on_ray(cfg: GenerateConfig, todo: list[int], out: Path, address: str, w
     """Shards as Ray tasks, on the cluster at ``address`` or (``"local"``) a local one with
     ``workers`` CPUs; each task in a fresh worker process (OMPL's seed is the shard's own).
     Each finished shard is written at once, so an interrupted run keeps it."""
-    try:
-        import ray
-    except ImportError:
-        raise InputError(
-            None, "Ray is not installed: pip install 'cdmp[cluster]'", field="--ray"
-        ) from None
-    if not ray.is_initialized():
-        if address == "local":
-            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
-                     log_to_driver=False)  # fmt: skip
-        else:
-            ray.init(address=address, log_to_driver=False)
+    from cdmp.cluster import connect_ray
+
+    ray = connect_ray(address, workers)
     task = ray.remote(num_cpus=1, max_calls=1)(_ray_shard)
     pending = [task.remote(cfg.to_dict(), k) for k in todo]
     while pending:

@@ -118,6 +118,26 @@ def stage_times(rows: Sequence[dict]) -> dict[str, np.ndarray]:
     return {k: np.array([rec.get(k, 0.0) for rec in recs]) for k in dict.fromkeys(names)}
 
 
+def _results_header(ps: ProblemSet, n_invalid: int, problems_file, seed: int, machine: str):
+    """A ``cdmp.results/v1`` dict before any planner's entry."""
+    return {
+        "format": "cdmp.results/v1",
+        "problems_file": problems_file,
+        "n_problems": len(ps),
+        "n_invalid": n_invalid,
+        "machine": machine,
+        "seed": seed,
+        "planners": {},
+    }
+
+
+def _prepare(planners: dict, robot) -> None:
+    """Each learned planner loads and checks its checkpoint for ``robot``, once."""
+    for planner in planners.values():
+        if hasattr(planner, "prepare"):
+            planner.prepare(robot)
+
+
 def bench(
     ps: ProblemSet,
     planners: dict[str, Planner],
@@ -129,19 +149,9 @@ def bench(
     """Run each planner on every problem -> ``(cdmp.results/v1 dict, {planner: plans})``."""
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
     skip = invalid_endpoints(ps, robot)
-    results = {
-        "format": "cdmp.results/v1",
-        "problems_file": problems_file,
-        "n_problems": len(ps),
-        "n_invalid": len(skip),
-        "machine": machine_description(),
-        "seed": seed,
-        "planners": {},
-    }
+    results = _results_header(ps, len(skip), problems_file, seed, machine_description())
     all_plans = {}
-    for planner in planners.values():  # every checkpoint loaded and checked before any runs
-        if hasattr(planner, "prepare"):
-            planner.prepare(robot)
+    _prepare(planners, robot)  # every checkpoint loaded and checked before any runs
     for name, planner in planners.items():
         progress = progress_factory(name, len(ps)) if progress_factory else None
         rows, plans = run_planner(planner, ps, seed, timeout, skip, progress, robot)
@@ -181,29 +191,15 @@ def bench_ray(
     Problem ``k`` draws the stream it draws in a local run; a classical planner's OMPL
     stream is its worker's own."""
     import dataclasses
-    import os
 
-    try:
-        import ray
-    except ImportError:
-        from cdmp.io import InputError
+    from cdmp.cluster import connect_ray
 
-        raise InputError(
-            None, "Ray is not installed: pip install 'cdmp[cluster]'", field="--ray"
-        ) from None
-    if not ray.is_initialized():
-        if address == "local":
-            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
-                     log_to_driver=False)  # fmt: skip
-        else:
-            ray.init(address=address, log_to_driver=False)
+    ray = connect_ray(address, workers)
+    from cdmp.planners import make_planner
+
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
-    for name in names:  # refuse a checkpoint of another robot here, before any task runs
-        from cdmp.planners import make_planner
-
-        planner = make_planner(name, options)
-        if hasattr(planner, "prepare"):
-            planner.prepare(robot)
+    # refuse a checkpoint of another robot here, before any task runs
+    _prepare({n: make_planner(n, options) for n in names}, robot)
     n = parts or max(1, int(ray.cluster_resources().get("CPU", 1)))
     bounds = np.linspace(0, len(ps), n + 1).astype(int)
     task = ray.remote(num_cpus=1, max_calls=1)(_bench_part)
@@ -220,15 +216,8 @@ def bench_ray(
         if b > a
     ]
     outs = ray.get(refs)
-    results = {
-        "format": "cdmp.results/v1",
-        "problems_file": problems_file,
-        "n_problems": len(ps),
-        "n_invalid": len(invalid_endpoints(ps, robot)),
-        "machine": f"ray ({len(refs)} parts): " + machine_description(),
-        "seed": seed,
-        "planners": {},
-    }
+    results = _results_header(ps, len(invalid_endpoints(ps, robot)), problems_file, seed,
+                              f"ray ({len(refs)} parts): " + machine_description())  # fmt: skip
     all_plans = {}
     for name in names:
         rows = [r for o in outs for r in o[name][0]]

@@ -384,10 +384,12 @@ def load_arm(
     )
 
 
-def fk(desc: ArmDescription, q: np.ndarray) -> np.ndarray:
-    """Reference forward kinematics: ``q (N, dof)`` -> kept link frames ``(N, L, 4, 4)``."""
-    q = np.asarray(q, dtype=np.float64).reshape(-1, desc.dof)
-    n, L = len(q), len(desc.links)
+def fk(desc, q: np.ndarray) -> np.ndarray:
+    """Reference forward kinematics: ``q (N, dof)`` -> kept link frames ``(N, L, 4, 4)``.
+    ``desc``: an :class:`ArmDescription` or anything with its chain arrays (``parent``,
+    ``origin``, ``joint``, ``kind``, ``axis``, ``scale``, ``offset``)."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, int(np.max(desc.joint)) + 1)
+    n, L = len(q), len(desc.parent)
     out = np.empty((n, L, 4, 4))
     for li in range(L):
         par = desc.parent[li]

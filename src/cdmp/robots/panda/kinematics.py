@@ -110,21 +110,9 @@ def chain(which: str = DEFAULT_DESCRIPTION) -> Chain:
 
 def fk_numpy(q: np.ndarray, ch: Chain | None = None) -> np.ndarray:
     """Reference forward kinematics: ``q (N, dof)`` -> link frames ``(N, L, 4, 4)``."""
-    from cdmp.robots.urdf import joint_motion
+    from cdmp.robots.urdf import fk
 
-    ch = ch or chain()
-    dof = int(ch.joint.max()) + 1
-    q = np.asarray(q, dtype=np.float64).reshape(-1, dof)
-    n, L = len(q), len(ch.parent)
-    out = np.empty((n, L, 4, 4))
-    for li in range(L):
-        base = out[:, ch.parent[li]] if ch.parent[li] >= 0 else np.eye(4)[None]
-        t = base @ ch.origin[li]
-        if ch.joint[li] >= 0:
-            v = ch.scale[li] * q[:, ch.joint[li]] + ch.offset[li]
-            t = t @ joint_motion(int(ch.kind[li]), ch.axis[li], v)
-        out[:, li] = t
-    return out
+    return fk(ch or chain(), q)
 
 
 @nb.njit(cache=True)
