@@ -4,6 +4,15 @@ import pytest
 from cdmp.types import Box2D, Circle
 
 
+@pytest.fixture(autouse=True)
+def _seeded_torch():
+    """A test that draws from torch's global stream draws the same numbers on every run (no
+    test may pass or fail by the luck of an unseeded draw)."""
+    import torch
+
+    torch.manual_seed(0)
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)

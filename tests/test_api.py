@@ -18,6 +18,9 @@ def test_the_readme_example_runs():
     assert plan.trajectory is not None and plan.trajectory.shape == (65, 2)
     assert plan.success and plan.valid_observed
     assert {"observe", "sample-L2", "sample-L1"} <= set(plan.record.stages)
+    timed = plan.timed  # checked along its timed path against the obstacles
+    assert timed.collision_free and timed.duration > 0 and timed.qd.shape == timed.q.shape
+    np.testing.assert_array_equal(timed.q[[0, -1]], plan.trajectory[[0, -1]])
 
 
 def test_plans_from_an_image_or_a_cloud_and_many_at_once():

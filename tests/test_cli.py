@@ -108,3 +108,29 @@ def test_report_from_saved_results_merges_planners(tmp_path):
     save_problems(other, make_problem_set(4, seed=10))
     r = subprocess.run([*cli, *args, str(other)], capture_output=True, text=True)
     assert r.returncode == 2 and "problems_file" in r.stderr
+
+
+def test_timed_plans_and_their_animation(tmp_path):
+    """`cdmp plan --timed` writes times under the disk's limits, checked along the timed
+    path; `cdmp show --out F.gif` plays them at that speed (one frame per 1/20 s)."""
+    from PIL import Image
+
+    probs = tmp_path / "p.json"
+    main(["problems", "--domain", "nav2d", "--num", "3", "--seed", "9", "--out", str(probs)])
+    plans = tmp_path / "plans.json"
+    args = ["plan", "--problems", str(probs), "--planner", "rrt-connect", "--out", str(plans)]
+    assert main(args + ["--timed", "--speed-scale", "0.5"]) == 0
+    rows = json.loads(plans.read_text())["plans"]
+    for r in rows:
+        timed = r["timed"]
+        assert timed["collision_free"] is True
+        assert timed["positions"][0] == r["trajectory"][0]
+        assert timed["positions"][-1] == r["trajectory"][-1]
+        assert max(abs(v) for row in timed["velocities"] for v in row) <= 0.5 + 1e-6
+        assert timed["duration_s"] == timed["t"][-1] > 0
+    gif = tmp_path / "a.gif"
+    assert main(["show", str(probs), "--plans", str(plans), "--out", str(gif)]) == 0
+    longest = max(r["timed"]["duration_s"] for r in rows)
+    frames = Image.open(gif).n_frames
+    assert abs(frames - (longest * 20 + 11)) <= 2
+    assert main(args + ["--timed", "--speed-scale", "2"]) == 2  # refused before planning

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdmp.types import Obstacle, PlanRecord, Problem
+from cdmp.types import Obstacle, PlanRecord, Problem, TimedTrajectory
 
 
 @dataclass
@@ -29,7 +29,9 @@ class Plan:
     """One plan. ``trajectory (H, D)`` or None; ``success``: SPEC's success against the true
     obstacles (None when only an observation was given); ``valid_observed``: what the
     planner's own check says (True when it believes the plan valid); ``record``: what it
-    did and the time of each stage; ``time_s``: the wall time of the call."""
+    did and the time of each stage; ``time_s``: the wall time of the call (timing
+    excluded); ``timed``: the plan with times under the robot's limits, when asked for
+    (checked along its timed path against the obstacles, when given)."""
 
     trajectory: np.ndarray | None
     success: bool | None
@@ -37,6 +39,7 @@ class Plan:
     record: PlanRecord
     time_s: float
     reason: str = ""
+    timed: TimedTrajectory | None = None
 
 
 class PlannerHandle:
@@ -77,15 +80,18 @@ class PlannerHandle:
         obstacles: Sequence[Obstacle] | None = None,
         pointcloud: np.ndarray | None = None,
         image: np.ndarray | None = None,
+        timed: bool = False,
     ) -> Plan:
         """One plan from ``start, goal (D,)`` and the obstacles (the truth) and/or what the
         robot sees: ``pointcloud (N, 2|3|4)`` or ``image (S, S)`` (disk2d, row 0 at the
-        top, covering the robot's bounds)."""
+        top, covering the robot's bounds). ``timed``: also time it under the robot's
+        limits (:func:`cdmp.robots.timing.time_parameterize`)."""
         p = self._problem(start, goal, obstacles, pointcloud, image, f"api-{self._calls}")
-        return self._run([p])[0]
+        return self._run([p], timed)[0]
 
-    def plan_many(self, problems: Iterable[dict]) -> list[Plan]:
-        """Several plans in one call: each item holds :meth:`plan`'s keyword arguments."""
+    def plan_many(self, problems: Iterable[dict], timed: bool = False) -> list[Plan]:
+        """Several plans in one call: each item holds :meth:`plan`'s keyword arguments
+        (start, goal, obstacles, pointcloud, image)."""
         ps = [
             self._problem(
                 d["start"],
@@ -97,9 +103,9 @@ class PlannerHandle:
             )  # fmt: skip
             for i, d in enumerate(problems)
         ]
-        return self._run(ps)
+        return self._run(ps, timed)
 
-    def _run(self, problems: list[Problem]) -> list[Plan]:
+    def _run(self, problems: list[Problem], timed: bool = False) -> list[Plan]:
         import time
 
         from cdmp.evaluation.metrics import score_trajectory
@@ -119,7 +125,13 @@ class PlannerHandle:
             if p.obstacles or p.pointcloud is None:
                 s = score_trajectory(self.robot, p, r.trajectory)
                 success, reason = s.success, s.reason
-            out.append(Plan(r.trajectory, success, bool(believed), rec, dt, reason))
+            tt = None
+            if timed and r.trajectory is not None:
+                from cdmp.robots.timing import time_parameterize
+
+                checker = self.robot.bind(p.obstacles) if p.obstacles else None
+                tt = time_parameterize(r.trajectory, self.robot.timing_limits, checker=checker)
+            out.append(Plan(r.trajectory, success, bool(believed), rec, dt, reason, tt))
         return out
 
 

@@ -17,6 +17,13 @@ from cdmp.io import InputError
 EXIT_BAD_INPUT = 2
 
 
+TIME_LIMIT_HELP = (
+    "seconds per problem: a classical planner's budget; a learned planner's for the whole "
+    "plan (more draws, repair, re-planning, fallback stop when it is spent, and the best "
+    "plan so far is returned, its record's out_of_time set; inf: no budget)"
+)
+
+
 def _progress(total: int, desc: str):
     from tqdm import tqdm
 
@@ -185,6 +192,9 @@ def _options(a):
     """The command line's :class:`~cdmp.planning.PlannerOptions` (one place for all)."""
     from cdmp.planning import PlannerOptions
 
+    if not a.time_limit > 0:
+        raise InputError(None, f"must be > 0 seconds (inf: no budget), got {a.time_limit}",
+                         field="--time-limit")  # fmt: skip
     return PlannerOptions(
         time_limit=a.time_limit,
         checkpoint=getattr(a, "checkpoint", None),
@@ -258,24 +268,68 @@ def cmd_plan(a) -> int:
     from cdmp.io import save_plans
 
     ps, _robot, bad = _load_checked(a.problems, strict=not a.allow_invalid)
+    timing = _timing(_robot, a) if a.timed else None  # bad values refused before planning
     planner = next(iter(_planners(a.planner, a).values()))
     seed_ompl(a.seed)
     with _progress(len(ps), f"plan {a.planner}") as bar:
         rows, plans = run_planner(planner, ps, a.seed, skip=bad, progress=bar.update)
+    timed = "" if timing is None else _time_plans(ps, _robot, plans, *timing)
     save_plans(a.out, a.planner, str(a.problems), plans)
     ok = sum(bool(r.get("success")) for r in rows)
-    print(f"wrote {len(plans)} plans to {a.out} ({ok}/{len(rows) - len(bad)} succeed)")
+    print(f"wrote {len(plans)} plans to {a.out} ({ok}/{len(rows) - len(bad)} succeed){timed}")
     return 0
 
 
+def _timing(robot, a):
+    """``--speed-scale``, ``--timed-dt`` -> ``(TimingLimits, TimingConfig)``."""
+    from cdmp.robots.timing import TimingConfig
+
+    try:
+        return robot.timing_limits.scaled(a.speed_scale), TimingConfig(dt=a.timed_dt)
+    except ValueError as e:
+        field = "--speed-scale" if "speed" in str(e) else "--timed-dt"
+        raise InputError(None, str(e), field=field) from None
+
+
+def _time_plans(ps, robot, plans, limits, cfg) -> str:
+    """``cdmp plan --timed``: each found plan given times under the robot's limits and checked
+    along its timed path against the problem's obstacles; -> a summary for the last line."""
+    import numpy as np
+
+    from cdmp.robots.timing import time_parameterize
+
+    by_id = {p.id: p for p in ps.problems}
+    durations, free = [], 0
+    found = [(pid, r) for pid, r in plans if r.trajectory is not None]
+    with _progress(len(found), "time plans") as bar:
+        for pid, r in found:
+            r.timed = time_parameterize(r.trajectory, limits, cfg, robot.bind(by_id[pid].obstacles))
+            durations.append(r.timed.duration)
+            free += bool(r.timed.collision_free)
+            bar.update()
+    if not durations:
+        return "; no plan to time"
+    return (
+        f"; timed {len(durations)} (median {float(np.median(durations)):.2f} s, "
+        f"{free} free along the timed path)"
+    )
+
+
 def cmd_train(a) -> int:
+    from cdmp.training.loop import end_distributed, maybe_init_distributed
+
+    maybe_init_distributed()  # under torchrun: data-parallel, global batch
+    try:
+        return _train(a)
+    finally:
+        end_distributed()
+
+
+def _train(a) -> int:
     import time
 
-    from cdmp.training.loop import maybe_init_distributed
-
-    rank, _world = maybe_init_distributed()  # under torchrun: data-parallel, global batch
-
     from cdmp.cascade.train import train_cascade, train_config_from_args
+    from cdmp.training.loop import maybe_init_distributed
 
     if a.method != "cascade":
         from cdmp.baselines.train import train_baseline
@@ -284,7 +338,7 @@ def cmd_train(a) -> int:
     tcfg = train_config_from_args(a)
     t0 = time.perf_counter()
     train_cascade(a.data, a.out, tcfg, device=a.device)
-    if rank == 0:
+    if maybe_init_distributed()[0] == 0:
         print(
             f"trained a {a.levels}-level cascade into {a.out} in {time.perf_counter() - t0:.0f} s"
         )
@@ -356,6 +410,15 @@ def cmd_show(a) -> int:
         from cdmp.evaluation.viewer import write_viewer
 
         write_viewer(ps, a.out, plans, max_problems=a.max)
+    elif str(a.out).endswith(".gif"):
+        if ps.robot != "disk2d" or not plans:
+            raise InputError(
+                a.out, "an animation is of 2D problems with --plans; for the Panda use .html",
+                field="--out",
+            )  # fmt: skip
+        from cdmp.evaluation.plots import animate_problems_2d
+
+        animate_problems_2d(ps, a.out, plans, max_problems=min(a.max, 4))
     else:
         show_problems(ps, a.out, plans, max_problems=a.max)
     print(f"wrote {a.out}")
@@ -578,9 +641,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None)
     s.add_argument("--plans-dir", default=None, help="also write each planner's plans here")
     s.add_argument("--checkpoint", default=None)
-    s.add_argument(
-        "--time-limit", type=float, default=1.0, help="budget of classical planners, seconds"
-    )
+    s.add_argument("--time-limit", type=float, default=1.0, help=TIME_LIMIT_HELP)
     s.add_argument(
         "--timeout",
         type=float,
@@ -647,10 +708,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = common(sub.add_parser("plan", help="plan a problem set, write cdmp.plans/v1"))
     s.add_argument("--problems", required=True)
+    s.add_argument(
+        "--timed",
+        action="store_true",
+        help="also write each plan with times, velocities and accelerations under the "
+        "robot's joint limits (toppra), checked along the timed path",
+    )
+    s.add_argument("--timed-dt", type=float, default=0.01, help="sampling period, s")
+    s.add_argument(
+        "--speed-scale",
+        type=float,
+        default=1.0,
+        help="fraction of the robot's speed for --timed (velocity x s, acceleration x s^2, "
+        "jerk x s^3)",
+    )
     s.add_argument("--planner", default="rrt-connect")
     s.add_argument("--checkpoint", default=None)
     s.add_argument("--out", required=True)
-    s.add_argument("--time-limit", type=float, default=1.0)
+    s.add_argument("--time-limit", type=float, default=1.0, help=TIME_LIMIT_HELP)
     s.add_argument(
         "--allow-invalid",
         action="store_true",
@@ -686,7 +761,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = common(
         sub.add_parser(
-            "show", help="draw problems and plans (.png; panda also .html: an interactive viewer)"
+            "show",
+            help="draw problems and plans (.png; 2D .gif: the plans played at their speed; "
+            "panda .html: an interactive viewer that plays them)",
         )
     )
     s.add_argument("problems")

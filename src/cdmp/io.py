@@ -31,6 +31,7 @@ from cdmp.types import (
     Problem,
     ProblemSet,
     Sphere,
+    TimedTrajectory,
 )
 
 PROBLEMS_FORMAT = "cdmp.problems/v1"
@@ -343,6 +344,9 @@ def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemS
         r = ctx.number(params, "radius", "robot_params.")
         if r < 0:
             raise ctx.err("robot_params.radius", f"must be >= 0, got {r}")
+    for key in ("max_speed", "max_acceleration") if robot == "disk2d" else ():
+        if key in params and not ctx.number(params, key, "robot_params.") > 0:
+            raise ctx.err(f"robot_params.{key}", f"must be > 0, got {params[key]}")
     bounds = None
     if robot == "disk2d":
         if "bounds" in data:
@@ -453,15 +457,16 @@ def plans_to_json(
 ) -> dict[str, Any]:
     rows = []
     for pid, r in plans:
-        rows.append(
-            {
-                "id": pid,
-                "trajectory": None if r.trajectory is None else np.asarray(r.trajectory).tolist(),
-                "time_s": float(r.time_s),
-                "record": _jsonable(r.record.to_dict()),
-                "info": _jsonable(r.record.detail),  # SPEC's free-form field: planner extras
-            }
-        )
+        row = {
+            "id": pid,
+            "trajectory": None if r.trajectory is None else np.asarray(r.trajectory).tolist(),
+            "time_s": float(r.time_s),
+            "record": _jsonable(r.record.to_dict()),
+            "info": _jsonable(r.record.detail),  # SPEC's free-form field: planner extras
+        }
+        if r.timed is not None:
+            row["timed"] = r.timed.to_dict()
+        rows.append(row)
     return {
         "format": PLANS_FORMAT,
         "planner": planner,
@@ -506,8 +511,35 @@ def load_plans(
             record = PlanRecord.from_dict(rec) if rec else PlanRecord(detail=row.get("info") or {})
         except TypeError as e:
             raise pc.err("record", f"bad plan record ({e})") from None
-        out[row["id"]] = PlanResult(traj, t, record)
+        timed = _read_timed(pc, row, traj) if row.get("timed") is not None else None
+        out[row["id"]] = PlanResult(traj, t, record, timed)
     return str(data.get("planner", "?")), out
+
+
+def _read_timed(pc: _Ctx, row: dict, traj: np.ndarray | None) -> TimedTrajectory:
+    """A plan's ``timed`` object (SPEC: cdmp.plans/v1) -> :class:`TimedTrajectory`."""
+    d = row["timed"]
+    if not isinstance(d, dict):
+        raise pc.err("timed", "not an object")
+    dof = None if traj is None else traj.shape[1]
+    ts = d.get("t")
+    if not isinstance(ts, list) or not ts:
+        raise pc.err("timed.t", "missing or empty")
+    t = pc.matrix({"t": [[v] for v in ts]}, "t", (1,), "timed.")[:, 0]
+    if np.any(np.diff(t) < 0):
+        raise pc.err("timed.t", "times must not decrease")
+    arrays = []
+    for key in ("positions", "velocities", "accelerations"):
+        if key not in d:
+            raise pc.err(f"timed.{key}", "missing")
+        a = pc.matrix(d, key, (dof,) if dof else (2, 7), "timed.")
+        if a.shape[0] != len(t):
+            raise pc.err(f"timed.{key}", f"{a.shape[0]} rows for {len(t)} times")
+        arrays.append(a)
+    return TimedTrajectory(
+        t, *arrays, d.get("limits") or {}, d.get("collision_free"), str(d.get("library", "")),
+        int(d.get("densify_rounds", 0)), float(d.get("stretch", 1.0)),
+    )  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ This module imports no planner: planners import it, and only the registry
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -16,6 +17,21 @@ import numpy as np
 from cdmp.io import InputError
 from cdmp.robots.base import Robot
 from cdmp.types import PlanResult, Problem
+
+
+class Deadline:
+    """A planner's time budget (``PlannerOptions.time_limit`` seconds from its start):
+    ``left()`` seconds remain, ``passed()`` once none do. ``math.inf``: no budget."""
+
+    def __init__(self, seconds: float):
+        self.limit = float(seconds)
+        self.end = time.perf_counter() + self.limit
+
+    def left(self) -> float:
+        return self.end - time.perf_counter()
+
+    def passed(self) -> bool:
+        return self.left() <= 0
 
 
 @runtime_checkable
@@ -39,7 +55,9 @@ class PlannerOptions:
     ``dataclasses.replace``; a planner leaves out the fields it does not have.
     """
 
-    time_limit: float = 1.0  # seconds: classical planners, and the learned ones' fallback
+    # seconds: a classical planner's budget; a learned planner's for the whole plan (more
+    # draws, repair, re-planning and fallback stop when it is spent; math.inf: no budget)
+    time_limit: float = 1.0
     checkpoint: str | None = None  # learned planners: a run folder; None = bundled
     device: str | None = None  # None: picked automatically
     sampling: Mapping[str, Any] = field(default_factory=dict)
@@ -47,6 +65,8 @@ class PlannerOptions:
     guidance: str | None = None  # cascade top level: None, "gt" or "noisy"
 
     def __post_init__(self):
+        if not self.time_limit > 0:
+            raise ValueError(f"time limit must be > 0 seconds, got {self.time_limit}")
         if self.collision_check not in ("observed", "truth"):
             raise ValueError(
                 f"collision check must be 'observed' or 'truth', got {self.collision_check!r}"

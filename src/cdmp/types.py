@@ -139,6 +139,9 @@ class PlanRecord:
             it spliced in.
         fallback: the classical fallback's outcome, ``"segments"``, ``"whole"``,
             ``"failed"``, or ``None`` when it did not run.
+        out_of_time: the first step the time budget (``--time-limit``) cut short
+            (``"attempts"``, ``"repair"``, ``"replan"``, ``"fallback"``, ``"rollout"``,
+            ``"optimise"``), or ``None``: the plan returned is the best found by then.
         steps: rollout steps (a policy) or iterations (an optimiser).
         error: why there is no plan, when there is none.
         stages: seconds spent per stage, in the order they ran: ``load`` (a checkpoint, first
@@ -158,6 +161,7 @@ class PlanRecord:
     replanned_windows: int = 0
     replaced_windows: int = 0
     fallback: str | None = None
+    out_of_time: str | None = None
     steps: int | None = None
     error: str | None = None
     stages: dict[str, float] = field(default_factory=dict)
@@ -187,12 +191,53 @@ class PlanRecord:
 
 
 @dataclass
+class TimedTrajectory:
+    """A plan with times (``cdmp.robots.timing``): ``t (T,)`` seconds from 0, and at each
+    time the positions ``q (T, D)``, velocities ``qd (T, D)`` and accelerations ``qdd (T, D)``;
+    at rest at both ends. ``limits``: the limits it keeps (``TimingLimits.to_dict``);
+    ``collision_free``: checked along the timed path (None: not checked); ``library``: what
+    timed it; ``densify_rounds``: how often the waypoints were doubled to keep it free;
+    ``stretch``: the uniform slow-down applied after the time-optimal timing (>= 1)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    limits: dict[str, Any] = field(default_factory=dict)
+    collision_free: bool | None = None
+    library: str = ""
+    densify_rounds: int = 0
+    stretch: float = 1.0
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1]) if len(self.t) else 0.0
+
+    def to_dict(self, decimals: int = 6) -> dict[str, Any]:
+        r = lambda a: np.round(np.asarray(a, dtype=np.float64), decimals).tolist()  # noqa: E731
+        return {
+            "duration_s": round(self.duration, decimals),
+            "t": r(self.t),
+            "positions": np.asarray(self.q, dtype=np.float64).tolist(),  # the ends exact
+            "velocities": r(self.qd),
+            "accelerations": r(self.qdd),
+            "limits": self.limits,
+            "collision_free": self.collision_free,
+            "library": self.library,
+            "densify_rounds": self.densify_rounds,
+            "stretch": round(self.stretch, decimals),
+        }
+
+
+@dataclass
 class PlanResult:
-    """What every planner returns. ``trajectory`` is ``(H, D)`` or ``None`` (no plan)."""
+    """What every planner returns. ``trajectory`` is ``(H, D)`` or ``None`` (no plan);
+    ``timed``: the same plan with times, when asked for (``cdmp plan --timed``)."""
 
     trajectory: np.ndarray | None
     time_s: float = 0.0
     record: PlanRecord = field(default_factory=PlanRecord)
+    timed: TimedTrajectory | None = None
 
     @property
     def found(self) -> bool:

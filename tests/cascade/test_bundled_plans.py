@@ -4,6 +4,7 @@ overrides mean what they say."""
 
 import hashlib
 import json
+import math
 from importlib import resources
 from pathlib import Path
 
@@ -39,7 +40,9 @@ def test_bundled_cascade_makes_the_recorded_plans(name):
             f"recording and write the trajectories into {GOLDEN.name}"
         )
     ps = _demo()
-    rows, plans = run_planner(make_planner(name, PlannerOptions()), ps, seed=golden["seed"])
+    # no time budget: what the plans are must not hang on how fast the machine is
+    opts = PlannerOptions(time_limit=math.inf)
+    rows, plans = run_planner(make_planner(name, opts), ps, seed=golden["seed"])
     want = golden["plans"][name]
     assert set(want) == {pid for pid, _ in plans}
     for pid, r in plans:
@@ -53,10 +56,11 @@ def test_repair_rounds_zero_repairs_nothing():
     ps = _demo()
     ps.problems = [ps.problems[-1]]  # its first draw collides under the planner's check
     off = {"repair_rounds": 0, "replan_rounds": 0, "attempts": 1}
-    _, none = run_planner(make_planner("cascade", PlannerOptions(sampling=off)), ps)
-    _, one_shot = run_planner(make_planner("cascade-norepair", PlannerOptions()), ps)
+    inf = math.inf  # no time budget: the test is about the counts, not the machine's speed
+    _, none = run_planner(make_planner("cascade", PlannerOptions(inf, sampling=off)), ps)
+    _, one_shot = run_planner(make_planner("cascade-norepair", PlannerOptions(inf)), ps)
     _, some = run_planner(
-        make_planner("cascade", PlannerOptions(sampling={**off, "repair_rounds": 1})), ps
+        make_planner("cascade", PlannerOptions(inf, sampling={**off, "repair_rounds": 1})), ps
     )
     rec = none[0][1].record
     assert rec.violations > 0, "the problem no longer needs repair: pick another"
@@ -76,3 +80,30 @@ def test_overrides_do_not_touch_the_cached_checkpoint():
     ca, cb = a.cascade_for("disk2d"), b.cascade_for("disk2d")
     assert ca.sampling.sample_steps == 2 and cb.sampling.sample_steps == 5
     assert ca.models is not cb.models or ca.sampling is not cb.sampling
+
+
+def test_a_spent_time_budget_returns_the_best_plan_so_far_marked():
+    """The problem whose first draw collides: with all the time it needs the cascade repairs
+    it; with a budget spent before the first draw ends it returns that draw, marked, and no
+    repair, re-planning or fallback runs."""
+    ps = _demo()
+    ps.problems = [ps.problems[-1]]
+    _, full = run_planner(make_planner("cascade-fallback", PlannerOptions(math.inf)), ps)
+    rec = full[0][1].record
+    assert rec.out_of_time is None and rec.violations > 0 and "repair" in rec.stages
+    for name in ("cascade", "cascade-fallback"):
+        _, cut = run_planner(make_planner(name, PlannerOptions(time_limit=1e-4)), ps)
+        r = cut[0][1]
+        assert r.trajectory is not None and r.record.attempts == 1, name
+        assert r.record.out_of_time == "repair", name
+        assert not {"repair", "replan", "fallback"} & set(r.record.stages), name
+        assert r.record.violations_after == r.record.violations > 0
+
+
+def test_a_spent_time_budget_stops_the_policy_rollout():
+    ps = _demo()
+    ps.problems = ps.problems[:1]
+    _, cut = run_planner(make_planner("mpinets", PlannerOptions(time_limit=1e-4)), ps)
+    _, full = run_planner(make_planner("mpinets", PlannerOptions(math.inf)), ps)
+    assert cut[0][1].record.out_of_time == "rollout" and cut[0][1].record.steps == 0
+    assert full[0][1].record.out_of_time is None and full[0][1].record.steps > 0

@@ -6,17 +6,20 @@ from cdmp.diffusion import DDIMScheduler, DDPMScheduler, cosine_schedule, sample
 
 @pytest.mark.parametrize("cls", [DDPMScheduler, DDIMScheduler])
 def test_add_noise_then_exact_epsilon_gives_back_x0(cls):
+    # float64: at t = 99 the inversion divides by sqrt(alpha_bar) ~ 0.02, which turns float32
+    # rounding into ~1e-4 (the test failed now and then on unseeded float32 draws)
     s = cls(100, prediction="epsilon", clip=None)
-    x0 = torch.randn(4, 9, 2)
-    eps = torch.randn(4, 9, 2)
+    g = torch.Generator().manual_seed(0)
+    x0 = torch.randn(4, 9, 2, generator=g, dtype=torch.float64)
+    eps = torch.randn(4, 9, 2, generator=g, dtype=torch.float64)
     t = torch.tensor([0, 10, 50, 99])
     xt = s.add_noise(x0, eps, t)
     for i in range(4):
         torch.testing.assert_close(
             s.predict_x0(eps[i : i + 1], xt[i : i + 1], int(t[i])),
             x0[i : i + 1],
-            atol=1e-4,
-            rtol=1e-4,
+            atol=1e-5,
+            rtol=1e-5,
         )
 
 

@@ -199,6 +199,29 @@ def test_html_viewer_holds_every_state_of_the_plan(tmp_path):
     assert data[0]["wires"]
 
 
+def test_html_viewer_plays_a_timed_plan_at_its_times(tmp_path):
+    import json
+    import re
+
+    from cdmp.evaluation.viewer import FRAME_S, write_viewer
+    from cdmp.robots.panda.robot import Panda
+    from cdmp.robots.timing import time_parameterize
+    from cdmp.scenes import make_domain
+    from cdmp.types import PlanResult
+
+    d = make_domain("panda-tabletop")
+    p = d.sample(2, 0)
+    traj = np.linspace(p.start, p.goal, 5)
+    timed = time_parameterize(traj, Panda().timing_limits)
+    out = tmp_path / "v.html"
+    write_viewer(d.problem_set([p]), out, {"timed": {p.id: PlanResult(traj, timed=timed)}})
+    data = json.loads(re.search(r"const S=(.*?);let yaw", out.read_text(), re.S).group(1))
+    path = data[0]["paths"]["timed"]
+    t = np.array(path["t"])
+    assert path["timed"] and t[-1] == pytest.approx(timed.duration, abs=1e-4)
+    assert np.diff(t)[:-1].min() >= FRAME_S - 1e-3 and len(path["arm"]) == len(t)
+
+
 def test_html_viewer_keeps_a_hostile_id_a_string(tmp_path):
     import json
     import re

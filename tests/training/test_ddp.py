@@ -2,8 +2,8 @@
 the steps one process takes with that batch, rank 0 alone writes, and a killed two-rank run
 resumes where it stopped."""
 
-import os
-import socket
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +11,7 @@ import torch
 import torch.multiprocessing as mp
 from torch import nn
 
-from cdmp.training.loop import TrainConfig, load_state, train
+from cdmp.training.loop import TrainConfig, end_distributed, load_state, train
 
 pytestmark = pytest.mark.skipif(
     not torch.distributed.is_available(), reason="torch built without distributed"
@@ -47,24 +47,21 @@ def _model() -> nn.Module:
     return nn.Linear(4, 1)
 
 
-def _rank(rank, world, port, out, stop_after):
-    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
+def _rank(rank, world, store, out, stop_after):
+    # the rendezvous in a file, outside every rank (as torchrun's agent holds it): a rank-0
+    # store would vanish with rank 0 while rank 1 may still be leaving the group
+    init = f"file://{store}"
+    torch.distributed.init_process_group("gloo", init, rank=rank, world_size=world)
     try:
         train(_model(), Toy(), CFG, out, {}, torch.device("cpu"), progress=False,
               stop_after=stop_after)  # fmt: skip
     finally:
-        torch.distributed.destroy_process_group()
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        end_distributed()
 
 
 def _ddp(out, stop_after=None):
-    mp.spawn(_rank, args=(2, _port(), str(out), stop_after), nprocs=2, join=True)
+    store = Path(tempfile.mkdtemp()) / "store"  # fresh for each group
+    mp.spawn(_rank, args=(2, str(store), str(out), stop_after), nprocs=2, join=True)
 
 
 def _final(out):

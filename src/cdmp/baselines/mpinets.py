@@ -24,7 +24,7 @@ from cdmp.models.encoders import (
     PointNet2Encoder,
 )
 from cdmp.models.layers import mlp
-from cdmp.planning import PlannerOptions, checkpoint_path
+from cdmp.planning import Deadline, PlannerOptions, checkpoint_path
 from cdmp.types import PlanRecord, PlanResult
 
 MPINETS_FORMAT = "cdmp.mpinets/v1"
@@ -185,6 +185,7 @@ class MPiNetsPlanner:
             with rec.stage("load"):  # the checkpoint, on the first plan only
                 self.model(robot.name)
         m = self.model(robot.name)
+        deadline = Deadline(self.options.time_limit)  # the budget starts after any load
         cfg = m.cfg
         nz = Normalizer(cfg.lower, cfg.upper)
         with rec.stage("observe"):
@@ -196,6 +197,9 @@ class MPiNetsPlanner:
         states = [np.asarray(problem.start, float)]
         with rec.stage("rollout"):
             for _ in range(cfg.max_steps):
+                if deadline.passed():
+                    rec.out_of_time = "rollout"
+                    break
                 q = (q + m(feat, q, g)).clamp(-1, 1)
                 x = nz.denorm(q[0]).numpy().astype(np.float64)
                 states.append(x)

@@ -13,7 +13,7 @@ from cdmp.cascade.model import Cascade
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
 from cdmp.learned.observe import TruthChecker, observe, observed_checker, violations
-from cdmp.planning import PlannerOptions, checkpoint_path
+from cdmp.planning import Deadline, PlannerOptions, checkpoint_path
 from cdmp.types import PlanRecord, PlanResult, path_length
 
 
@@ -90,6 +90,7 @@ class CascadePlanner:
             c = self.cascade_for(robot.name)
         if len(self._cascades) == loaded:
             del rec.stages["load"]
+        deadline = Deadline(self.options.time_limit)  # the budget starts after any load
         sp = c.sampling
         rec.candidates = sp.candidates
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
@@ -122,10 +123,14 @@ class CascadePlanner:
         attempts = sp.attempts if self.variant.repair else 1
         best_traj, best = None, None
         for attempt in range(attempts):
+            if attempt > 0 and deadline.passed():
+                rec.out_of_time = rec.out_of_time or "attempts"
+                break
             traj, draw = self._draw(c, feats, s, g, gen, guide, top_n, screen, checker, robot,
-                                    problem, rec)  # fmt: skip
+                                    problem, rec, deadline)  # fmt: skip
             if best is None or draw.violations_after < best.violations_after:
                 best_traj, best = traj, draw
+            rec.out_of_time = rec.out_of_time or draw.out_of_time  # the first step cut
             rec.attempts = attempt + 1
             if best.violations_after == 0:
                 break
@@ -133,16 +138,22 @@ class CascadePlanner:
                   "replanned_windows", "replaced_windows"):  # fmt: skip
             setattr(rec, k, getattr(best, k))
         if self.variant.fallback and rec.violations_after > 0:
-            with rec.stage("fallback"):
-                best_traj, rec.fallback = seeded_fallback(
-                    best_traj, checker, robot, self.options.time_limit
-                )
+            if deadline.passed():
+                rec.out_of_time = rec.out_of_time or "fallback"
+            else:
+                with rec.stage("fallback"):
+                    best_traj, rec.fallback = seeded_fallback(
+                        best_traj, checker, robot, deadline.left()
+                    )
         return PlanResult(best_traj, record=rec)
 
-    def _draw(self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec):
+    def _draw(
+        self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec, deadline
+    ):
         """One batch of candidates, the best of them repaired: ``(trajectory (H, D), what
         this draw did)``; its ``violations_after`` counts the violations left under the
-        planner's check. Stage times go to ``rec``."""
+        planner's check, its ``out_of_time`` the step the deadline cut. Stage times go to
+        ``rec``."""
         sp = c.sampling
         n = sp.candidates
         x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen, record=rec)
@@ -164,6 +175,9 @@ class CascadePlanner:
 
         if not (self.variant.repair and draw.violations > 0):
             return traj, draw
+        if deadline.passed():
+            draw.out_of_time = "repair"
+            return traj, draw
         if sp.repair_rounds > 0:
             with rec.stage("repair"):
                 traj, rinfo = repair(
@@ -178,12 +192,18 @@ class CascadePlanner:
                 for r in range(rounds):
                     if draw.violations_after == 0:
                         break
+                    if deadline.passed():
+                        draw.out_of_time = "replan"
+                        break
                     width = min(dense, (r + 2) * (h1 - 1) + 1)  # 2, 3, ... lowest-level spans
                     traj, pinfo = replan(c, traj, checker, feats, gen, width, n, top_n, screen)
                     traj = settle(traj)
                     draw.replanned_windows += pinfo["replanned"]
                     draw.replaced_windows += pinfo["replaced"]
         return traj, draw
+
+
+FALLBACK_CAP_S = 60.0  # the fallback's budget when the planner has none (time_limit inf)
 
 
 def seeded_fallback(
@@ -201,7 +221,8 @@ def seeded_fallback(
     from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert
     from cdmp.robots.base import path_valid
 
-    t_end = time.perf_counter() + time_limit
+    t_end = time.perf_counter() + min(time_limit, FALLBACK_CAP_S)
+    time_limit = min(time_limit, FALLBACK_CAP_S)
     out = traj.copy()
     ok = True
     for a, b in repair_windows(violations(checker, traj), min_len=2):

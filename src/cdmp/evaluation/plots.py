@@ -102,3 +102,55 @@ def show_problems(
     fig.tight_layout(rect=(0, 0.04 if plans else 0, 1, 1))
     save_figure(fig, out)
     plt.close(fig)
+
+
+def animate_problems_2d(
+    ps: ProblemSet,
+    out: str | os.PathLike,
+    plans: dict[str, dict[str, PlanResult]],
+    max_problems: int = 4,
+    fps: int = 20,
+) -> None:
+    """An animated GIF of up to ``max_problems`` 2D problems: each planner's disk moves along
+    its plan at the plan's real speed when it is timed (``cdmp plan --timed``), else one
+    waypoint per :data:`~cdmp.evaluation.figures.UNTIMED_FRAME_S`. Written atomically."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle as CirclePatch
+
+    from cdmp.evaluation.figures import plan_timeline, state_at
+    from cdmp.io import atomic_path
+
+    plt = pyplot()
+    probs = ps.problems[:max_problems]
+    cols = min(4, len(probs))
+    rows = math.ceil(len(probs) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), squeeze=False)
+    radius = float(ps.robot_params.get("radius", 0.03))
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+    movers = []  # (disk, (q, t))
+    for ax, p in zip(axes.flat, probs):
+        per = {name: pl.get(p.id) for name, pl in plans.items()}
+        draw_problem_2d(ax, p, ps.bounds, radius, per)
+        for k, r in enumerate(per.values()):
+            if r is not None and r.trajectory is not None:
+                q, t = plan_timeline(r)
+                disk = CirclePatch(q[0], radius, color=colors[k % len(colors)], zorder=7)
+                ax.add_patch(disk)
+                movers.append((disk, q, t))
+    for ax in list(axes.flat)[len(probs) :]:
+        ax.axis("off")
+    end = max((t[-1] for _, _, t in movers), default=0.0)
+    clock = fig.suptitle("", fontsize=9)
+    fig.tight_layout()
+
+    def frame(i: int):
+        now = i / fps
+        for disk, q, t in movers:
+            disk.center = tuple(state_at(q, t, now))
+        clock.set_text(f"t = {now:.2f} s")
+        return [d for d, _, _ in movers] + [clock]
+
+    anim = FuncAnimation(fig, frame, frames=int(math.ceil(end * fps)) + fps // 2 + 1)
+    with atomic_path(out) as tmp:
+        anim.save(tmp, writer=PillowWriter(fps=fps))
+    plt.close(fig)

@@ -18,7 +18,12 @@ def make_robot(
     """The robot of a problem set (``robot``, ``robot_params``, ``bounds`` of SPEC.md)."""
     params = params or {}
     if name == "disk2d":
-        return Disk2D(radius=float(params.get("radius", 0.03)), bounds=bounds)
+        return Disk2D(
+            radius=float(params.get("radius", 0.03)),
+            bounds=bounds,
+            max_speed=float(params.get("max_speed", 1.0)),
+            max_acceleration=float(params.get("max_acceleration", 2.0)),
+        )
     if name == "panda":
         from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION
         from cdmp.robots.panda.robot import Panda  # numba kernels compile on first use

@@ -67,10 +67,21 @@ class Disk2D:
     dof = 2
 
     def __init__(
-        self, radius: float = 0.03, bounds: np.ndarray | None = None, goal_tolerance: float = 0.02
+        self,
+        radius: float = 0.03,
+        bounds: np.ndarray | None = None,
+        goal_tolerance: float = 0.02,
+        max_speed: float = 1.0,
+        max_acceleration: float = 2.0,
     ):
+        """``max_speed`` (units/s) and ``max_acceleration`` (units/s²) per axis: the limits
+        a timed plan keeps (``robot_params``)."""
         if not np.isfinite(radius) or radius < 0:
             raise ValueError(f"radius must be a finite number >= 0, got {radius}")
+        for name, v in (("max_speed", max_speed), ("max_acceleration", max_acceleration)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+        self.max_speed, self.max_acceleration = float(max_speed), float(max_acceleration)
         self.radius = float(radius)
         b = np.array([[-1.0, -1.0], [1.0, 1.0]]) if bounds is None else np.asarray(bounds, float)
         self.bounds = b
@@ -81,6 +92,15 @@ class Disk2D:
     def bind(self, obstacles: Sequence[Obstacle] | Scene2D) -> Disk2DChecker:
         scene = obstacles if isinstance(obstacles, Scene2D) else Scene2D.from_obstacles(obstacles)
         return Disk2DChecker(scene, self.radius, self.lower, self.upper)
+
+    @property
+    def timing_limits(self):
+        from cdmp.robots.timing import TimingLimits
+
+        return TimingLimits(
+            np.full(2, self.max_speed), np.full(2, self.max_acceleration), None,
+            "robot_params max_speed, max_acceleration",
+        )  # fmt: skip
 
     def within_limits(self, q: np.ndarray) -> np.ndarray:
         q = np.asarray(q, dtype=np.float64).reshape(-1, 2)

@@ -85,6 +85,15 @@ def maybe_init_distributed() -> tuple[int, int]:
     return _dist()
 
 
+def end_distributed() -> None:
+    """Leave the process group, once every rank has got here: a rank that tears its
+    connections down while another is still in a collective or in its own teardown makes
+    gloo abort that rank (SIGABRT at exit), so all ranks meet at a barrier first."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.barrier()
+        torch.distributed.destroy_process_group()
+
+
 def shard_batch(batch: dict[str, Any], rank: int, world: int) -> dict[str, Any]:
     """Rank ``rank``'s part of a global batch: every tensor or array cut into ``world``
     contiguous, equal chunks along its first axis (rows that belong together, like the

@@ -263,6 +263,23 @@ class Panda:
         exact = "+exact" if self.exact else ""
         return f"{self.description}/{self.model.sphere_kind}{exact}:{self.model.fingerprint()}"
 
+    @property
+    def timing_limits(self):
+        """Franka's specification (``assets/robots/panda/joint-limits.json``): velocity (no
+        more than the description's URDF allows; MoveIt's URDF gives 10 % more than Franka,
+        MoveIt's own joint_limits.yaml Franka's), acceleration and jerk."""
+        import json
+
+        from cdmp.robots.panda.kinematics import asset_dir
+        from cdmp.robots.timing import TimingLimits
+
+        spec = json.loads((asset_dir() / "joint-limits.json").read_text())
+        v = np.minimum(self.model.description.velocity, spec["velocity"])
+        return TimingLimits(
+            v, np.array(spec["acceleration"]), np.array(spec["jerk"]),
+            f"Franka's specification, velocity within the {self.description} URDF's",
+        )  # fmt: skip
+
     def within_limits(self, q: np.ndarray) -> np.ndarray:
         q = np.asarray(q, dtype=np.float64).reshape(-1, self.model.dof)
         return np.all((q >= self.lower) & (q <= self.upper), axis=1)
