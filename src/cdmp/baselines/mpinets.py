@@ -16,6 +16,7 @@ from torch import nn
 
 from cdmp.data.normalize import Normalizer
 from cdmp.learned.data import TrainingData
+from cdmp.learned.frame import frame_for, into_frame
 from cdmp.learned.observe import observe
 from cdmp.models.encoders import (
     POINTNET_DEFAULT,
@@ -177,6 +178,14 @@ class MPiNetsPlanner:
         m = self.model(robot.name)
         src = checkpoint_path(self.options, robot.name, "mpinets", "mpinets")
         check_model(m.cfg.robot_model, robot, src, "checkpoint")
+        self._frame(m, robot)  # a workspace it cannot map is refused here
+
+    @staticmethod
+    def _frame(m, robot):
+        """The map of a 2D problem's units into the policy's training frame (None: same)."""
+        if robot.name != "disk2d":
+            return None
+        return frame_for(robot, m.cfg.lower, m.cfg.upper, m.cfg.radius)
 
     @torch.no_grad()
     def plan(self, problem, robot, rng):
@@ -186,6 +195,10 @@ class MPiNetsPlanner:
                 self.model(robot.name)
         m = self.model(robot.name)
         deadline = Deadline(self.options.time_limit)  # the budget starts after any load
+        frame = self._frame(m, robot)
+        if frame is not None:  # rolled out in the training frame, the plan mapped back
+            original = problem
+            problem, robot = into_frame(problem, robot, frame, m.cfg.lower, m.cfg.upper)
         cfg = m.cfg
         nz = Normalizer(cfg.lower, cfg.upper)
         with rec.stage("observe"):
@@ -206,7 +219,11 @@ class MPiNetsPlanner:
                 if robot.goal_error(x[None], problem.goal)[0] <= robot.goal_tolerance:
                     break
         rec.steps = len(states) - 1
-        return PlanResult(np.stack(states), record=rec)
+        traj = np.stack(states)
+        if frame is not None:
+            traj = frame.back(traj)
+            traj[0] = original.start  # the end stays where the rollout reached
+        return PlanResult(traj, record=rec)
 
 
 def train_mpinets(

@@ -12,6 +12,7 @@ from cdmp.cascade.guidance import guide_factory, observed_guide
 from cdmp.cascade.model import Cascade
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
+from cdmp.learned.frame import frame_for, into_frame, plan_back
 from cdmp.learned.observe import TruthChecker, observe, observed_checker, violations
 from cdmp.planning import Deadline, PlannerOptions, checkpoint_path
 from cdmp.types import PlanRecord, PlanResult, path_length
@@ -71,6 +72,15 @@ class CascadePlanner:
         v = self.variant
         src = checkpoint_path(self.options, robot.name, v.family, self.name, v.family)
         check_model(c.cfg.robot_params.get("model"), robot, src, "checkpoint")
+        self._frame(c, robot)  # a workspace it cannot map is refused here
+
+    @staticmethod
+    def _frame(c: Cascade, robot):
+        """The map of a 2D problem's units into the cascade's training frame (None: same)."""
+        if robot.name != "disk2d":
+            return None
+        radius = float(c.cfg.robot_params.get("radius", 0.03))
+        return frame_for(robot, c.cfg.lower, c.cfg.upper, radius)
 
     def _overrides(self, c: Cascade) -> dict:
         names = set(c.sampling.field_names())
@@ -91,6 +101,16 @@ class CascadePlanner:
         if len(self._cascades) == loaded:
             del rec.stages["load"]
         deadline = Deadline(self.options.time_limit)  # the budget starts after any load
+        # with a fallback, the learned steps leave it a share of the budget: it is what
+        # solves what they could not (and RRT-Connect needs milliseconds where they need
+        # hundreds)
+        share = FALLBACK_SHARE if self.variant.fallback else 0.0
+        learned = Deadline(self.options.time_limit * (1 - share))
+        frame = self._frame(c, robot)
+        if frame is not None:  # planned in the training frame, the plan mapped back
+            original = problem
+            problem, robot = into_frame(problem, robot, frame, c.cfg.lower, c.cfg.upper)
+            rec.detail["frame_scale"] = frame.scale
         sp = c.sampling
         rec.candidates = sp.candidates
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
@@ -123,11 +143,11 @@ class CascadePlanner:
         attempts = sp.attempts if self.variant.repair else 1
         best_traj, best = None, None
         for attempt in range(attempts):
-            if attempt > 0 and deadline.passed():
+            if attempt > 0 and learned.passed():
                 rec.out_of_time = rec.out_of_time or "attempts"
                 break
             traj, draw = self._draw(c, feats, s, g, gen, guide, top_n, screen, checker, robot,
-                                    problem, rec, deadline)  # fmt: skip
+                                    problem, rec, learned)  # fmt: skip
             if best is None or draw.violations_after < best.violations_after:
                 best_traj, best = traj, draw
             rec.out_of_time = rec.out_of_time or draw.out_of_time  # the first step cut
@@ -145,6 +165,8 @@ class CascadePlanner:
                     best_traj, rec.fallback = seeded_fallback(
                         best_traj, checker, robot, deadline.left()
                     )
+        if frame is not None:
+            best_traj = plan_back(frame, best_traj, original)
         return PlanResult(best_traj, record=rec)
 
     def _draw(
@@ -203,6 +225,7 @@ class CascadePlanner:
         return traj, draw
 
 
+FALLBACK_SHARE = 0.5  # of the time budget, kept for the classical fallback
 FALLBACK_CAP_S = 60.0  # the fallback's budget when the planner has none (time_limit inf)
 
 
