@@ -34,7 +34,7 @@ def main() -> None:
     planner = make_planner(a.planner, PlannerOptions(time_limit=1.0))
     _, plans = run_planner(planner, ps, a.seed)
     by_id = {p.id: p for p in ps.problems}
-    cost, rounds, free, dur, stretch = [], [], [], [], []
+    cost, rounds, free, dur, stretch, rest = [], [], [], [], [], []
     for pid, r in plans:
         if r.trajectory is None:
             continue
@@ -49,6 +49,7 @@ def main() -> None:
         free.append(bool(tt.collision_free))
         dur.append(tt.duration)
         stretch.append(tt.stretch)
+        rest.append(tt.follows == "waypoints")
     n = len(cost)
     rounds_a = np.array(rounds)
     print(f"{a.domain} / {a.planner}: {n} collision-free plans of {len(plans)} timed "
@@ -57,10 +58,12 @@ def main() -> None:
           f"{1e3 * np.percentile(cost, 95):.0f} ms")  # fmt: skip
     print(f"  free as timed   {np.mean(free):.1%}; at once {np.mean(rounds_a == 0):.1%}, "
           f"after 1 / 2+ densifications {np.mean(rounds_a == 1):.1%} / "
-          f"{np.mean(rounds_a >= 2):.1%}")  # fmt: skip
+          f"{np.mean(rounds_a >= 2):.1%}; on the waypoints, at rest at each, "
+          f"{np.mean(rest):.1%}")  # fmt: skip
     print(f"  execution time  median {np.median(dur):.2f} s, p95 {np.percentile(dur, 95):.2f} s")
-    print(f"  slow-down for the sampled limits  median x{np.median(stretch):.3f}, max "
-          f"x{np.max(stretch):.3f}")  # fmt: skip
+    spline = ~np.array(rest)
+    print(f"  slow-down for the sampled limits (splines)  median x{np.median(np.array(stretch)[spline]):.3f}, "
+          f"max x{np.max(np.array(stretch)[spline]):.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -539,6 +539,7 @@ def _read_timed(pc: _Ctx, row: dict, traj: np.ndarray | None) -> TimedTrajectory
     return TimedTrajectory(
         t, *arrays, d.get("limits") or {}, d.get("collision_free"), str(d.get("library", "")),
         int(d.get("densify_rounds", 0)), float(d.get("stretch", 1.0)),
+        str(d.get("follows", "spline")),
     )  # fmt: skip
 
 

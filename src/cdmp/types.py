@@ -197,7 +197,9 @@ class TimedTrajectory:
     at rest at both ends. ``limits``: the limits it keeps (``TimingLimits.to_dict``);
     ``collision_free``: checked along the timed path (None: not checked); ``library``: what
     timed it; ``densify_rounds``: how often the waypoints were doubled to keep it free;
-    ``stretch``: the uniform slow-down applied after the time-optimal timing (>= 1)."""
+    ``stretch``: the uniform slow-down applied after the time-optimal timing (>= 1);
+    ``follows``: ``"spline"`` (through the states) or ``"waypoints"`` (the plan's own straight
+    motions, at rest at every state: when no spline stayed clear)."""
 
     t: np.ndarray
     q: np.ndarray
@@ -208,6 +210,7 @@ class TimedTrajectory:
     library: str = ""
     densify_rounds: int = 0
     stretch: float = 1.0
+    follows: str = "spline"  # or "waypoints": the plan's own motions, at rest at each state
 
     @property
     def duration(self) -> float:
@@ -226,6 +229,7 @@ class TimedTrajectory:
             "library": self.library,
             "densify_rounds": self.densify_rounds,
             "stretch": round(self.stretch, decimals),
+            "follows": self.follows,
         }
 
 

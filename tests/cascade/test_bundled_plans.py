@@ -107,3 +107,39 @@ def test_a_spent_time_budget_stops_the_policy_rollout():
     _, full = run_planner(make_planner("mpinets", PlannerOptions(math.inf)), ps)
     assert cut[0][1].record.out_of_time == "rollout" and cut[0][1].record.steps == 0
     assert full[0][1].record.out_of_time is None and full[0][1].record.steps > 0
+
+
+def test_a_problem_in_other_units_gets_the_same_plan_in_those_units():
+    """The demo problem with every length × 5 (bounds [-5, 5]², radius 0.15): the cascade
+    plans it in its training frame and maps the plan back, the same plan × 5."""
+    from cdmp.robots import make_robot
+    from cdmp.types import Box2D, Circle, Problem
+
+    ps = _demo()
+    ps.problems = ps.problems[:1]
+    p = ps.problems[0]
+    k = 5.0
+    big = Problem(
+        p.id,
+        [Box2D(tuple(np.multiply(o.center, k)), tuple(np.multiply(o.size, k)), o.angle)
+         if isinstance(o, Box2D) else Circle(tuple(np.multiply(o.center, k)), o.radius * k)
+         for o in p.obstacles],
+        p.start * k,
+        p.goal * k,
+    )  # fmt: skip
+    planner = make_planner("cascade-norepair", PlannerOptions(math.inf))
+    small = planner.plan(p, make_robot("disk2d", {"radius": 0.03}), np.random.default_rng(0))
+    robot = make_robot("disk2d", {"radius": 0.03 * k}, np.array([[-k, -k], [k, k]]))
+    planner.prepare(robot)
+    scaled = planner.plan(big, robot, np.random.default_rng(0))
+    np.testing.assert_allclose(scaled.trajectory, small.trajectory * k, atol=1e-5)
+    assert scaled.record.detail["frame_scale"] == pytest.approx(1 / k)
+
+
+def test_a_disk_too_large_for_the_checkpoint_is_refused_before_planning():
+    from cdmp.io import InputError
+    from cdmp.robots import make_robot
+
+    planner = make_planner("cascade", PlannerOptions())
+    with pytest.raises(InputError, match="robot_params.radius"):
+        planner.prepare(make_robot("disk2d", {"radius": 0.1}))

@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from cdmp.robots import Disk2D
-from cdmp.robots.timing import TimingConfig, TimingLimits, densify, time_parameterize
+from cdmp.robots.timing import (
+    TimingConfig,
+    TimingLimits,
+    densify,
+    stop_at_waypoints,
+    time_parameterize,
+)
 from cdmp.types import Box2D
 
 
@@ -68,11 +74,37 @@ def test_a_spline_that_cuts_a_corner_is_densified_until_free():
     checker = robot.bind([box])
     path = np.array([[-0.8, 0.0], [0.0, 0.0], [0.0, 0.8]])
     assert checker.motions_valid(path[:-1], path[1:]).all()  # the plan itself is free
-    cut = time_parameterize(path, robot.timing_limits, TimingConfig(densify_rounds=0), checker)
-    assert cut.collision_free is False
     tt = time_parameterize(path, robot.timing_limits, TimingConfig(), checker)
-    assert tt.collision_free is True and tt.densify_rounds >= 1
+    assert tt.collision_free is True and tt.densify_rounds >= 1 and tt.follows == "spline"
     assert checker.motions_valid(tt.q[:-1], tt.q[1:]).all()
+    # not allowed to densify, the spline cuts into the box; the plan's own motions, from rest
+    # to rest at each state, are what is left, and they are free
+    spline = time_parameterize(path, robot.timing_limits, TimingConfig(densify_rounds=0))
+    assert not checker.motions_valid(spline.q[:-1], spline.q[1:]).all()
+    cut = time_parameterize(path, robot.timing_limits, TimingConfig(densify_rounds=0), checker)
+    assert cut.collision_free is True and cut.follows == "waypoints"
+    assert cut.duration > tt.duration
+    for w in path:  # it passes through each state, at rest
+        k = int(np.argmin(np.linalg.norm(cut.q - w, axis=1)))
+        assert np.linalg.norm(cut.q[k] - w) < 1e-12 and not cut.qd[k].any()
+
+
+def test_rest_to_rest_motions_keep_every_limit_and_their_own_derivatives():
+    path = _walk(6, 7, seed=4)
+    lim = TimingLimits(np.full(7, 2.0), np.full(7, 8.0), np.full(7, 300.0))
+    t, q, qd, qdd = stop_at_waypoints(path, lim, 0.0005)
+    assert np.all(np.abs(qd) <= lim.velocity * (1 + 1e-9))
+    assert np.all(np.abs(qdd) <= lim.acceleration * (1 + 1e-9))
+    assert np.all(np.abs(_derivative(qdd, t)) <= lim.jerk * 1.001)
+    mid = 0.5 * (qd[1:] + qd[:-1])
+    np.testing.assert_allclose(_derivative(q, t), mid, atol=1e-3)
+    # every sample lies on a straight motion between two consecutive states
+    for x in q[:: max(1, len(q) // 200)]:
+        dist = []
+        for a, b in zip(path[:-1], path[1:]):
+            u = np.clip(np.dot(x - a, b - a) / np.dot(b - a, b - a), 0, 1)
+            dist.append(np.linalg.norm(x - a - u * (b - a)))
+        assert min(dist) < 1e-9
 
 
 def test_densify_keeps_the_polyline():

@@ -14,7 +14,9 @@ planner checked. With a checker, the timed trajectory is checked too (every samp
 and every motion between two); where it is not free, the waypoints are densified along the
 polyline (the spline then hugs it) and the timing is done again, up to
 ``TimingConfig.densify_rounds`` times. Whether it ended free is written beside it
-(``collision_free``).
+(``collision_free``). When no spline stays clear (a plan that grazes an obstacle), the plan's
+own straight motions are timed from rest to rest, each with a quintic time scaling
+(:func:`stop_at_waypoints`): exactly the motions the planner checked, slower.
 """
 
 from __future__ import annotations
@@ -178,7 +180,53 @@ def time_parameterize(
             if not free:
                 continue
         return TimedTrajectory(t, q, qd, qdd, limits.to_dict(), free, lib, r, k)
-    return TimedTrajectory(t, q, qd, qdd, limits.to_dict(), free, lib, r, k)
+    # no spline kept clear (a plan that grazes an obstacle): follow the checked motions
+    # themselves, at rest at every waypoint
+    t, q, qd, qdd = stop_at_waypoints(base, limits, cfg.dt)
+    q[0], q[-1] = path[0], path[-1]
+    free = bool(checker.states_valid(q).all()) and bool(checker.motions_valid(q[:-1], q[1:]).all())
+    return TimedTrajectory(t, q, qd, qdd, limits.to_dict(), free, "quintic rest-to-rest", r,
+                           1.0, "waypoints")  # fmt: skip
 
 
-__all__ = ["TimingConfig", "TimingLimits", "densify", "time_parameterize"]
+# the quintic rest-to-rest time scaling s(u) = 10u³ - 15u⁴ + 6u⁵ on u in [0, 1]: its peak
+# velocity, acceleration and jerk per unit of motion, times T, T², T³
+_PEAK_V, _PEAK_A, _PEAK_J = 1.875, 10 / np.sqrt(3), 60.0
+
+
+def _quintic(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return (10 * u**3 - 15 * u**4 + 6 * u**5, 30 * u**2 - 60 * u**3 + 30 * u**4,
+            60 * u - 180 * u**2 + 120 * u**3)  # fmt: skip
+
+
+def stop_at_waypoints(
+    path: np.ndarray, limits: TimingLimits, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each straight motion of ``path (H, D)`` (no repeated states) timed from rest to rest
+    with a quintic time scaling, as short as the limits allow: the motions exactly as the
+    planner checked them, slower than a spline. Sampled every ``dt`` and at every waypoint
+    -> ``(t (T,), q, qd, qdd (T, D))``."""
+    ts, qs, vs, accs = [np.zeros(1)], [path[:1]], [np.zeros((1, path.shape[1]))], []
+    accs.append(np.zeros((1, path.shape[1])))
+    t0 = 0.0
+    for a, b in zip(path[:-1], path[1:]):
+        d = b - a
+        T = max(
+            _PEAK_V * float(np.max(np.abs(d) / limits.velocity)),
+            float(np.sqrt(_PEAK_A * np.max(np.abs(d) / limits.acceleration))),
+            0.0
+            if limits.jerk is None
+            else float(np.cbrt(_PEAK_J * np.max(np.abs(d) / limits.jerk))),
+        )
+        n = max(1, int(np.ceil(T / dt)))
+        u = np.arange(1, n + 1) / n  # ends exactly at the waypoint
+        sv, sd, sdd = _quintic(u)
+        ts.append(t0 + u * T)
+        qs.append(a + sv[:, None] * d)
+        vs.append(sd[:, None] * d / T)
+        accs.append(sdd[:, None] * d / T**2)
+        t0 += T
+    return np.concatenate(ts), np.concatenate(qs), np.concatenate(vs), np.concatenate(accs)
+
+
+__all__ = ["TimingConfig", "TimingLimits", "densify", "stop_at_waypoints", "time_parameterize"]
