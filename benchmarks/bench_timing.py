@@ -61,10 +61,9 @@ def main() -> None:
           f"{np.mean(rounds_a >= 2):.1%}; on the waypoints, at rest at each, "
           f"{np.mean(rest):.1%}")  # fmt: skip
     print(f"  execution time  median {np.median(dur):.2f} s, p95 {np.percentile(dur, 95):.2f} s")
-    spline = ~np.array(rest)
-    print(f"  slow-down for the sampled limits (splines)  median x{np.median(np.array(stretch)[spline]):.3f}, "
-          f"max x{np.max(np.array(stretch)[spline]):.3f}")  # fmt: skip
-
+    kept = np.array(stretch)[~np.array(rest)]
+    print(f"  slow-down for the sampled limits (splines)  median x{np.median(kept):.3f}, "
+          f"max x{np.max(kept):.3f}")  # fmt: skip
 
 if __name__ == "__main__":
     main()
