@@ -47,3 +47,72 @@ def test_batched_observation_matches_the_per_scene_one():
         every = robot_points(pr.start, 4096, np.random.default_rng(0))
         d = cKDTree(every).query(clouds[i, :n_robot, :3])[0]
         assert d.max() < 1e-9
+
+
+def test_the_image_check_errs_at_corners_and_a_margin_of_two_thirds_of_a_pixel_covers_it():
+    """States within 2 px of an obstacle in 60 nav2d scenes: at the learned plans' margin
+    (0.01, a third of a pixel) the image check calls a few colliding ones free (its distance
+    estimate is an upper bound, wrong near box corners); at 0.65 px, none
+    (benchmarks/image_agreement.py measures both ways on more scenes)."""
+    from cdmp.learned.observe import ImageChecker, observe_image
+    from cdmp.robots import Disk2D
+    from cdmp.scenes import make_domain
+
+    d, robot = make_domain("nav2d"), Disk2D(0.03)
+    g = np.random.default_rng(0)
+    px = 2 / 64
+    missed = {0.01: 0, 0.65 * px: 0}
+    colliding = 0
+    for i in range(60):
+        p = d.sample(1000, i)
+        truth = robot.bind(p.obstacles)
+        img = observe_image(p, robot.bounds, 64)
+        cand = g.uniform(-0.97, 0.97, size=(20000, 2))
+        near = cand[np.abs(truth.clearance(cand)) <= 2 * px]
+        bad = ~truth.states_valid(near)
+        colliding += bad.sum()
+        for margin in missed:
+            check = ImageChecker.from_image(img, robot.bounds, 0.03, margin)
+            missed[margin] += int((check.states_valid(near) & bad).sum())
+    assert colliding > 10_000
+    assert missed[0.01] > 0  # the test can tell a check that lets collisions through
+    assert missed[0.65 * px] == 0
+
+
+def test_many_plans_at_once_get_the_violations_of_each_alone():
+    """violations_many (one batched call) against violations plan by plan (the reference),
+    for the image check (sampled motions), the cloud check and an exact checker."""
+    from cdmp.learned.observe import (
+        CloudChecker,
+        ImageChecker,
+        observe_cloud,
+        observe_image,
+        violations,
+        violations_many,
+    )
+    from cdmp.robots import Disk2D
+    from cdmp.robots.panda.robot import Panda
+    from cdmp.scenes import make_domain
+
+    g = np.random.default_rng(3)
+    d, robot = make_domain("nav2d"), Disk2D(0.03)
+    p = d.sample(7, 0)
+    img = observe_image(p, robot.bounds, 64)
+    plans = np.cumsum(g.normal(size=(9, 20, 2)) * 0.04, axis=1) + g.uniform(-0.5, 0.5, (9, 1, 2))
+    plans[3, 5:] = plans[3, 5]  # a plan that stops: zero-length motions
+    for checker in (
+        ImageChecker.from_image(img, robot.bounds, 0.03, 0.01),
+        robot.bind(p.obstacles),
+    ):
+        many = violations_many(checker, plans)
+        alone = np.stack([violations(checker, t) for t in plans])
+        np.testing.assert_array_equal(many, alone)
+        assert many.any() and not many.all()
+    pd = make_domain("panda-tabletop")
+    pp = pd.sample(2, 0)
+    panda = Panda()
+    cloud = CloudChecker(observe_cloud(pp, g, 2048, 256), panda, 0.01)
+    arm = pp.start + np.cumsum(g.normal(size=(4, 6, 7)) * 0.15, axis=1)
+    np.testing.assert_array_equal(
+        violations_many(cloud, arm), np.stack([violations(cloud, t) for t in arm])
+    )

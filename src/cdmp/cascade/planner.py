@@ -13,7 +13,13 @@ from cdmp.cascade.model import Cascade
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
 from cdmp.learned.frame import frame_for, into_frame, plan_back
-from cdmp.learned.observe import TruthChecker, observe, observed_checker, violations
+from cdmp.learned.observe import (
+    TruthChecker,
+    observe,
+    observed_checker,
+    violations,
+    violations_many,
+)
 from cdmp.planning import Deadline, PlannerOptions, checkpoint_path
 from cdmp.types import PlanRecord, PlanResult, path_length
 
@@ -136,7 +142,8 @@ class CascadePlanner:
             # violations of each top-level plan, linearly densified to the dense resolution
             r = c.cfg.T // (coarse.shape[1] - 1)
             lin = c.denorm(densify(coarse, r)).cpu().numpy().astype(np.float64)
-            return np.array([violations(checker, t).sum() + 1e-3 * path_length(t) for t in lin])
+            lengths = np.linalg.norm(np.diff(lin, axis=1), axis=2).sum(axis=1)
+            return violations_many(checker, lin).sum(axis=1) + 1e-3 * lengths
 
         # a single full-horizon model has nothing cheap to screen
         top_n = sp.top_candidates if c.cfg.levels > 1 else None
@@ -182,7 +189,8 @@ class CascadePlanner:
         with rec.stage("check"):
             cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
             cands[:, 0], cands[:, -1] = problem.start, problem.goal
-            scores = [(int(violations(checker, t).sum()), path_length(t)) for t in cands]
+            counts = violations_many(checker, cands).sum(axis=1)
+            scores = [(int(v), path_length(t)) for v, t in zip(counts, cands)]
         best = min(range(n), key=lambda i: scores[i])
         traj = cands[best]
         draw = PlanRecord(candidates=n, violations=scores[best][0])

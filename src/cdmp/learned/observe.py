@@ -93,6 +93,10 @@ class ImageChecker:
         inside = np.all((q >= lo + r) & (q <= hi - r), axis=1)
         return inside & (self.distance(q) > r + self.margin)
 
+    def motion_sampling(self) -> tuple[float, str]:
+        """How :meth:`motions_valid` samples a motion: (step, metric)."""
+        return 0.25 * self.pixel, "l2"
+
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         return sampled_motions_valid(self.states_valid, qa, qb, 0.25 * self.pixel, 2, "l2")
 
@@ -121,6 +125,36 @@ def sampled_motions_valid(states_valid, qa, qb, step: float, dim: int, metric: s
     s = np.linspace(0, 1, n)
     pts = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]
     return states_valid(pts.reshape(-1, dim)).reshape(len(qa), n).all(axis=1)
+
+
+def violations_many(checker, trajs: np.ndarray) -> np.ndarray:
+    """:func:`violations` of many plans at once, ``trajs (M, H, D)`` -> ``(M, H)`` bool: one
+    batched call per check instead of one per plan, the same answer as plan by plan (a
+    sampled motion check samples each plan's motions as finely as that plan's longest
+    motion needs, as :func:`violations` does)."""
+    trajs = np.asarray(trajs, dtype=np.float64)
+    m, h, dim = trajs.shape
+    bad = ~checker.states_valid(trajs.reshape(-1, dim)).reshape(m, h)
+    if h < 2:
+        return bad
+    qa, qb = trajs[:, :-1], trajs[:, 1:]
+    if hasattr(checker, "motion_sampling"):
+        step, metric = checker.motion_sampling()
+        d = np.linalg.norm(qb - qa, axis=2) if metric == "l2" else np.abs(qb - qa).max(axis=2)
+        n = np.maximum(2, np.ceil(d.max(axis=1) / step).astype(int) + 1)  # per plan
+        ok = np.empty((m, h - 1), dtype=bool)
+        for k in np.unique(n):  # one call per sample count
+            rows = np.nonzero(n == k)[0]
+            s = np.linspace(0, 1, k)
+            a, b = qa[rows], qb[rows]
+            pts = a[:, :, None] + s[None, None, :, None] * (b - a)[:, :, None]
+            valid = checker.states_valid(pts.reshape(-1, dim))
+            ok[rows] = valid.reshape(len(rows), h - 1, k).all(axis=2)
+    else:
+        ok = checker.motions_valid(qa.reshape(-1, dim), qb.reshape(-1, dim)).reshape(m, h - 1)
+    bad[:, :-1] |= ~ok
+    bad[:, 1:] |= ~ok
+    return bad
 
 
 def violations(checker, traj: np.ndarray) -> np.ndarray:
@@ -243,6 +277,10 @@ class CloudChecker:
         clear = (d.reshape(len(w), -1) > m.s_local[:, 3] + self.margin).all(axis=1)
         ok[np.nonzero(ok)[0]] = clear
         return ok
+
+    def motion_sampling(self) -> tuple[float, str]:
+        """How :meth:`motions_valid` samples a motion: (step, metric)."""
+        return self.robot.resolution, "max"
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         return sampled_motions_valid(self.states_valid, qa, qb, self.robot.resolution, 7, "max")
