@@ -460,7 +460,7 @@ def cmd_demo(a) -> int:
 
     src = _bundled("nav2d-demo.json")
     ps = load_problems(src)
-    a.time_limit = 0.5
+    a.time_limit = 1.0  # each planner's budget per problem (the learned ones' whole plan)
     a.checkpoint = None  # the bundled checkpoint
     planners = _planners(a.planner, a)
     seed_ompl(a.seed)
