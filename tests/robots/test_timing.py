@@ -154,3 +154,16 @@ def test_timed_plans_survive_the_file(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(data))
     with pytest.raises(InputError, match=r"timed\.t"):
         load_plans(tmp_path / "bad.json")
+
+
+def test_when_toppra_finds_no_timing_the_waypoints_are_timed(monkeypatch):
+    import cdmp.robots.timing as timing
+
+    def fail(path, limits):
+        raise RuntimeError("toppra found no feasible timing along the path")
+
+    monkeypatch.setattr(timing, "_toppra", fail)
+    path = _walk(8, 2, seed=5) * 0.1
+    tt = time_parameterize(path, Disk2D().timing_limits)
+    assert tt.follows == "waypoints" and tt.collision_free is None
+    np.testing.assert_array_equal(tt.q[[0, -1]], path[[0, -1]])

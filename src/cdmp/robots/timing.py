@@ -123,7 +123,7 @@ def _toppra(path: np.ndarray, limits: TimingLimits):
     return traj
 
 
-def _excess(q: np.ndarray, t: np.ndarray, limits: TimingLimits, traj) -> float:
+def _excess(t: np.ndarray, limits: TimingLimits, traj) -> float:
     """The uniform time stretch ``k >= 1`` that brings the sampled velocity, acceleration and
     (finite-difference) jerk within the limits."""
     qd, qdd = traj(t, 1), traj(t, 2)
@@ -161,10 +161,13 @@ def time_parameterize(
         free = None if checker is None else bool(checker.states_valid(q).all())
         return TimedTrajectory(np.zeros(1), q, z, z, limits.to_dict(), free, lib, 0, 1.0)
     for r in range(cfg.densify_rounds + 1):
-        traj = _toppra(densify(base, 2**r), limits)
+        try:
+            traj = _toppra(densify(base, 2**r), limits)
+        except RuntimeError:  # toppra found no timing: time the waypoints themselves
+            break
         m = max(2, int(np.ceil(traj.duration / cfg.check_dt)) + 1)
         fine = np.linspace(0.0, traj.duration, m)
-        k = _excess(traj(fine), fine, limits, traj) * (1 + cfg.slack)
+        k = _excess(fine, limits, traj) * (1 + cfg.slack)
         n = max(2, int(np.ceil(traj.duration * k / cfg.dt)) + 1)
         t = np.linspace(0.0, traj.duration * k, n)
         tau = t / k
@@ -180,11 +183,14 @@ def time_parameterize(
             if not free:
                 continue
         return TimedTrajectory(t, q, qd, qdd, limits.to_dict(), free, lib, r, k)
-    # no spline kept clear (a plan that grazes an obstacle): follow the checked motions
-    # themselves, at rest at every waypoint
+    # no spline kept clear (a plan that grazes an obstacle), or toppra found no timing:
+    # follow the checked motions themselves, at rest at every waypoint
     t, q, qd, qdd = stop_at_waypoints(base, limits, cfg.dt)
     q[0], q[-1] = path[0], path[-1]
-    free = bool(checker.states_valid(q).all()) and bool(checker.motions_valid(q[:-1], q[1:]).all())
+    free = None
+    if checker is not None:
+        free = bool(checker.states_valid(q).all())
+        free = free and bool(checker.motions_valid(q[:-1], q[1:]).all())
     return TimedTrajectory(t, q, qd, qdd, limits.to_dict(), free, "quintic rest-to-rest", r,
                            1.0, "waypoints")  # fmt: skip
 
