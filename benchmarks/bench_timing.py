@@ -65,5 +65,6 @@ def main() -> None:
     print(f"  slow-down for the sampled limits (splines)  median x{np.median(kept):.3f}, "
           f"max x{np.max(kept):.3f}")  # fmt: skip
 
+
 if __name__ == "__main__":
     main()

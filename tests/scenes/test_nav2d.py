@@ -67,3 +67,51 @@ def test_domain_pack_unpack_round_trip():
 def test_bad_config():
     with pytest.raises(ValueError):
         Nav2DConfig(min_obstacles=5, max_obstacles=2)
+
+
+@pytest.mark.parametrize("layout", ["walls", "rooms", "narrow", "dense", "mixed"])
+def test_other_layouts_are_pure_functions_of_seed_and_index_with_free_ends(layout):
+    from cdmp.robots import Disk2D
+
+    d = make_domain(f"nav2d-{layout}")
+    a = [d.sample(4, i) for i in range(12)]
+    b = [d.sample(4, i) for i in (11, 3)]  # in another order: the same problems
+    assert (
+        problems_to_json(d.problem_set(b))["problems"]
+        == problems_to_json(d.problem_set([a[11], a[3]]))["problems"]
+    )
+    robot = Disk2D(0.03)
+    for p in a:
+        assert len(p.obstacles) <= d.max_obstacles
+        check = robot.bind(p.obstacles)
+        assert check.states_valid(np.stack([p.start, p.goal])).all()
+        assert np.linalg.norm(p.goal - p.start) >= 1.0
+    if layout != "mixed":
+        assert all(layout in p.tags for p in a)
+    else:  # a mixture: more than one layout among 12
+        assert len({p.tags[-1] for p in a}) > 1
+    packed = d.pack(a)  # fits the dataset arrays
+    assert packed["boxes"].shape[1] == d.max_obstacles
+
+
+def test_the_default_layout_makes_the_problems_it_made_before():
+    """Adding layouts left the project's nav2d problems and dataset fingerprints as they were
+    (the default's config dict has no layout key; its generator draws as before)."""
+    d = make_domain("nav2d")
+    assert "layout" not in d.config_dict()
+    p = d.sample(0, 0)
+    assert p.tags == ["nav2d"]
+    assert problems_to_json(make_problem_set(3, seed=5))["problems"][0]["id"] == "nav2d-5-000000"
+
+
+def test_rooms_are_joined_by_doors():
+    """Every room of a rooms layout reaches every other: the expert solves start to goal."""
+    from cdmp.experts.ompl_planner import OMPLExpert
+    from cdmp.robots import Disk2D
+
+    d = make_domain("nav2d-rooms")
+    robot = Disk2D(0.03)
+    expert = OMPLExpert(robot, d.expert_config())
+    solved = sum(expert.plan(d.sample(9, i).obstacles, d.sample(9, i).start,
+                             d.sample(9, i).goal)[0] is not None for i in range(10))  # fmt: skip
+    assert solved == 10

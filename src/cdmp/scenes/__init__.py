@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from cdmp.robots.disk2d import Disk2D
-from cdmp.scenes.nav2d import Nav2DConfig, problem_rng, sample_problem
+from cdmp.scenes.nav2d import LAYOUTS, MAX_OBSTACLES, Nav2DConfig, problem_rng, sample_problem
 from cdmp.scenes.panda import PandaSceneConfig
 from cdmp.types import Box2D, Circle, Cuboid, Cylinder, Problem, ProblemSet, Sphere
 
@@ -38,7 +38,10 @@ class Nav2DDomain:
         return ProblemSet("disk2d", {"radius": self.config.radius}, problems, self.config.bounds)
 
     def config_dict(self) -> dict:
-        return asdict(self.config)
+        d = asdict(self.config)
+        if d["layout"] == "clutter":  # added later: older datasets keep their fingerprints
+            del d["layout"]
+        return d
 
     def expert_config(self):
         from cdmp.experts.ompl_planner import ExpertConfig
@@ -166,8 +169,13 @@ def _panda(family: str):
     return lambda: PandaDomain(PandaSceneConfig(family), name=f"panda-{family}")
 
 
+def _nav2d(layout: str):
+    return lambda: Nav2DDomain(Nav2DConfig(layout=layout), f"nav2d-{layout}", MAX_OBSTACLES)
+
+
 DOMAINS = {
     "nav2d": Nav2DDomain,
+    **{f"nav2d-{k}": _nav2d(k) for k in LAYOUTS if k != "clutter"},
     **{f"panda-{f}": _panda(f) for f in ("tabletop", "cubby", "merged-cubby", "dresser", "mixed")},
 }
 

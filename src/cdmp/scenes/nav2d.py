@@ -1,4 +1,11 @@
-"""``nav2d``: a disk among rotated boxes and circles in ``[-1, 1]^2``."""
+"""``nav2d``: a disk among rotated boxes and circles in ``[-1, 1]^2``.
+
+Layouts (``Nav2DConfig.layout``; each a registered domain ``nav2d-<layout>``, each problem a
+pure function of its seed and index): ``clutter`` (the project's 2D benchmark: boxes and
+circles anywhere), ``walls`` (long walls across the workspace, each with one or two gaps),
+``rooms`` (a grid of rooms joined by doors, a little furniture), ``narrow`` (a barrier of
+blocks with gaps barely wider than the disk), ``dense`` (many small obstacles) and ``mixed``
+(one of those per problem)."""
 
 from __future__ import annotations
 
@@ -25,8 +32,11 @@ class Nav2DConfig:
     blocked_fraction: float = 0.9  # share of problems that must have the straight line blocked
     endpoint_clearance: float = 0.01  # free space around start and goal, beyond the radius
     max_tries: int = 2000
+    layout: str = "clutter"  # see the module's docstring (LAYOUTS)
 
     def __post_init__(self):
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"unknown layout {self.layout!r} ({', '.join(LAYOUTS)})")
         if not 0 < self.min_obstacles <= self.max_obstacles:
             raise ValueError("need 0 < min_obstacles <= max_obstacles")
         if not 0 < self.min_size <= self.max_size:
@@ -52,6 +62,128 @@ def _obstacles(cfg: Nav2DConfig, rng: np.random.Generator):
     return obs
 
 
+def _wall(x0: float, y0: float, x1: float, y1: float) -> Box2D:
+    """An axis-aligned box from its corners."""
+    return Box2D(((x0 + x1) / 2, (y0 + y1) / 2), (abs(x1 - x0), abs(y1 - y0)), 0.0)
+
+
+def _transpose(obs: list) -> list:
+    """The same layout mirrored across the diagonal (walls across x become walls across y)."""
+    out = []
+    for o in obs:
+        c = (o.center[1], o.center[0])
+        out.append(Box2D(c, (o.size[1], o.size[0]), 0.0) if isinstance(o, Box2D)
+                   else Circle(c, o.radius))  # fmt: skip
+    return out
+
+
+def _line_with_gaps(x: float, thick: float, gaps: list[tuple[float, float]]) -> list[Box2D]:
+    """Wall pieces at ``x`` across y in [-1, 1], leaving the ``(lo, hi)`` gaps open."""
+    pieces, y = [], -1.0
+    for lo, hi in sorted(gaps):
+        if lo - y > 1e-6:
+            pieces.append(_wall(x - thick / 2, y, x + thick / 2, lo))
+        y = hi
+    if 1.0 - y > 1e-6:
+        pieces.append(_wall(x - thick / 2, y, x + thick / 2, 1.0))
+    return pieces
+
+
+def _walls(rng: np.random.Generator) -> list:
+    """2-4 walls across the workspace, 1-2 gaps each (0.12-0.3 wide), a few pillars."""
+    n = int(rng.integers(2, 5))
+    xs = np.linspace(-1, 1, n + 2)[1:-1] + rng.uniform(-0.08, 0.08, n)
+    obs = []
+    for x in xs:
+        gaps = []
+        for _ in range(int(rng.integers(1, 3))):
+            w = rng.uniform(0.12, 0.3)
+            c = rng.uniform(-0.85, 0.85)
+            gaps.append((c - w / 2, c + w / 2))
+        obs += _line_with_gaps(float(x), float(rng.uniform(0.03, 0.07)), gaps)
+    for _ in range(int(rng.integers(0, 4))):
+        obs.append(
+            Circle(tuple(rng.uniform(-0.9, 0.9, 2).tolist()), float(rng.uniform(0.03, 0.08)))
+        )
+    return _transpose(obs) if rng.random() < 0.5 else obs
+
+
+def _rooms(rng: np.random.Generator) -> list:
+    """A grid of 2-3 x 2-3 rooms: walls on the grid lines, one door (0.12-0.25) per wall
+    between two rooms, and up to 4 pieces of furniture."""
+    nx, ny = int(rng.integers(2, 4)), int(rng.integers(2, 4))
+    xs, ys = np.linspace(-1, 1, nx + 1), np.linspace(-1, 1, ny + 1)
+    thick = float(rng.uniform(0.03, 0.06))
+    obs = []
+    for x in xs[1:-1]:  # vertical walls, one door per room they bound
+        doors = []
+        for y0, y1 in zip(ys[:-1], ys[1:]):
+            w = rng.uniform(0.12, 0.25)
+            c = rng.uniform(y0 + w / 2 + thick, y1 - w / 2 - thick)
+            doors.append((c - w / 2, c + w / 2))
+        obs += _line_with_gaps(float(x), thick, doors)
+    for y in ys[1:-1]:  # horizontal walls, built as vertical ones and mirrored
+        doors = []
+        for x0, x1 in zip(xs[:-1], xs[1:]):
+            w = rng.uniform(0.12, 0.25)
+            c = rng.uniform(x0 + w / 2 + thick, x1 - w / 2 - thick)
+            doors.append((c - w / 2, c + w / 2))
+        obs += _transpose(_line_with_gaps(float(y), thick, doors))
+    for _ in range(int(rng.integers(0, 5))):
+        c = tuple(rng.uniform(-0.9, 0.9, 2).tolist())
+        if rng.random() < 0.5:
+            obs.append(Circle(c, float(rng.uniform(0.03, 0.09))))
+        else:
+            obs.append(Box2D(c, tuple(rng.uniform(0.06, 0.18, 2).tolist()),
+                             float(rng.uniform(0, np.pi))))  # fmt: skip
+    return obs
+
+
+def _narrow(rng: np.random.Generator) -> list:
+    """A barrier across the workspace made of 2-4 blocks, the gaps between them 0.09-0.14
+    wide (the disk is 0.06 across), and a few obstacles on either side."""
+    n = int(rng.integers(2, 5))
+    x = float(rng.uniform(-0.3, 0.3))
+    thick = float(rng.uniform(0.1, 0.3))
+    cuts = np.sort(rng.uniform(-0.8, 0.8, n - 1))
+    gaps = [(c - w / 2, c + w / 2) for c, w in zip(cuts, rng.uniform(0.09, 0.14, n - 1))]
+    obs = _line_with_gaps(x, thick, gaps)
+    for _ in range(int(rng.integers(2, 7))):
+        c = tuple(rng.uniform(-0.9, 0.9, 2).tolist())
+        if abs(c[0] - x) < thick / 2 + 0.15:
+            continue  # keep the gaps' mouths open
+        obs.append(Circle(c, float(rng.uniform(0.04, 0.15))))
+    return _transpose(obs) if rng.random() < 0.5 else obs
+
+
+def _dense(rng: np.random.Generator) -> list:
+    """20-30 small boxes and circles (0.04-0.14 across) anywhere."""
+    obs = []
+    for _ in range(int(rng.integers(20, 31))):
+        c = tuple(rng.uniform(-0.95, 0.95, 2).tolist())
+        if rng.random() < 0.5:
+            obs.append(Circle(c, float(rng.uniform(0.04, 0.14) / 2)))
+        else:
+            obs.append(Box2D(c, tuple(rng.uniform(0.04, 0.14, 2).tolist()),
+                             float(rng.uniform(0, np.pi))))  # fmt: skip
+    return obs
+
+
+GENERATORS = {"walls": _walls, "rooms": _rooms, "narrow": _narrow, "dense": _dense}
+LAYOUTS = ("clutter", *GENERATORS, "mixed")
+MAX_OBSTACLES = 32  # the most any layout makes (rooms: up to 12 wall pieces + 4; dense: 30)
+
+
+def _layout_obstacles(cfg: Nav2DConfig, rng: np.random.Generator) -> tuple[list, str]:
+    """One scene's obstacles and the layout it was drawn from."""
+    layout = cfg.layout
+    if layout == "mixed":
+        layout = str(rng.choice(["clutter", *GENERATORS]))
+    if layout == "clutter":
+        return _obstacles(cfg, rng), layout
+    return GENERATORS[layout](rng), layout
+
+
 def sample_problem(cfg: Nav2DConfig, rng: np.random.Generator, pid: str, solvable=None) -> Problem:
     """One problem from ``rng``; ``solvable(problem) -> bool`` (e.g. an expert) may veto it.
 
@@ -61,7 +193,7 @@ def sample_problem(cfg: Nav2DConfig, rng: np.random.Generator, pid: str, solvabl
     robot = Disk2D(cfg.radius, cfg.bounds)
     want_blocked = rng.random() < cfg.blocked_fraction
     for _ in range(cfg.max_tries):
-        obs = _obstacles(cfg, rng)
+        obs, layout = _layout_obstacles(cfg, rng)
         scene = Scene2D.from_obstacles(obs)
         checker = robot.bind(scene).with_margin(cfg.endpoint_clearance)
         cand = rng.uniform(-1 + cfg.radius, 1 - cfg.radius, size=(64, 2))
@@ -85,7 +217,8 @@ def sample_problem(cfg: Nav2DConfig, rng: np.random.Generator, pid: str, solvabl
             far = far[~line_free]
             if not len(far):
                 continue
-        problem = Problem(pid, obs, start.copy(), far[0].copy(), tags=["nav2d"])
+        tags = ["nav2d"] if layout == "clutter" else ["nav2d", layout]
+        problem = Problem(pid, obs, start.copy(), far[0].copy(), tags=tags)
         if solvable is None or solvable(problem):
             return problem
     raise RuntimeError(f"nav2d: no problem found in {cfg.max_tries} tries; loosen the config")
