@@ -115,20 +115,20 @@ def _rooms(rng: np.random.Generator) -> list:
     xs, ys = np.linspace(-1, 1, nx + 1), np.linspace(-1, 1, ny + 1)
     thick = float(rng.uniform(0.03, 0.06))
     obs = []
-    for x in xs[1:-1]:  # vertical walls, one door per room they bound
+
+    def wall(at: float, edges: np.ndarray) -> list[Box2D]:
+        # a wall across the grid line at ``at``, one door in each room's stretch of it
         doors = []
-        for y0, y1 in zip(ys[:-1], ys[1:]):
+        for e0, e1 in zip(edges[:-1], edges[1:]):
             w = rng.uniform(0.12, 0.25)
-            c = rng.uniform(y0 + w / 2 + thick, y1 - w / 2 - thick)
+            c = rng.uniform(e0 + w / 2 + thick, e1 - w / 2 - thick)
             doors.append((c - w / 2, c + w / 2))
-        obs += _line_with_gaps(float(x), thick, doors)
+        return _line_with_gaps(float(at), thick, doors)
+
+    for x in xs[1:-1]:  # vertical walls
+        obs += wall(x, ys)
     for y in ys[1:-1]:  # horizontal walls, built as vertical ones and mirrored
-        doors = []
-        for x0, x1 in zip(xs[:-1], xs[1:]):
-            w = rng.uniform(0.12, 0.25)
-            c = rng.uniform(x0 + w / 2 + thick, x1 - w / 2 - thick)
-            doors.append((c - w / 2, c + w / 2))
-        obs += _transpose(_line_with_gaps(float(y), thick, doors))
+        obs += _transpose(wall(y, xs))
     for _ in range(int(rng.integers(0, 5))):
         c = tuple(rng.uniform(-0.9, 0.9, 2).tolist())
         if rng.random() < 0.5:
