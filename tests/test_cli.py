@@ -103,7 +103,12 @@ def test_report_from_saved_results_merges_planners(tmp_path):
     r = subprocess.run([*cli, *args, str(probs)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     merged = json.loads((out / "results.json").read_text())
-    assert set(merged["planners"]) == {"rrt-connect", "rrt"}
+    assert set(merged["planners"]) == {"rrt-connect", "rrt"} and merged["robot"] == "disk2d"
+    table2 = (out / "README.md").read_text().split("## Table 2")[1]
+    assert "paper success % (2D)" in table2  # the paper's figures beside ours
+    assert [ln for ln in table2.splitlines() if ln.startswith("| rrt-connect")][0].endswith(
+        "| 100.0 |"
+    )
     other = tmp_path / "q.json"
     save_problems(other, make_problem_set(4, seed=10))
     r = subprocess.run([*cli, *args, str(other)], capture_output=True, text=True)

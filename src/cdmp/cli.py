@@ -389,7 +389,12 @@ def cmd_report(a) -> int:
         for b in bars:
             b.close()
     curves = json.loads(Path(a.curves).read_text()) if a.curves else None
-    md = write_report(results, a.out, curves)
+    robot = results.get("robot")
+    if robot is None and a.problems:  # results written before they named their robot
+        from cdmp.io import load_problems
+
+        robot = load_problems(a.problems).robot
+    md = write_report(results, a.out, curves, robot)
     Console().print(results_table(results))
     print(f"wrote {md}")
     return 0

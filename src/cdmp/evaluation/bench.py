@@ -123,6 +123,7 @@ def _results_header(ps: ProblemSet, n_invalid: int, problems_file, seed: int, ma
     return {
         "format": "cdmp.results/v1",
         "problems_file": problems_file,
+        "robot": ps.robot,
         "n_problems": len(ps),
         "n_invalid": n_invalid,
         "machine": machine,

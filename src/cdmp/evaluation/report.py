@@ -25,6 +25,21 @@ TABLE3 = {
 }
 ALL = list(dict.fromkeys(TABLE1 + TABLE2 + list(TABLE3.values()) + ["rrt-star"]))
 
+# The paper's success rates (%), printed beside ours: Tables I-III of
+# shared/paper/cascaded-diffusion-motion-planning.tex. The 2D column is its Turtlebot task; the
+# Panda's are MπNets' hybrid and global test sets ("hybrid / global"); Table III is global only.
+PAPER_SUCCESS = {
+    "disk2d": {"mpinets": "71.0", "diffuser": "82.4", "edmp": "88.16", "hdiffuser": "87.4",
+               "cascade": "91.2", "rrt-connect": "100.0", "chomp": "46.25"},
+    "panda": {"mpinets": "95.33 / 75.06", "diffuser": "90.45 / 68.14",
+              "edmp": "94.43 / 80.3", "hdiffuser": "97.4 / 80.71", "cascade": "98.0 / 85.13",
+              "rrt-connect": "100.0 / 100.0", "chomp": "31.61 / 26.67"},
+}  # fmt: skip
+PAPER_TABLE3 = {  # the Panda, global: (no guidance, ground-truth guidance, noisy guidance)
+    "cascade": ("85.13", "92.31", "90.95"),
+    "no repair": ("82.74", "85.62", "80.61"),
+}
+
 
 def _pct(x):
     return "–" if x is None else f"{100 * x:.1f}"
@@ -34,9 +49,14 @@ def _sec(x):
     return "–" if x is None else (f"{x:.3f}" if x >= 0.01 else f"{x:.5f}")
 
 
-def write_tables(results: dict, out: Path) -> str:
-    """Markdown of tables 1-3 from a results dict; also one CSV per table."""
+def write_tables(results: dict, out: Path, robot: str | None = None) -> str:
+    """Markdown of tables 1-3 from a results dict, the paper's success rates beside ours when
+    ``robot`` (default: the results' own ``robot``) is one the paper measured; also one CSV
+    per table."""
     P = results["planners"]
+    robot = robot or results.get("robot")
+    paper = PAPER_SUCCESS.get(robot or "", {})
+    paper_head = {"disk2d": "paper success % (2D)", "panda": "paper success % (hybrid / global)"}
     lines = [
         f"# cdmp report: {results['n_problems']} problems "
         f"({results['n_invalid']} invalid, left out)",
@@ -48,6 +68,8 @@ def write_tables(results: dict, out: Path) -> str:
 
     def table(title, names, fname):
         rows = [["planner", "success %", "median time s", "p95 time s", "median path length"]]
+        if paper:
+            rows[0].append(paper_head[robot])
         for n in names:
             if n in P:
                 r = P[n]
@@ -60,6 +82,7 @@ def write_tables(results: dict, out: Path) -> str:
                         _sec(r["p95_time_s"]),
                         "–" if ml is None else f"{ml:.3f}",
                     ]
+                    + ([paper.get(n, "–")] if paper else [])
                 )
         _csv(out / fname, rows)
         lines.extend([f"## {title}", "", _md(rows), ""])
@@ -75,6 +98,8 @@ def write_tables(results: dict, out: Path) -> str:
                 for g in ("none", "gt", "noisy")
             ]
         )
+    if robot == "panda":
+        rows += [[f"{var} (paper, global)", *PAPER_TABLE3[var]] for var in ("cascade", "no repair")]
     _csv(out / "table3.csv", rows)
     lines.extend(
         ["## Table 3: cascade with/without repair x guidance (success %)", "", _md(rows), ""]
@@ -146,11 +171,13 @@ def curve_figure(curves: dict[str, list[tuple[int, float]]], out: Path) -> None:
     plt.close(fig)
 
 
-def write_report(results: dict, out: str | os.PathLike, curves: dict | None = None) -> Path:
+def write_report(
+    results: dict, out: str | os.PathLike, curves: dict | None = None, robot: str | None = None
+) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     save_results(out / "results.json", results)
-    md = write_tables(results, out)
+    md = write_tables(results, out, robot)
     costs = plan_cost_figure(results, out / "plan-cost.png")
     if costs:
         md += (
