@@ -319,10 +319,9 @@ def cmd_train(a) -> int:
     from cdmp.training.loop import end_distributed, maybe_init_distributed
 
     maybe_init_distributed()  # under torchrun: data-parallel, global batch
-    try:
-        return _train(a)
-    finally:
-        end_distributed()
+    rc = _train(a)  # a rank that fails leaves at once (no barrier): torchrun stops the others
+    end_distributed()
+    return rc
 
 
 def _train(a) -> int:

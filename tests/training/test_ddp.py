@@ -52,11 +52,9 @@ def _rank(rank, world, store, out, stop_after):
     # store would vanish with rank 0 while rank 1 may still be leaving the group
     init = f"file://{store}"
     torch.distributed.init_process_group("gloo", init, rank=rank, world_size=world)
-    try:
-        train(_model(), Toy(), CFG, out, {}, torch.device("cpu"), progress=False,
-              stop_after=stop_after)  # fmt: skip
-    finally:
-        end_distributed()
+    train(_model(), Toy(), CFG, out, {}, torch.device("cpu"), progress=False,
+          stop_after=stop_after)  # fmt: skip
+    end_distributed()  # not on failure: a failing rank leaves at once, spawn stops the other
 
 
 def _ddp(out, stop_after=None):
@@ -85,3 +83,29 @@ def test_a_killed_two_rank_run_resumes(tmp_path):
     one, two = _final(tmp_path / "one"), _final(tmp_path / "run")
     for k in one:
         torch.testing.assert_close(two[k], one[k], rtol=0, atol=1e-6)
+
+
+class Failing(Toy):
+    """Rank 1 fails at its third step, while rank 0 goes on into the next all-reduce."""
+
+    def loss(self, model, batch, generator):
+        self.calls = getattr(self, "calls", 0) + 1
+        if torch.distributed.get_rank() == 1 and self.calls == 3:
+            raise RuntimeError("rank 1 fails")
+        return super().loss(model, batch, generator)
+
+
+def _failing_rank(rank, world, store, out):
+    torch.distributed.init_process_group("gloo", f"file://{store}", rank=rank, world_size=world)
+    train(_model(), Failing(), CFG, out, {}, torch.device("cpu"), progress=False)
+    end_distributed()
+
+
+@pytest.mark.timeout(120)
+def test_a_failing_rank_ends_the_run_instead_of_hanging(tmp_path):
+    store = Path(tempfile.mkdtemp()) / "store"
+    # whichever rank's end spawn sees first is reported: rank 1's error, or rank 0's, whose
+    # all-reduce lost its peer; either way the run ends (the timeout catches a hang)
+    with pytest.raises(Exception):  # noqa: B017
+        mp.spawn(_failing_rank, args=(2, str(store), str(tmp_path / "run")), nprocs=2, join=True)
+    assert not (tmp_path / "run" / "final").exists()

@@ -88,7 +88,9 @@ def maybe_init_distributed() -> tuple[int, int]:
 def end_distributed() -> None:
     """Leave the process group, once every rank has got here: a rank that tears its
     connections down while another is still in a collective or in its own teardown makes
-    gloo abort that rank (SIGABRT at exit), so all ranks meet at a barrier first."""
+    gloo abort that rank (SIGABRT at exit), so all ranks meet at a barrier first. Call it
+    after success only: a rank that failed must leave at once (the launcher then stops the
+    others), not wait at a barrier the others never reach."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         torch.distributed.barrier()
         torch.distributed.destroy_process_group()
