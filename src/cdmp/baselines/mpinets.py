@@ -183,8 +183,6 @@ class MPiNetsPlanner:
     @staticmethod
     def _frame(m, robot):
         """The map of a 2D problem's units into the policy's training frame (None: same)."""
-        if robot.name != "disk2d":
-            return None
         return frame_for(robot, m.cfg.lower, m.cfg.upper, m.cfg.radius)
 
     @torch.no_grad()

@@ -83,8 +83,6 @@ class CascadePlanner:
     @staticmethod
     def _frame(c: Cascade, robot):
         """The map of a 2D problem's units into the cascade's training frame (None: same)."""
-        if robot.name != "disk2d":
-            return None
         radius = float(c.cfg.robot_params.get("radius", 0.03))
         return frame_for(robot, c.cfg.lower, c.cfg.upper, radius)
 

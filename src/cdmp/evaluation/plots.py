@@ -11,6 +11,8 @@ import numpy as np
 from cdmp.evaluation.figures import pyplot, save_figure
 from cdmp.types import Box2D, Circle, PlanResult, ProblemSet
 
+COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
 
 def draw_problem_2d(
     ax,
@@ -18,14 +20,7 @@ def draw_problem_2d(
     bounds,
     radius: float,
     plans: dict[str, PlanResult] | None = None,
-    colors: Sequence[str] = (
-        "tab:blue",
-        "tab:orange",
-        "tab:green",
-        "tab:red",
-        "tab:purple",
-        "tab:brown",
-    ),
+    colors: Sequence[str] = COLORS,
 ) -> None:
     from matplotlib.patches import Circle as CirclePatch
     from matplotlib.patches import Polygon
@@ -126,7 +121,6 @@ def animate_problems_2d(
     rows = math.ceil(len(probs) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), squeeze=False)
     radius = float(ps.robot_params.get("radius", 0.03))
-    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
     movers = []  # (disk, (q, t))
     for ax, p in zip(axes.flat, probs):
         per = {name: pl.get(p.id) for name, pl in plans.items()}
@@ -134,7 +128,7 @@ def animate_problems_2d(
         for k, r in enumerate(per.values()):
             if r is not None and r.trajectory is not None:
                 q, t = plan_timeline(r)
-                disk = CirclePatch(q[0], radius, color=colors[k % len(colors)], zorder=7)
+                disk = CirclePatch(q[0], radius, color=COLORS[k % len(COLORS)], zorder=7)
                 ax.add_patch(disk)
                 movers.append((disk, q, t))
     for ax in list(axes.flat)[len(probs) :]:

@@ -45,7 +45,9 @@ def frame_for(robot, lower, upper, radius: float) -> Frame2D | None:
     """The map of ``robot``'s (a :class:`Disk2D`) workspace into a training frame (``lower,
     upper (2,)``, a disk of ``radius``), None when they are the same frame; raises
     :class:`~cdmp.io.InputError` (field ``robot_params.radius``) when the mapped disk is too
-    large for what the planner learned."""
+    large for what the planner learned. A robot that is not a 2D disk has no map (None)."""
+    if getattr(robot, "name", None) != "disk2d":
+        return None
     lo, hi = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
     tlo, thi = np.asarray(lower, float), np.asarray(upper, float)
     same = np.allclose(lo, tlo, atol=SAME) and np.allclose(hi, thi, atol=SAME)

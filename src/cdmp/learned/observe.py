@@ -143,13 +143,11 @@ def violations_many(checker, trajs: np.ndarray) -> np.ndarray:
         d = np.linalg.norm(qb - qa, axis=2) if metric == "l2" else np.abs(qb - qa).max(axis=2)
         n = np.maximum(2, np.ceil(d.max(axis=1) / step).astype(int) + 1)  # per plan
         ok = np.empty((m, h - 1), dtype=bool)
-        for k in np.unique(n):  # one call per sample count
+        for k in np.unique(n):  # one call per sample count: the plans that need k samples
             rows = np.nonzero(n == k)[0]
-            s = np.linspace(0, 1, k)
-            a, b = qa[rows], qb[rows]
-            pts = a[:, :, None] + s[None, None, :, None] * (b - a)[:, :, None]
-            valid = checker.states_valid(pts.reshape(-1, dim))
-            ok[rows] = valid.reshape(len(rows), h - 1, k).all(axis=2)
+            a, b = qa[rows].reshape(-1, dim), qb[rows].reshape(-1, dim)
+            valid = sampled_motions_valid(checker.states_valid, a, b, step, dim, metric)
+            ok[rows] = valid.reshape(len(rows), h - 1)
     else:
         ok = checker.motions_valid(qa.reshape(-1, dim), qb.reshape(-1, dim)).reshape(m, h - 1)
     bad[:, :-1] |= ~ok

@@ -212,6 +212,17 @@ class ConfirmedChecker:
         return fn
 
 
+@functools.cache
+def _joint_limits() -> dict:
+    """Franka's velocity, acceleration and jerk limits (``assets/robots/panda/
+    joint-limits.json``), read once."""
+    import json
+
+    from cdmp.robots.panda.kinematics import asset_dir
+
+    return json.loads((asset_dir() / "joint-limits.json").read_text())
+
+
 class Panda:
     """The Panda of a robot description (default: MoveIt's, as MotionBenchMaker uses it):
     7 joint angles within the URDF's limits, checked by the description's spheres."""
@@ -268,12 +279,9 @@ class Panda:
         """Franka's specification (``assets/robots/panda/joint-limits.json``): velocity (no
         more than the description's URDF allows; MoveIt's URDF gives 10 % more than Franka,
         MoveIt's own joint_limits.yaml Franka's), acceleration and jerk."""
-        import json
-
-        from cdmp.robots.panda.kinematics import asset_dir
         from cdmp.robots.timing import TimingLimits
 
-        spec = json.loads((asset_dir() / "joint-limits.json").read_text())
+        spec = _joint_limits()
         v = np.minimum(self.model.description.velocity, spec["velocity"])
         return TimingLimits(
             v, np.array(spec["acceleration"]), np.array(spec["jerk"]),
