@@ -87,17 +87,23 @@ def test_distance_tables_never_certify_a_self_collision(panda):
 
 
 def test_motion_checks_agree_with_dense_exact_states(panda):
+    """Sampled (the search's check): exactly the exact verdicts at its states. Certified: never
+    free where exact states 10x finer collide, and free where those are (these motions)."""
     rng = np.random.default_rng(5)
     obs = random_primitives(rng)
     c = panda.bind(obs)
     truth = MeshCollision(panda.model.description, obs)
     qa = rng.uniform(panda.lower, panda.upper, (30, 7))
     qb = np.clip(qa + rng.normal(0, 0.3, qa.shape), panda.lower, panda.upper)
+    sampled = c.for_search().motions_valid(qa, qb)
     got = c.motions_valid(qa, qb)
     for i in range(len(qa)):
-        n = int(np.ceil(np.abs(qb[i] - qa[i]).max() / panda.resolution)) + 1
-        dense = qa[i] + np.linspace(0, 1, n)[:, None] * (qb[i] - qa[i])
-        assert got[i] == (not any(truth.collides(x) for x in dense))
+        for step, verdict in ((panda.resolution, sampled[i]), (panda.resolution / 10, got[i])):
+            n = int(np.ceil(np.abs(qb[i] - qa[i]).max() / step)) + 1
+            s = np.linspace(0, 1, n)[:, None]
+            dense = (1 - s) * qa[i] + s * qb[i]
+            assert verdict == (not any(truth.collides(x) for x in dense))
+    assert 0 < got.sum() < len(got)
 
 
 def test_a_checkpoint_or_dataset_of_another_robot_model_is_refused(tmp_path, panda_tiny_data):

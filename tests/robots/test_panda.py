@@ -51,22 +51,79 @@ def test_fast_validity_equals_reference(panda):
         np.testing.assert_array_equal(fast, ref)
 
 
-def test_motions_are_checked_between_states(panda):
-    rng = np.random.default_rng(3)
-    checker = panda.bind(random_primitives(rng, 20))
+def _motions(rng, checker, n=400):
     q = rng.uniform(LOWER, UPPER, (4000, 7))
-    qa = q[checker.states_valid(q)][:400]
+    qa = q[checker.states_valid(q)][:n]
     qb = np.clip(qa + rng.uniform(-0.4, 0.4, qa.shape), LOWER, UPPER)
     qb[:, 0] = qa[:, 0] + 0.4  # every motion spans several resolution steps
-    got = checker.motions_valid(qa, qb)
-    # reference: the same motions sampled densely (4x finer) with the numpy model
-    n = int(np.ceil(np.abs(qb - qa).max() / (panda.resolution / 4))) + 1
+    return qa, qb
+
+
+def _dense(panda, checker, qa, qb, step):
+    """Reference: the motions sampled every ``step`` rad with the numpy model."""
+    n = int(np.ceil(np.abs(qb - qa).max() / step)) + 1
     s = np.linspace(0, 1, n)
-    pts = (qa[:, None] + s[None, :, None] * (qb - qa)[:, None]).reshape(-1, 7)
-    dense = panda.model.states_valid_np(checker.scene, pts).reshape(len(qa), n).all(axis=1)
+    pts = ((1 - s)[None, :, None] * qa[:, None] + s[None, :, None] * qb[:, None]).reshape(-1, 7)
+    return panda.model.states_valid_np(checker.scene, pts).reshape(len(qa), n).all(axis=1)
+
+
+def test_sampled_motions_are_checked_between_states(panda):
+    rng = np.random.default_rng(3)
+    checker = panda.bind(random_primitives(rng, 20)).for_search()
+    qa, qb = _motions(rng, checker)
+    got = checker.motions_valid(qa, qb)
+    dense = _dense(panda, checker, qa, qb, panda.resolution / 4)
     assert not got.all() and got.any()
     assert (got & ~dense).mean() < 0.01  # a finer check rarely finds what the fixed one missed
     assert not (dense & ~got).any()  # and never the reverse
+
+
+def test_sphere_reach_bounds_how_far_a_centre_moves(panda):
+    rng = np.random.default_rng(7)
+    m = panda.model
+    q = rng.uniform(LOWER, UPPER, (500, 7))
+    dq = rng.normal(0, 1, q.shape) * 1e-4
+    moved = np.linalg.norm(m.centres_np(q + dq) - m.centres_np(q), axis=2)  # (500, S)
+    bound = np.abs(dq) @ m.reach.T
+    assert (moved <= bound * (1 + 1e-6) + 1e-15).all()
+    assert (moved / np.maximum(bound, 1e-30)).max() > 0.9  # and it is not loose everywhere
+
+
+def test_certified_motions_never_pass_a_collision(panda):
+    rng = np.random.default_rng(3)
+    checker = panda.bind(random_primitives(rng, 20))
+    qa, qb = _motions(rng, checker)
+    got = checker.motions_valid(qa, qb)
+    dense = _dense(panda, checker, qa, qb, panda.resolution / 40)
+    assert not got.all() and got.any()
+    assert not (got & ~dense).any()  # never free where a 40x finer sampling collides
+    assert (dense & ~got).mean() < 0.03  # and few free motions refused
+
+
+def test_certified_motion_catches_a_graze_between_samples(panda):
+    """A small ball placed where a gripper sphere passes between two sampled states: the
+    sampled check misses it, the certified one does not."""
+    m = panda.model
+    qa = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.6, 0.785])  # the arm reaching out
+    qb = qa.copy()
+    qb[0] += 0.6  # the base turns: the hand sweeps a wide arc
+    steps = int(np.ceil(0.6 / panda.resolution))
+    mid = (0.5 + steps // 2) / steps  # halfway between two sampled states
+    w = m.centres_np((qa + mid * (qb - qa))[None])[0]
+    k = int(np.argmax(np.linalg.norm(w[:, :2], axis=1) + m.s_local[:, 3]))  # the outermost
+    c = w[k]
+    out = c - np.array([0.0, 0.0, c[2]])
+    out /= np.linalg.norm(out)  # radially outward from the base's axis
+    ball = 0.004
+    centre = c + out * (m.s_local[k, 3] + ball - 0.0002)  # 0.2 mm into the sphere's path
+    from cdmp.types import Sphere
+
+    checker = panda.bind([Sphere(tuple(centre), ball)])
+    assert checker.states_valid(np.stack([qa, qb])).all()
+    assert checker.for_search().motions_valid(qa[None], qb[None])[0]  # the samples miss it
+    assert not checker.motions_valid(qa[None], qb[None])[0]
+    hit = _dense(panda, checker, qa[None], qb[None], 1e-4)
+    assert not hit[0]  # and it is a real collision
 
 
 def test_collision_cost_gradcheck():

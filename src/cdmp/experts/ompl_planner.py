@@ -215,6 +215,23 @@ class OMPLExpert:
         return ss, si, mv
 
     @staticmethod
+    def _solve(ss, cfg: ExpertConfig, info: dict):
+        """One OMPL solve within ``cfg``'s time or iteration budget."""
+        if cfg.iterations is None:
+            return ss.solve(cfg.time_limit)
+        ob, _, _ = _ompl()
+        count = [0]
+        hang = time.perf_counter() + HANG_GUARD_S
+
+        def done() -> bool:
+            count[0] += 1
+            return count[0] > cfg.iterations or time.perf_counter() > hang
+
+        status = ss.solve(ob.PlannerTerminationCondition(done))
+        info["iterations"] = info.get("iterations", 0) + count[0]
+        return status
+
+    @staticmethod
     def _states(path, d: int) -> np.ndarray:
         n = path.getStateCount()
         out = np.empty((n, d))
@@ -250,29 +267,26 @@ class OMPLExpert:
             inflated = truth.with_margin(cfg.clearance)
             if inflated.states_valid(np.stack([start, goal])).all():
                 planning = inflated
-        ss, si, _mv = self._setup(planning, start, goal)
-        if cfg.iterations is None:
-            status = ss.solve(cfg.time_limit)
-        else:
-            ob, _, _ = _ompl()
-            count = [0]
-            hang = time.perf_counter() + HANG_GUARD_S
-
-            def done() -> bool:
-                count[0] += 1
-                return count[0] > cfg.iterations or time.perf_counter() > hang
-
-            status = ss.solve(ob.PlannerTerminationCondition(done))
-            info["iterations"] = count[0]
-        info["plan_time_s"] = time.perf_counter() - t0
-        if not ss.haveExactSolutionPath():
-            info["error"] = f"no exact solution ({status})"
-            return None, info
-        path = ss.getSolutionPath()
+        # a checker with a cheaper motion test for the search (sampled, where the true one is
+        # certified), when it has one; a path it finds that the true check rejects is searched
+        # for again with the true check
+        search = planning.for_search() if hasattr(planning, "for_search") else planning
         d = self.robot.dof
-        best = self._states(path, d)
-        if not path_valid(truth, best):
+        for checker in (search, planning) if search is not planning else (planning,):
+            ss, si, _mv = self._setup(checker, start, goal)
+            status = self._solve(ss, cfg, info)
+            info["plan_time_s"] = time.perf_counter() - t0
+            if not ss.haveExactSolutionPath():
+                info["error"] = f"no exact solution ({status})"
+                return None, info
+            path = ss.getSolutionPath()
+            best = self._states(path, d)
+            if path_valid(truth, best):
+                info.pop("error", None)
+                break
             info["error"] = "planner path invalid under the true model"
+            info["searches"] = info.get("searches", 1) + 1
+        else:
             return None, info
         _, og, _ = _ompl()
         ps = og.PathSimplifier(si)

@@ -235,7 +235,7 @@ def motions_valid_nb(
         for k in order:
             t = k / steps
             for j in range(dof):
-                q[j] = qa[i, j] + t * (qb[i, j] - qa[i, j])
+                q[j] = (1.0 - t) * qa[i, j] + t * qb[i, j]
             if not _valid_one(
                 q,
                 origin,
@@ -264,6 +264,158 @@ def motions_valid_nb(
                 ok = False
                 break
         out[i] = ok
+    return out
+
+
+@nb.njit(cache=True)
+def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, prs, prs_start,
+                    scene, margin, tabs, frames, w, lb, cap):  # fmt: skip
+    """How far a straight motion may go from ``q`` along ``dq`` (as a share of ``dq``) with
+    every sphere certainly clear: a sphere ``k`` moves at most ``speed[k]`` per unit of the
+    motion (:attr:`PandaModel.reach`), so a clearance ``c`` lasts ``c / speed[k]``; a pair of
+    spheres closes at most at the sum of their speeds. ``-1.0`` when a sphere touches the
+    scene or an unsettled self pair overlaps. A link with ``link_speed`` 0 (the motion does
+    not move it) is skipped: the caller settles it at the ends. Link pairs with a distance table
+    (``tabs``; none: ``tab_id`` all -1) use the table's certified distance and reach instead
+    of their spheres. Returns at most ``cap``."""
+    origin, parent, joint, kind, axis, scale, offset = kin
+    cub, cyl, sph, bound = scene
+    tab_id, tab_int, tab_float, tab_dist = tabs
+    _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames, w)
+    ds = cap
+    n_obs = bound.shape[0]
+    k0 = 0
+    for li in range(link_ball.shape[0]):
+        f = frames[li]
+        bx, by, bz = link_ball[li, 0], link_ball[li, 1], link_ball[li, 2]
+        cx = f[0, 0] * bx + f[0, 1] * by + f[0, 2] * bz + f[0, 3]
+        cy = f[1, 0] * bx + f[1, 1] * by + f[1, 2] * bz + f[1, 3]
+        cz = f[2, 0] * bx + f[2, 1] * by + f[2, 2] * bz + f[2, 3]
+        lb[li, 0], lb[li, 1], lb[li, 2] = cx, cy, cz
+        k1 = k0
+        while k1 < s_link.shape[0] and s_link[k1] == li:
+            k1 += 1
+        if k1 == k0:
+            continue
+        for o in range(n_obs):
+            dx, dy, dz = cx - bound[o, 0], cy - bound[o, 1], cz - bound[o, 2]
+            c = np.sqrt(dx * dx + dy * dy + dz * dz) - link_ball[li, 3] - bound[o, 3] - margin
+            if c > 0.0 and c >= ds * link_speed[li]:
+                continue  # the whole link stays clear of this obstacle's ball
+            if link_speed[li] == 0.0:
+                continue  # a link this motion does not move: its ends settle it
+            for k in range(k0, k1):
+                r = s_local[k, 3] + margin
+                ex, ey, ez = w[k, 0] - bound[o, 0], w[k, 1] - bound[o, 1], w[k, 2] - bound[o, 2]
+                c = np.sqrt(ex * ex + ey * ey + ez * ez) - r - bound[o, 3]
+                if c <= 0.0 or c < ds * speed[k]:
+                    c = obstacle_sdf(o, cub, cyl, sph, w[k, 0], w[k, 1], w[k, 2]) - r
+                    if c <= 0.0:
+                        return -1.0
+                if c < ds * speed[k]:
+                    ds = c / speed[k]
+        k0 = k1
+    for g in range(prs_start.shape[0] - 1):
+        p0 = prs_start[g]
+        if p0 == prs_start[g + 1]:
+            continue
+        la, lb_ = s_link[prs[p0, 0]], s_link[prs[p0, 1]]
+        t = tab_id[la, lb_]
+        if t >= 0:  # the table's distance at the nearest cell, less how far q is from it
+            j0, j1, n0, n1, off = (tab_int[t, 0], tab_int[t, 1], tab_int[t, 2],
+                                   tab_int[t, 3], tab_int[t, 4])  # fmt: skip
+            step = tab_float[t, 2]
+            x0 = (q[j0] - tab_float[t, 0]) / step
+            i0 = min(max(int(np.floor(x0 + 0.5)), 0), n0 - 1)
+            moved = tab_float[t, 3] * abs(x0 - i0) * step
+            v = tab_float[t, 3] * abs(dq[j0])
+            i1 = 0
+            if j1 >= 0:
+                x1 = (q[j1] - tab_float[t, 1]) / step
+                i1 = min(max(int(np.floor(x1 + 0.5)), 0), n1 - 1)
+                moved += tab_float[t, 4] * abs(x1 - i1) * step
+                v += tab_float[t, 4] * abs(dq[j1])
+            c = tab_dist[off + i0 * n1 + i1] - moved
+            if c > 0.0:
+                if c < ds * v:
+                    ds = c / v
+                continue  # else the spheres decide
+        dx, dy, dz = lb[la, 0] - lb[lb_, 0], lb[la, 1] - lb[lb_, 1], lb[la, 2] - lb[lb_, 2]
+        c = np.sqrt(dx * dx + dy * dy + dz * dz) - link_ball[la, 3] - link_ball[lb_, 3]
+        if c > 0.0 and c >= ds * (link_speed[la] + link_speed[lb_]):
+            continue
+        if link_speed[la] + link_speed[lb_] == 0.0:
+            continue
+        for p in range(p0, prs_start[g + 1]):
+            a, b = prs[p, 0], prs[p, 1]
+            dx, dy, dz = w[a, 0] - w[b, 0], w[a, 1] - w[b, 1], w[a, 2] - w[b, 2]
+            c = np.sqrt(dx * dx + dy * dy + dz * dz) - s_local[a, 3] - s_local[b, 3]
+            if c <= 0.0:
+                return -1.0
+            v = speed[a] + speed[b]
+            if c < ds * v:
+                ds = c / v
+    return ds
+
+
+@nb.njit(cache=True)
+def certified_reach_nb(qa, qb, s0, min_step, kin, s_link, s_local, link_ball, prs, prs_start,
+                       scene, lo, hi, margin, reach, tabs, static_ends):  # fmt: skip
+    """Straight motions ``qa[i] -> qb[i] (N, dof)`` certified free by conservative
+    advancement, from the share ``s0[i]`` of each on: from each state the motion advances as
+    far as the spheres' clearance certainly lasts (:func:`_certified_step`), so nothing
+    between the states it stops at can touch. -> ``(N,)``: the share certified, 1.0 for the
+    whole motion, else where it stopped: a sphere touches, or the certified advance fell below
+    ``min_step`` rad (largest joint), a graze that close; -1.0 for an end outside the joint
+    limits (the limits are a box: a segment between ends inside stays inside).
+    ``static_ends``: the ends are known valid (checked exactly by the caller), so what the
+    motion does not move (a static link against the scene, two static links) is skipped."""
+    origin = kin[0]
+    n, dof = qa.shape
+    out = np.empty(n)
+    frames = np.empty((origin.shape[0], 3, 4))
+    w = np.empty((s_link.shape[0], 3))
+    lb = np.empty((origin.shape[0], 3))
+    speed = np.empty(s_link.shape[0])
+    link_speed = np.zeros(origin.shape[0])
+    q = np.empty(dof)
+    dq = np.empty(dof)
+    for i in range(n):
+        inside = True
+        d = 0.0
+        for j in range(dof):
+            dq[j] = qb[i, j] - qa[i, j]
+            d = max(d, abs(dq[j]))
+            if qa[i, j] < lo[j] or qa[i, j] > hi[j] or qb[i, j] < lo[j] or qb[i, j] > hi[j]:
+                inside = False
+        if not inside:
+            out[i] = -1.0
+            continue
+        link_speed[:] = 0.0
+        for k in range(s_link.shape[0]):
+            v = 0.0
+            for j in range(dof):
+                v += reach[k, j] * abs(dq[j])
+            speed[k] = v if static_ends else max(v, 1e-12)
+            link_speed[s_link[k]] = max(link_speed[s_link[k]], speed[k])
+        if not static_ends:
+            for li in range(origin.shape[0]):
+                link_speed[li] = max(link_speed[li], 1e-12)
+        floor = min_step / d if d > 0.0 else 1.0
+        s = s0[i]
+        while True:
+            for j in range(dof):
+                q[j] = qa[i, j] + s * dq[j]
+            ds = _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball,
+                                 prs, prs_start, scene, margin, tabs, frames, w, lb,
+                                 1.0 - s)  # fmt: skip
+            if ds >= 1.0 - s:
+                s = 1.0
+                break
+            if ds < floor:  # touching (ds < 0), or a graze closer than min_step certifies
+                break
+            s += ds
+        out[i] = s
     return out
 
 
@@ -523,7 +675,7 @@ def motion_resolve_nb(
     for idx in range(first, order.shape[0]):
         t = order[idx] / steps
         for j in range(dof):
-            q[j] = qa[j] + t * (qb[j] - qa[j])
+            q[j] = (1.0 - t) * qa[j] + t * qb[j]
             if q[j] < lo[j] or q[j] > hi[j]:
                 return 1, idx
         if _valid_one(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
@@ -686,6 +838,32 @@ class PandaModel:
             np.array(floats, dtype=np.float64).reshape(-1, 5),
             np.concatenate(dists) if dists else np.zeros(1),
         )
+
+    @functools.cached_property
+    def reach(self) -> np.ndarray:
+        """``(S, dof)``: how far sphere ``k``'s centre can move per unit of joint ``j`` in any
+        configuration: a revolute joint turns it about an axis through its link's origin, at
+        most as far from it as the chain's offsets from that link to the sphere's add up to
+        (|scale| × that, per radian); a prismatic joint moves it |scale| per metre. Along a
+        straight motion ``dq`` a centre moves at most ``reach[k] @ |dq|``."""
+        out = np.zeros((len(self.s_link), self.dof))
+        for k, li in enumerate(self.s_link):
+            dist = float(np.linalg.norm(self.s_local[k, :3]))
+            node = int(li)
+            while node >= 0:
+                j = int(self.joint[node])
+                if j >= 0:
+                    out[k, j] += abs(self.scale[node]) * (dist if self.kind[node] != 3 else 1.0)
+                dist += float(np.linalg.norm(self.origin[node][:3, 3]))
+                node = int(self.parent[node])
+        return out
+
+    @functools.cached_property
+    def no_tables(self) -> tuple:
+        """:attr:`table_arrays` with no table (the spheres alone decide)."""
+        L = len(self.origin)
+        return (np.full((L, L), -1, dtype=np.int64), np.zeros((0, 5), np.int64),
+                np.zeros((0, 5)), np.zeros(1))  # fmt: skip
 
     def kinematics(self) -> tuple:
         """The chain arrays the numba kernels take."""

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from cdmp.geometry.shapes3d import Scene3D
 from cdmp.robots.panda.collision import (
     PandaModel,
+    certified_reach_nb,
     motion_resolve_nb,
     motions_valid_nb,
     resolve_many_nb,
@@ -20,7 +21,13 @@ from cdmp.robots.panda.collision import (
 from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION
 from cdmp.types import Obstacle
 
-MOTION_RESOLUTION = 0.02  # rad, max joint step between checked states of a motion
+MOTION_RESOLUTION = 0.02  # rad, max joint step between checked states of a sampled motion
+# rad (largest joint): a certified motion whose clearance allows less than this advance is
+# called colliding (it passes within about a tenth of a millimetre of contact)
+CERTIFIED_MIN_STEP = 1e-4
+# rad (largest joint): where the spheres cannot certify a motion of the exact check (they
+# flag it: within millimetres of contact), its states are checked exactly this far apart
+EXACT_STEP = 0.002
 
 
 @functools.cache
@@ -37,6 +44,7 @@ class PandaChecker:
     margin: float = 0.0
     resolution: float = MOTION_RESOLUTION
     self_collision: bool = True
+    certified: bool = True
 
     def _args(self):
         m, s = self.model, self.scene
@@ -53,15 +61,37 @@ class PandaChecker:
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, self.model.dof)
         return states_valid_nb(q, *self._args())
 
+    def _certified_args(self, tables: bool = False):
+        m, s = self.model, self.scene
+        prs, start = (
+            (m.pairs, m.pairs_start)
+            if self.self_collision
+            else (m.pairs[:0], m.pairs_start[:1] * 0)
+        )
+        tabs = m.table_arrays if tables else m.no_tables
+        return (CERTIFIED_MIN_STEP, m.kinematics(), m.s_link, m.s_local, m.link_ball, prs, start,
+                (s.cuboids, s.cylinders, s.spheres, s.balls), m.lower, m.upper, self.margin,
+                m.reach, tabs)  # fmt: skip
+
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        """Straight motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)``: certified free by the
+        spheres' clearance (conservative advancement, :func:`certified_reach_nb`),
+        or, with ``certified=False``, sampled at ``resolution`` rad."""
         qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, self.model.dof)
         qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, self.model.dof)
+        if self.certified:
+            s0 = np.zeros(len(qa))
+            return certified_reach_nb(qa, qb, s0, *self._certified_args(), False) >= 1.0
         return motions_valid_nb(qa, qb, self.resolution, *self._args())
 
+    def for_search(self) -> PandaChecker:
+        """The same check with motions sampled at ``resolution`` (not certified): a tree
+        search tries thousands of motions, and the path it returns is certified after."""
+        return replace(self, certified=False)
+
     def with_margin(self, margin: float) -> PandaChecker:
-        return PandaChecker(
-            self.model, self.scene, self.margin + margin, self.resolution, self.self_collision
-        )
+        return PandaChecker(self.model, self.scene, self.margin + margin, self.resolution,
+                            self.self_collision, self.certified)  # fmt: skip
 
     def state_fn(self):
         args = self._args()
@@ -76,15 +106,26 @@ class PandaChecker:
         return fn
 
     def motion_fn(self):
-        args, res = self._args(), self.resolution
         dof = self.model.dof
         qa, qb = np.empty((1, dof)), np.empty((1, dof))
+        if self.certified:
+            cargs = self._certified_args()
+
+            s0 = np.zeros(1)
+
+            def check(a, b):
+                return certified_reach_nb(a, b, s0, *cargs, False)[0] >= 1.0
+        else:
+            args, res = self._args(), self.resolution
+
+            def check(a, b):
+                return motions_valid_nb(a, b, res, *args)[0]
 
         def fn(s1, s2) -> bool:
             for i in range(dof):
                 qa[0, i] = s1[i]
                 qb[0, i] = s2[i]
-            return bool(motions_valid_nb(qa, qb, res, *args)[0])
+            return bool(check(qa, qb))
 
         return fn
 
@@ -173,12 +214,42 @@ class ConfirmedChecker:
             first = k + 1
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        """Straight motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)``. Certified (the spheres'
+        conservative advancement, the distance tables for the pairs they cover) wherever the
+        spheres are clear; where they are not (within millimetres of contact), exact states
+        :data:`EXACT_STEP` rad apart, the march resuming after each. With a non-certified
+        sphere layer, sampled at ``resolution`` rad, exact where the spheres flag."""
         qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, self.model.dof)
         qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, self.model.dof)
-        ok = self.spheres.motions_valid(qa, qb)
-        for i in np.nonzero(~ok)[0]:
+        sampled = replace(self.spheres, certified=False)
+        ok = sampled.motions_valid(qa, qb)
+        for i in np.nonzero(~ok)[0]:  # the samples reject most colliding motions cheaply
             ok[i] = self._motion(qa[i], qb[i])
+        if not self.spheres.certified:
+            return ok
+        args = self.spheres._certified_args(tables=True)
+        # the march skips what the motion does not move, so its ends must be valid
+        idx = np.nonzero(ok)[0]
+        ok[idx] = self.states_valid(qa[idx]) & self.states_valid(qb[idx])
+        d = np.abs(qb - qa).max(axis=1)
+        s = np.zeros(len(qa))
+        active = np.nonzero(ok)[0]
+        while len(active):
+            r = certified_reach_nb(qa[active], qb[active], s[active], *args, True)
+            stuck = (r >= 0.0) & (r < 1.0)
+            ok[active[r < 0.0]] = False
+            idx, at = active[stuck], r[stuck]
+            if not len(idx):
+                break
+            valid = self.states_valid(qa[idx] + at[:, None] * (qb[idx] - qa[idx]))
+            ok[idx[~valid]] = False
+            s[idx] = at + EXACT_STEP / d[idx]
+            active = idx[valid & (s[idx] < 1.0)]
         return ok
+
+    def for_search(self) -> ConfirmedChecker:
+        """:meth:`PandaChecker.for_search` with the exact layer."""
+        return ConfirmedChecker(self.spheres.for_search(), self.mesh)
 
     def with_margin(self, margin: float) -> ConfirmedChecker:
         return ConfirmedChecker(self.spheres.with_margin(margin), self.mesh)
@@ -199,15 +270,12 @@ class ConfirmedChecker:
 
     def motion_fn(self):
         dof = self.model.dof
-        fast = self.spheres.motion_fn()
-        qa, qb = np.empty(dof), np.empty(dof)
+        qa, qb = np.empty((1, dof)), np.empty((1, dof))
 
         def fn(s1, s2) -> bool:
-            if fast(s1, s2):
-                return True
             for i in range(dof):
-                qa[i], qb[i] = s1[i], s2[i]
-            return self._motion(qa.copy(), qb.copy())
+                qa[0, i], qb[0, i] = s1[i], s2[i]
+            return bool(self.motions_valid(qa, qb)[0])
 
         return fn
 
