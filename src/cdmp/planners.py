@@ -56,6 +56,9 @@ REGISTRY.update(
         "cascade-norepair": _diffusion("cascade-norepair", repair=False),
         # beyond the paper: what repair leaves invalid is re-planned by RRT-Connect locally
         "cascade-fallback": _diffusion("cascade-fallback", fallback=True),
+        # beyond the paper: every candidate refined by a short trajectory optimisation
+        # against the observation's distance field before the best is chosen
+        "cascade-opt": _diffusion("cascade-opt", refine=True),
         "cascade-gt": _diffusion("cascade-gt", guidance="gt"),
         "cascade-noisy": _diffusion("cascade-noisy", guidance="noisy"),
         "cascade-norepair-gt": _diffusion("cascade-norepair-gt", repair=False, guidance="gt"),

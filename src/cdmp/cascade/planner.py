@@ -10,6 +10,7 @@ import torch
 
 from cdmp.cascade.guidance import guide_factory, observed_guide
 from cdmp.cascade.model import Cascade
+from cdmp.cascade.refine import field_for, refine
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
 from cdmp.learned.frame import frame_for, into_frame, plan_back
@@ -34,13 +35,15 @@ class CascadeVariant:
     paper's one-shot ablation, a single draw); ``check``: what it checks against, None for
     the options' ``collision_check``; ``guidance``: a top-level guide (``gt``, ``noisy``,
     ``edmp``), None for the options' (cascade family only); ``fallback``: classical
-    re-planning of what is left invalid."""
+    re-planning of what is left invalid; ``refine``: every candidate optimised against the
+    observation's distance field before the best is chosen (:mod:`cdmp.cascade.refine`)."""
 
     family: str = "cascade"
     repair: bool = True
     check: str | None = None
     guidance: str | None = None
     fallback: bool = False
+    refine: bool = False
 
 
 class CascadePlanner:
@@ -135,6 +138,10 @@ class CascadePlanner:
                 checker = TruthChecker(robot, problem)
             else:
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin)
+        field = None
+        if self.variant.refine:
+            with rec.stage("refine"):
+                field = field_for(obs, robot, c.cfg)
 
         def screen(coarse: torch.Tensor) -> np.ndarray:
             # violations of each top-level plan, linearly densified to the dense resolution
@@ -152,7 +159,7 @@ class CascadePlanner:
                 rec.out_of_time = rec.out_of_time or "attempts"
                 break
             traj, draw = self._draw(c, feats, s, g, gen, guide, top_n, screen, checker, robot,
-                                    problem, rec, learned)  # fmt: skip
+                                    problem, rec, learned, field)  # fmt: skip
             if best is None or draw.violations_after < best.violations_after:
                 best_traj, best = traj, draw
             rec.out_of_time = rec.out_of_time or draw.out_of_time  # the first step cut
@@ -175,12 +182,13 @@ class CascadePlanner:
         return PlanResult(best_traj, record=rec)
 
     def _draw(
-        self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec, deadline
-    ):
-        """One batch of candidates, the best of them repaired: ``(trajectory (H, D), what
-        this draw did)``; its ``violations_after`` counts the violations left under the
-        planner's check, its ``out_of_time`` the step the deadline cut. Stage times go to
-        ``rec``."""
+        self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec, deadline,
+        field=None,
+    ):  # fmt: skip
+        """One batch of candidates (refined against ``field`` when given), the best of them
+        repaired: ``(trajectory (H, D), what this draw did)``; its ``violations_after``
+        counts the violations left under the planner's check, its ``out_of_time`` the step
+        the deadline cut. Stage times go to ``rec``."""
         sp = c.sampling
         n = sp.candidates
         x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen, record=rec)
@@ -188,6 +196,15 @@ class CascadePlanner:
             cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
             cands[:, 0], cands[:, -1] = problem.start, problem.goal
             counts = violations_many(checker, cands).sum(axis=1)
+        if field is not None:
+            with rec.stage("refine"):
+                better = self._clip(refine(cands, field, robot), robot)
+                better[:, 0], better[:, -1] = problem.start, problem.goal
+            with rec.stage("check"):  # a refined candidate replaces its seed unless worse
+                after = violations_many(checker, better).sum(axis=1)
+                keep = after <= counts
+                cands[keep], counts[keep] = better[keep], after[keep]
+        with rec.stage("check"):
             scores = [(int(v), path_length(t)) for v, t in zip(counts, cands)]
         best = min(range(n), key=lambda i: scores[i])
         traj = cands[best]

@@ -1,0 +1,247 @@
+"""Refinement: a short trajectory optimisation of sampled plans against what the robot sees.
+
+Every candidate of a batch is optimised at once (Adam, a few dozen steps): a squared hinge on
+the robot's clearance from the observed obstacles, at every state and at points between
+states (a graze between two valid states is what a learned plan most often gets wrong), plus
+smoothness (second differences) and length (first differences, squared: it also spaces the
+states evenly); the ends are held fixed and the states projected onto the joint limits.
+Clearance comes from a distance field of the observation (:class:`DistanceField`): the
+image's signed distance for a disk robot, the distance to the observed points for the Panda
+(its collision spheres placed by differentiable kinematics, its self-collision sphere pairs
+kept apart). The planner's own check judges the result afterwards, as before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """``iterations`` Adam steps of size ``lr`` (a share of each joint's range); ``clearance``
+    asked of the field (m, or the workspace's units); ``between``: points checked inside each
+    motion; weights of the collision, smoothness and length terms."""
+
+    iterations: int = 30
+    lr: float = 0.003
+    clearance: float = 0.03
+    between: int = 1
+    w_collision: float = 100.0
+    w_smooth: float = 1.0
+    w_length: float = 0.2
+
+
+@dataclass
+class DistanceField:
+    """Distance to the observed obstacles on a regular grid, interpolated (bi/trilinear) in
+    torch so that it has gradients. ``values (*shape)`` at the grid points ``lo + index * h``
+    (axis order x, y[, z]); outside the grid the value at its border (a lower bound: the
+    obstacles lie inside it)."""
+
+    values: torch.Tensor
+    lo: np.ndarray
+    h: float
+
+    @staticmethod
+    def from_image(img: np.ndarray, bounds: np.ndarray) -> DistanceField:
+        """Signed distance (negative inside) from an occupancy image ``(S, S)`` (row 0 = top)
+        to the boundary of its occupied part (value >= 0.5), at the pixel centres."""
+        from cdmp.cascade.guidance import image_distance_field
+
+        bounds = np.asarray(bounds, dtype=np.float64)
+        h = float((bounds[1, 0] - bounds[0, 0]) / img.shape[0])
+        if not (np.asarray(img) >= 0.5).any():
+            return DistanceField(torch.full((2, 2), 1e3), bounds[0], 1e3)
+        out = image_distance_field(img, h).numpy()
+        xy = np.flipud(out).T.copy()  # (x, y): column -> x, row from the bottom -> y
+        lo = bounds[0] + 0.5 * h
+        return DistanceField(torch.as_tensor(xy, dtype=torch.float32), lo, h)
+
+    @staticmethod
+    def from_points(
+        points: np.ndarray, h: float = 0.02, pad: float = 0.2, within: np.ndarray | None = None
+    ) -> DistanceField:
+        """Distance to the nearest observed point ``points (N, 3)``, on a grid of spacing
+        ``h`` over their bounding box grown by ``pad`` and cut to ``within (2, 3)`` (where
+        the robot can be): each grid point's nearest occupied cell by a Euclidean distance
+        transform, then the exact distance to a point of that cell (within about a cell of
+        the nearest point's)."""
+        from scipy.ndimage import distance_transform_edt
+
+        pts = np.asarray(points, dtype=np.float64)
+        lo, hi = pts.min(0, initial=np.inf) - pad, pts.max(0, initial=-np.inf) + pad
+        if within is not None:
+            lo, hi = np.maximum(lo, within[0]), np.minimum(hi, within[1])
+        if not len(pts) or np.any(hi <= lo):
+            return DistanceField(torch.full((2, 2, 2), 1e3), np.zeros(3), 1e3)
+        n = np.ceil((hi - lo) / h).astype(int) + 1
+        cell = np.clip(np.rint((pts - lo) / h).astype(int), 0, n - 1)
+        rep = np.zeros((*n, 3))  # one point per occupied cell
+        occ = np.zeros(n, dtype=bool)
+        occ[tuple(cell.T)] = True
+        rep[tuple(cell.T)] = pts
+        _, idx = distance_transform_edt(~occ, return_indices=True)
+        axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+        near = rep[idx[0], idx[1], idx[2]]
+        d = np.linalg.norm(grid - near, axis=-1)
+        return DistanceField(torch.as_tensor(d, dtype=torch.float32), lo, h)
+
+    def __call__(self, p: torch.Tensor) -> torch.Tensor:
+        """``p (..., dim)`` -> ``(...,)``."""
+        dim = self.values.dim()
+        shape = torch.tensor(self.values.shape, dtype=p.dtype)
+        lo = torch.as_tensor(self.lo, dtype=p.dtype)
+        # grid_sample's coordinates: -1 .. 1 over the grid points, last axis first
+        u = (p - lo) / self.h / (shape - 1) * 2 - 1
+        u = u.flip(-1).reshape(1, *([1] * (dim - 1)), -1, dim)
+        vol = self.values.to(p.dtype)[None, None]
+        out = torch.nn.functional.grid_sample(
+            vol, u, mode="bilinear", padding_mode="border", align_corners=True
+        )
+        return out.reshape(p.shape[:-1])
+
+
+def _panda_cost(field: DistanceField, robot, margin: float):
+    """Collision cost of Panda states ``(B, P, 7)`` -> ``(cost (B,), clearance (B, P, S))``:
+    squared hinges on each sphere's observed clearance and on the gaps of the self pairs the
+    optimiser watches (only those within 2 cm carry gradients: the rest are far apart); and
+    the spheres' reach ``(S, 7)`` (how far each moves per radian of each joint)."""
+    sm = _sphere_model(robot)
+    r = sm.s_local[:, 3].float()
+    pairs = torch.as_tensor(_self_pairs(robot))
+
+    def cost(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        w = sm.centres(q)  # (B, P, S, 3)
+        clear = field(w) - r
+        out = torch.relu(margin - clear).pow(2).sum((1, 2))
+        if len(pairs):
+            a, c = pairs[:, 0], pairs[:, 1]
+            with torch.no_grad():
+                gap = (w[..., a, :] - w[..., c, :]).norm(dim=-1) - r[a] - r[c]
+                bi, pi, ki = torch.nonzero(gap < SELF_GAP + 0.02, as_tuple=True)
+            if len(bi):
+                wa, wc = w[bi, pi, a[ki]], w[bi, pi, c[ki]]
+                g = (wa - wc).norm(dim=-1) - r[a[ki]] - r[c[ki]]
+                per = torch.relu(SELF_GAP - g).pow(2)
+                out = out + torch.zeros_like(out).index_add(0, bi, per)
+        return out, clear.detach()
+
+    return cost, sm.s_local.new_tensor(robot.model.reach).float()
+
+
+SELF_GAP = 0.005  # m, kept between the spheres of a watched self pair
+
+
+_SPHERES: dict[str, object] = {}
+
+
+def _sphere_model(robot):
+    """The robot's differentiable sphere model (once per collision model), float32."""
+    from cdmp.robots.panda.collision import SphereModel
+
+    key = robot.model_id
+    if key not in _SPHERES:
+        _SPHERES[key] = SphereModel(robot.model).float()
+    return _SPHERES[key]
+
+
+def _self_pairs(robot) -> np.ndarray:
+    """The self-collision sphere pairs the optimiser keeps apart: those of link pairs that
+    no distance table covers (a table's pair, e.g. link 5 against the hand, overlaps as
+    spheres in every configuration)."""
+    m = robot.model
+    if not len(m.pairs):
+        return np.zeros((0, 2), np.int64)
+    tab_id = m.table_arrays[0]
+    la, lb = m.s_link[m.pairs[:, 0]], m.s_link[m.pairs[:, 1]]
+    return m.pairs[tab_id[la, lb] < 0]
+
+
+def field_for(obs: np.ndarray, robot, cfg) -> DistanceField:
+    """The distance field of an observation (:func:`cdmp.learned.observe.observe`)."""
+    if cfg.obs == "image":
+        return DistanceField.from_image(obs, robot.bounds)
+    pts = np.asarray(obs, dtype=np.float64)
+    if pts.shape[1] == 4:
+        pts = pts[pts[:, 3] > 0.5, :3]
+    return DistanceField.from_points(pts, within=REACH)
+
+
+# where the Panda's spheres can be (base at the origin): a grid beyond this is never asked
+REACH = np.array([[-1.3, -1.3, -0.7], [1.3, 1.3, 1.7]])
+
+
+GUARD_FREE = 0.003  # m a sphere may always move per step (less than a thin wall's width)
+
+
+def _tunnel_guard(step, clear, reach, h: int, between: int) -> torch.Tensor:
+    """Per inner state, the share ``(B, H - 2, 1)`` of its step that keeps every sphere
+    moving less than half its observed clearance there and at the points beside it (plus
+    :data:`GUARD_FREE`): an
+    optimiser that jumps across a thin surface sees no cost on the other side (the field of
+    a cloud is a distance to points, not a signed one)."""
+    b = clear.shape[0]
+    at = clear[:, :h]  # (B, H, S) the states, then the points between them
+    mid = clear[:, h:].reshape(b, h - 1, between, -1).amin(2)  # (B, H - 1, S)
+    # a point between two states moves half as far as one of them does
+    near = torch.minimum(at[:, 1:-1], 2 * torch.minimum(mid[:, :-1], mid[:, 1:]))
+    allowed = 0.5 * near.clamp(min=0.0) + GUARD_FREE
+    if reach is None:
+        moved = step.norm(dim=-1, keepdim=True)  # (B, H - 2, 1)
+    else:
+        moved = step.abs() @ reach.T  # (B, H - 2, S)
+    share = (allowed / moved.clamp(min=1e-12)).amin(-1, keepdim=True)
+    return share.clamp(max=1.0)
+
+
+def refine(
+    trajs: np.ndarray, field: DistanceField, robot, cfg: RefineConfig = RefineConfig()
+) -> np.ndarray:
+    """Optimise plans ``trajs (B, H, D)`` (ends fixed) -> ``(B, H, D)`` float64."""
+    x0 = torch.as_tensor(np.asarray(trajs), dtype=torch.float32)
+    b, h, d = x0.shape
+    if h < 3 or cfg.iterations <= 0:
+        return np.asarray(trajs, dtype=np.float64)
+    lower = torch.as_tensor(robot.lower, dtype=torch.float32)
+    upper = torch.as_tensor(robot.upper, dtype=torch.float32)
+    margin = cfg.clearance
+    if d == 2:  # a disk: its centre stays its radius inside the workspace box
+        rad = float(getattr(robot, "radius", 0.0))
+        lower, upper = lower + rad, upper - rad
+
+        def collision(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            clear = field(q) - rad
+            return torch.relu(margin - clear).pow(2).sum(1), clear.detach()[..., None]
+
+        reach = None  # a disk's centre moves as far as its state: |dq|
+    else:
+        collision, reach = _panda_cost(field, robot, margin)
+    span = upper - lower
+    scale = span / span.mean()  # one step size for every joint, in units of its range
+    inner = x0[:, 1:-1].clone().requires_grad_(True)
+    opt = torch.optim.Adam([inner], lr=cfg.lr * float(span.mean()))
+    t = torch.linspace(0, 1, cfg.between + 2)[1:-1]
+    for _ in range(cfg.iterations):
+        x = torch.cat([x0[:, :1], inner, x0[:, -1:]], 1)
+        mid = x[:, :-1, None] + t[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
+        pts = torch.cat([x, mid.reshape(b, -1, d)], 1)
+        hinge, clear = collision(pts)
+        cost = cfg.w_collision * hinge
+        v = (x[:, 1:] - x[:, :-1]) / scale
+        acc = v[:, 1:] - v[:, :-1]
+        cost = cost + cfg.w_smooth * acc.pow(2).sum((1, 2)) * h
+        cost = cost + cfg.w_length * v.pow(2).sum((1, 2))
+        opt.zero_grad(set_to_none=True)
+        cost.sum().backward()
+        before = inner.detach().clone()
+        opt.step()
+        with torch.no_grad():
+            step = torch.maximum(torch.minimum(inner, upper), lower) - before
+            inner.copy_(before + step * _tunnel_guard(step, clear, reach, h, cfg.between))
+    out = torch.cat([x0[:, :1], inner.detach(), x0[:, -1:]], 1).double().numpy()
+    out[:, 0], out[:, -1] = trajs[:, 0], trajs[:, -1]
+    return out

@@ -1,0 +1,86 @@
+"""Refinement (``cascade-opt``): the distance fields against exact distances, and the
+optimiser against the true geometry on plans that graze."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from cdmp.cascade.refine import DistanceField, RefineConfig, refine
+from cdmp.geometry import Scene2D
+from cdmp.geometry.shapes2d import sdf
+from cdmp.learned.observe import observe_image
+from cdmp.robots import make_robot
+from cdmp.types import Circle, Cuboid, Problem
+
+BOUNDS = np.array([[-1.0, -1.0], [1.0, 1.0]])
+
+
+def test_image_field_follows_the_true_signed_distance():
+    p = Problem("f", [Circle((0.2, -0.1), 0.3)], np.zeros(2), np.ones(2))
+    f = DistanceField.from_image(observe_image(p, BOUNDS, 64), BOUNDS)
+    q = np.random.default_rng(0).uniform(-0.95, 0.95, (500, 2))
+    got = f(torch.as_tensor(q, dtype=torch.float32)).numpy()
+    truth = sdf(Scene2D.from_obstacles(p.obstacles), q)
+    assert np.abs(got - truth).max() < 1.5 * 2.0 / 64  # within a pixel or so
+
+
+def test_point_field_is_the_distance_to_the_points_within_a_cell():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-0.5, 0.5, (400, 3)) * [1, 1, 0.1]  # a thin slab of points
+    f = DistanceField.from_points(pts, h=0.02)
+    q = rng.uniform(-0.6, 0.6, (4000, 3))
+    got = f(torch.as_tensor(q, dtype=torch.float32)).numpy()
+    exact, _ = cKDTree(pts).query(q)
+    inside = np.all((q >= pts.min(0) - 0.2) & (q <= pts.max(0) + 0.2), axis=1)
+    assert 0.2 < inside.mean() < 0.9
+    err = (got - exact)[inside]
+    assert np.abs(err).max() < 2 * 0.02 * np.sqrt(3) and np.abs(err).mean() < 0.01
+    assert (got[~inside] <= exact[~inside] + 0.02).all()  # beyond the grid: the border's value
+
+
+def test_refine_moves_a_grazing_2d_plan_clear_and_keeps_its_ends():
+    robot = make_robot("disk2d", {"radius": 0.05})
+    obstacles = [Circle((0.0, 0.03), 0.2)]
+    p = Problem("g", obstacles, np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    img = observe_image(p, robot.bounds, 64)
+    line = np.linspace(p.start, p.goal, 33)
+    line[1:-1, 1] -= 0.21 * np.sin(np.linspace(0, np.pi, 33))[1:-1]  # grazes from below
+    checker = robot.bind(obstacles)
+    assert not checker.motions_valid(line[:-1], line[1:]).all()
+    out = refine(line[None], DistanceField.from_image(img, robot.bounds), robot)[0]
+    np.testing.assert_array_equal(out[[0, -1]], line[[0, -1]])
+    assert checker.states_valid(out).all() and checker.motions_valid(out[:-1], out[1:]).all()
+
+
+@pytest.mark.parametrize("iterations", [0, 30])
+def test_panda_refine_keeps_the_ends_and_the_limits(iterations):
+    robot = make_robot("panda")
+    rng = np.random.default_rng(2)
+    a, b = rng.uniform(robot.lower, robot.upper, (2, 7))
+    traj = np.linspace(a, b, 17)
+    traj[1:-1] += rng.normal(0, 0.05, traj[1:-1].shape)
+    box = Cuboid((0.5, 0.0, 0.4), (0.2, 0.2, 0.2))
+    from cdmp.learned.observe import observe_points
+
+    cloud = observe_points([box], a, rng, 1024, 0)[:, :3]
+    out = refine(traj[None], DistanceField.from_points(cloud), robot, RefineConfig(iterations))
+    np.testing.assert_array_equal(out[0, [0, -1]], traj[[0, -1]])
+    assert robot.within_limits(out[0]).all()
+    if iterations == 0:
+        np.testing.assert_allclose(out[0], traj)
+    else:  # smoother: the largest second difference falls
+        acc = lambda t: np.abs(np.diff(t, 2, axis=0)).max()  # noqa: E731
+        assert acc(out[0]) < acc(traj)
+
+
+def test_cascade_opt_refines_every_candidate_and_keeps_none_worse():
+    import cdmp
+
+    wall = [cdmp.Box2D((0.0, 0.0), (0.1, 1.2), 0.0)]
+    plain = cdmp.load_planner("cascade-norepair", robot="disk2d", seed=3)
+    opt = cdmp.load_planner("cascade-opt", robot="disk2d", seed=3, sampling={"repair_rounds": 0})
+    a = plain.plan([-0.7, 0.0], [0.7, 0.0], obstacles=wall)
+    b = opt.plan([-0.7, 0.0], [0.7, 0.0], obstacles=wall)
+    assert "refine" in b.record.stages and "refine" not in a.record.stages
+    assert b.record.violations <= a.record.violations  # the same draw, refined or kept
