@@ -140,8 +140,9 @@ class PlanRecord:
         fallback: the classical fallback's outcome, ``"segments"``, ``"whole"``,
             ``"failed"``, or ``None`` when it did not run.
         out_of_time: the first step the time budget (``--time-limit``) cut short
-            (``"attempts"``, ``"repair"``, ``"replan"``, ``"fallback"``, ``"rollout"``,
-            ``"optimise"``), or ``None``: the plan returned is the best found by then.
+            (``"attempts"``, ``"refine"``, ``"repair"``, ``"replan"``, ``"fallback"``,
+            ``"rollout"``, ``"optimise"``), or ``None``: the plan returned is the best found
+            by then.
         steps: rollout steps (a policy) or iterations (an optimiser).
         error: why there is no plan, when there is none.
         stages: seconds spent per stage, in the order they ran: ``load`` (a checkpoint, first

@@ -95,8 +95,9 @@ def test_a_spent_time_budget_returns_the_best_plan_so_far_marked():
         _, cut = run_planner(make_planner(name, PlannerOptions(time_limit=1e-4)), ps)
         r = cut[0][1]
         assert r.trajectory is not None and r.record.attempts == 1, name
-        assert r.record.out_of_time == "repair", name
-        assert not {"repair", "replan", "fallback"} & set(r.record.stages), name
+        # the first step cut: refinement where the planner refines, else repair
+        assert r.record.out_of_time == ("refine" if name == "cascade-fallback" else "repair")
+        assert not {"refine", "repair", "replan", "fallback"} & set(r.record.stages), name
         assert r.record.violations_after == r.record.violations > 0
 
 

@@ -163,3 +163,30 @@ def test_motionbenchmaker_problems_are_accepted_and_solved(family, tmp_path):
     assert invalid_endpoints(ps, robot) == {}
     rows, _ = run_planner(make_planner("rrt-connect", PlannerOptions(time_limit=5.0)), ps)
     assert all(r["success"] for r in rows), [r.get("reason") for r in rows]
+
+
+@pytest.mark.skipif(not MBM.is_dir(), reason="MotionBenchMaker's problems are in ../shared/mbm")
+def test_a_motion_that_grazes_a_shelf_between_samples_is_refused(tmp_path):
+    """Found by re-checking RRT-Connect's plans on bookshelf_small problem 13: a 0.034 rad
+    motion whose hand meets the shelf over less than 0.002 rad of it. Certified: refused; the
+    meshes say it collides."""
+    from cdmp.robots import make_robot
+    from cdmp.robots.meshes import MeshCollision
+
+    for kind in ("scene", "request"):
+        f = MBM / "bookshelf_small_panda" / f"{kind}0013.yaml"
+        (tmp_path / f.name).write_text(f.read_text())
+    (p,) = import_moveit(tmp_path, "b").problems
+    robot = make_robot("panda", {"description": "moveit"})
+    qa = np.array([-2.8048508685445745, -0.39417908407514063, -2.546861145455924,
+                   -2.370769390247461, 2.523242079928839, 2.0408773598515912,
+                   0.8392956786653847])  # fmt: skip
+    qb = np.array([-2.8336065218656463, -0.4262771705209314, -2.540555972735427,
+                   -2.3640278279101947, 2.5472240363256726, 2.0357412773445502,
+                   0.8051487911003701])  # fmt: skip
+    checker = robot.bind(p.obstacles)
+    assert checker.states_valid(np.stack([qa, qb])).all()
+    assert not checker.motions_valid(qa[None], qb[None])[0]
+    truth = MeshCollision(robot.model.description, p.obstacles)
+    s = np.linspace(0, 1, 401)[:, None]
+    assert any(truth.collides(q) for q in (1 - s) * qa + s * qb)

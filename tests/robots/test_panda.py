@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -94,7 +96,9 @@ def test_certified_motions_never_pass_a_collision(panda):
     checker = panda.bind(random_primitives(rng, 20))
     qa, qb = _motions(rng, checker)
     got = checker.motions_valid(qa, qb)
-    dense = _dense(panda, checker, qa, qb, panda.resolution / 40)
+    # the reference: the sampled kernel (equal to the numpy model state by state, above)
+    dense = replace(checker, certified=False, resolution=panda.resolution / 40)
+    dense = dense.motions_valid(qa, qb)
     assert not got.all() and got.any()
     assert not (got & ~dense).any()  # never free where a 40x finer sampling collides
     assert (dense & ~got).mean() < 0.03  # and few free motions refused

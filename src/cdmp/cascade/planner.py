@@ -140,7 +140,7 @@ class CascadePlanner:
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin)
         field = None
         if self.variant.refine:
-            with rec.stage("refine"):
+            with rec.stage("observe"):  # the observation's distance field
                 field = field_for(obs, robot, c.cfg)
 
         def screen(coarse: torch.Tensor) -> np.ndarray:
@@ -196,7 +196,10 @@ class CascadePlanner:
             cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
             cands[:, 0], cands[:, -1] = problem.start, problem.goal
             counts = violations_many(checker, cands).sum(axis=1)
-        if field is not None:
+        cut = None
+        if field is not None and deadline.passed():
+            cut = "refine"
+        elif field is not None:
             with rec.stage("refine"):
                 better = self._clip(refine(cands, field, robot), robot)
                 better[:, 0], better[:, -1] = problem.start, problem.goal
@@ -208,7 +211,7 @@ class CascadePlanner:
             scores = [(int(v), path_length(t)) for v, t in zip(counts, cands)]
         best = min(range(n), key=lambda i: scores[i])
         traj = cands[best]
-        draw = PlanRecord(candidates=n, violations=scores[best][0])
+        draw = PlanRecord(candidates=n, violations=scores[best][0], out_of_time=cut)
         draw.violations_after = draw.violations
 
         def settle(t: np.ndarray) -> np.ndarray:
@@ -221,7 +224,7 @@ class CascadePlanner:
         if not (self.variant.repair and draw.violations > 0):
             return traj, draw
         if deadline.passed():
-            draw.out_of_time = "repair"
+            draw.out_of_time = draw.out_of_time or "repair"
             return traj, draw
         if sp.repair_rounds > 0:
             with rec.stage("repair"):

@@ -272,7 +272,12 @@ class OMPLExpert:
         # for again with the true check
         search = planning.for_search() if hasattr(planning, "for_search") else planning
         d = self.robot.dof
-        for checker in (search, planning) if search is not planning else (planning,):
+        for k, checker in enumerate((search, planning) if search is not planning else (planning,)):
+            if k:  # one budget for both searches
+                left = cfg.time_limit - (time.perf_counter() - t0)
+                if cfg.iterations is None and left <= 0:
+                    return None, info
+                cfg = replace(cfg, time_limit=max(left, 1e-6))
             ss, si, _mv = self._setup(checker, start, goal)
             status = self._solve(ss, cfg, info)
             info["plan_time_s"] = time.perf_counter() - t0

@@ -172,6 +172,26 @@ class MeshCollision:
                 return True
         return False
 
+    def link_distance(self, link: int, obstacle: int) -> float:
+        """The distance between placed link ``link``'s meshes and obstacle ``obstacle`` (pack
+        order); 0 or less when they touch."""
+        fcl, b = self.fcl, self.scene[obstacle]
+        return min(
+            (fcl.distance(self.objects[i], b, fcl.DistanceRequest(), fcl.DistanceResult())
+             for i in self.link_parts[link]),
+            default=np.inf,
+        )  # fmt: skip
+
+    def links_distance(self, la: int, lb: int) -> float:
+        """The distance between placed links ``la`` and ``lb``; 0 or less when they touch."""
+        fcl = self.fcl
+        return min(
+            (fcl.distance(self.objects[i], self.objects[j], fcl.DistanceRequest(),
+                          fcl.DistanceResult())
+             for i in self.link_parts[la] for j in self.link_parts[lb]),
+            default=np.inf,
+        )  # fmt: skip
+
     def links_touch(self, la: int, lb: int) -> bool:
         """Placed links ``la`` and ``lb`` touch each other."""
         fcl = self.fcl

@@ -269,18 +269,27 @@ def motions_valid_nb(
 
 @nb.njit(cache=True)
 def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, prs, prs_start,
-                    scene, margin, tabs, frames, w, lb, cap):  # fmt: skip
+                    scene, margin, tabs, frames, w, lb, cap, tau, env_flag, self_flag):  # fmt: skip
     """How far a straight motion may go from ``q`` along ``dq`` (as a share of ``dq``) with
     every sphere certainly clear: a sphere ``k`` moves at most ``speed[k]`` per unit of the
     motion (:attr:`PandaModel.reach`), so a clearance ``c`` lasts ``c / speed[k]``; a pair of
     spheres closes at most at the sum of their speeds. ``-1.0`` when a sphere touches the
     scene or an unsettled self pair overlaps. A link with ``link_speed`` 0 (the motion does
-    not move it) is skipped: the caller settles it at the ends. Link pairs with a distance table
-    (``tabs``; none: ``tab_id`` all -1) use the table's certified distance and reach instead
-    of their spheres. Returns at most ``cap``."""
+    not move it) is skipped: the caller settles it at the ends. Link pairs with a distance
+    table (``tabs``; none: ``tab_id`` all -1) use the table's certified distance and reach
+    instead of their spheres. Returns at most ``cap``.
+
+    With ``tau > 0`` nothing is refused: a link-obstacle pair with a sphere closer than
+    ``tau`` is marked in ``env_flag (L, O)`` and a self pair group with spheres closer than
+    ``tau`` in ``self_flag (G,)``, and both are left out of the step (the caller bounds them
+    by exact distances); the flags are cleared first."""
     origin, parent, joint, kind, axis, scale, offset = kin
     cub, cyl, sph, bound = scene
     tab_id, tab_int, tab_float, tab_dist = tabs
+    collect = tau > 0.0
+    if collect:
+        env_flag[:, :] = False
+        self_flag[:] = False
     _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames, w)
     ds = cap
     n_obs = bound.shape[0]
@@ -308,8 +317,11 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
                 r = s_local[k, 3] + margin
                 ex, ey, ez = w[k, 0] - bound[o, 0], w[k, 1] - bound[o, 1], w[k, 2] - bound[o, 2]
                 c = np.sqrt(ex * ex + ey * ey + ez * ez) - r - bound[o, 3]
-                if c <= 0.0 or c < ds * speed[k]:
+                if c <= tau or c < ds * speed[k]:
                     c = obstacle_sdf(o, cub, cyl, sph, w[k, 0], w[k, 1], w[k, 2]) - r
+                    if collect and c < tau:
+                        env_flag[li, o] = True
+                        break
                     if c <= 0.0:
                         return -1.0
                 if c < ds * speed[k]:
@@ -350,12 +362,47 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
             a, b = prs[p, 0], prs[p, 1]
             dx, dy, dz = w[a, 0] - w[b, 0], w[a, 1] - w[b, 1], w[a, 2] - w[b, 2]
             c = np.sqrt(dx * dx + dy * dy + dz * dz) - s_local[a, 3] - s_local[b, 3]
+            if collect and c < tau:
+                self_flag[g] = True
+                break
             if c <= 0.0:
                 return -1.0
             v = speed[a] + speed[b]
             if c < ds * v:
                 ds = c / v
     return ds
+
+
+@nb.njit(cache=True)
+def _speeds(dq, reach, s_link, n_links, static_ends, speed, link_speed):
+    """Each sphere's and each link's speed bound along ``dq`` (written in place)."""
+    link_speed[:] = 0.0
+    for k in range(s_link.shape[0]):
+        v = 0.0
+        for j in range(dq.shape[0]):
+            v += reach[k, j] * abs(dq[j])
+        speed[k] = v if static_ends else max(v, 1e-12)
+        link_speed[s_link[k]] = max(link_speed[s_link[k]], speed[k])
+    if not static_ends:
+        for li in range(n_links):
+            link_speed[li] = max(link_speed[li], 1e-12)
+
+
+@nb.njit(cache=True)
+def certified_flags_nb(q, dq, cap, kin, s_link, s_local, link_ball, prs, prs_start, scene,
+                       margin, reach, tabs, tau, env_flag, self_flag, frames):  # fmt: skip
+    """:func:`_certified_step` at one state ``q (dof,)`` along ``dq``, the pairs within
+    ``tau`` left to the caller (flagged in ``env_flag``, ``self_flag``; ``frames (L, 3, 4)``
+    the link frames at ``q``): -> the share of ``dq`` the rest certifies (at most ``cap``)."""
+    n_links = kin[0].shape[0]
+    speed = np.empty(s_link.shape[0])
+    link_speed = np.zeros(n_links)
+    _speeds(dq, reach, s_link, n_links, True, speed, link_speed)
+    w = np.empty((s_link.shape[0], 3))
+    lb = np.empty((n_links, 3))
+    return _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, prs,
+                           prs_start, scene, margin, tabs, frames, w, lb, cap, tau, env_flag,
+                           self_flag)  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -380,6 +427,8 @@ def certified_reach_nb(qa, qb, s0, min_step, kin, s_link, s_local, link_ball, pr
     link_speed = np.zeros(origin.shape[0])
     q = np.empty(dof)
     dq = np.empty(dof)
+    no_env = np.zeros((1, 1), dtype=np.bool_)
+    no_self = np.zeros(1, dtype=np.bool_)
     for i in range(n):
         inside = True
         d = 0.0
@@ -391,24 +440,15 @@ def certified_reach_nb(qa, qb, s0, min_step, kin, s_link, s_local, link_ball, pr
         if not inside:
             out[i] = -1.0
             continue
-        link_speed[:] = 0.0
-        for k in range(s_link.shape[0]):
-            v = 0.0
-            for j in range(dof):
-                v += reach[k, j] * abs(dq[j])
-            speed[k] = v if static_ends else max(v, 1e-12)
-            link_speed[s_link[k]] = max(link_speed[s_link[k]], speed[k])
-        if not static_ends:
-            for li in range(origin.shape[0]):
-                link_speed[li] = max(link_speed[li], 1e-12)
+        _speeds(dq, reach, s_link, origin.shape[0], static_ends, speed, link_speed)
         floor = min_step / d if d > 0.0 else 1.0
         s = s0[i]
         while True:
             for j in range(dof):
                 q[j] = qa[i, j] + s * dq[j]
             ds = _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball,
-                                 prs, prs_start, scene, margin, tabs, frames, w, lb,
-                                 1.0 - s)  # fmt: skip
+                                 prs, prs_start, scene, margin, tabs, frames, w, lb, 1.0 - s,
+                                 0.0, no_env, no_self)  # fmt: skip
             if ds >= 1.0 - s:
                 s = 1.0
                 break
@@ -846,9 +886,25 @@ class PandaModel:
         most as far from it as the chain's offsets from that link to the sphere's add up to
         (|scale| × that, per radian); a prismatic joint moves it |scale| per metre. Along a
         straight motion ``dq`` a centre moves at most ``reach[k] @ |dq|``."""
+        return self._reach(0.0)
+
+    @functools.cached_property
+    def link_reach(self) -> np.ndarray:
+        """``(L, dof)``: :attr:`reach` for every point of a link's spheres (so of its meshes,
+        which they cover): the largest over the link's spheres of their centre's bound with
+        the radius added."""
+        per = self._reach(1.0)
+        out = np.zeros((len(self.origin), self.dof))
+        for li in range(len(self.origin)):
+            mine = per[self.s_link == li]
+            if len(mine):
+                out[li] = mine.max(0)
+        return out
+
+    def _reach(self, radius: float) -> np.ndarray:
         out = np.zeros((len(self.s_link), self.dof))
         for k, li in enumerate(self.s_link):
-            dist = float(np.linalg.norm(self.s_local[k, :3]))
+            dist = float(np.linalg.norm(self.s_local[k, :3])) + radius * self.s_local[k, 3]
             node = int(li)
             while node >= 0:
                 j = int(self.joint[node])

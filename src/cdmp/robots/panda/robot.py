@@ -11,6 +11,7 @@ import numpy as np
 from cdmp.geometry.shapes3d import Scene3D
 from cdmp.robots.panda.collision import (
     PandaModel,
+    certified_flags_nb,
     certified_reach_nb,
     motion_resolve_nb,
     motions_valid_nb,
@@ -25,9 +26,9 @@ MOTION_RESOLUTION = 0.02  # rad, max joint step between checked states of a samp
 # rad (largest joint): a certified motion whose clearance allows less than this advance is
 # called colliding (it passes within about a tenth of a millimetre of contact)
 CERTIFIED_MIN_STEP = 1e-4
-# rad (largest joint): where the spheres cannot certify a motion of the exact check (they
-# flag it: within millimetres of contact), its states are checked exactly this far apart
-EXACT_STEP = 0.002
+# m: where a sphere comes this close to something, the exact check's march bounds that pair
+# by the meshes' exact distance instead (FCL)
+EXACT_TAU = 0.01
 
 
 @functools.cache
@@ -214,11 +215,12 @@ class ConfirmedChecker:
             first = k + 1
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        """Straight motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)``. Certified (the spheres'
-        conservative advancement, the distance tables for the pairs they cover) wherever the
-        spheres are clear; where they are not (within millimetres of contact), exact states
-        :data:`EXACT_STEP` rad apart, the march resuming after each. With a non-certified
-        sphere layer, sampled at ``resolution`` rad, exact where the spheres flag."""
+        """Straight motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)``, certified: the spheres'
+        conservative advancement (the distance tables for the pairs they cover) wherever the
+        spheres are clear; where they are within :data:`EXACT_TAU` of something, the
+        meshes' exact distances (FCL) bound the advance for those pairs
+        (:meth:`_exact_step`). With a non-certified sphere layer (:meth:`for_search`),
+        sampled at ``resolution`` rad, exact where the spheres flag."""
         qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, self.model.dof)
         qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, self.model.dof)
         sampled = replace(self.spheres, certified=False)
@@ -231,21 +233,68 @@ class ConfirmedChecker:
         # the march skips what the motion does not move, so its ends must be valid
         idx = np.nonzero(ok)[0]
         ok[idx] = self.states_valid(qa[idx]) & self.states_valid(qb[idx])
-        d = np.abs(qb - qa).max(axis=1)
+        floor = CERTIFIED_MIN_STEP / np.maximum(np.abs(qb - qa).max(axis=1), 1e-12)
         s = np.zeros(len(qa))
         active = np.nonzero(ok)[0]
         while len(active):
             r = certified_reach_nb(qa[active], qb[active], s[active], *args, True)
-            stuck = (r >= 0.0) & (r < 1.0)
             ok[active[r < 0.0]] = False
-            idx, at = active[stuck], r[stuck]
-            if not len(idx):
-                break
-            valid = self.states_valid(qa[idx] + at[:, None] * (qb[idx] - qa[idx]))
-            ok[idx[~valid]] = False
-            s[idx] = at + EXACT_STEP / d[idx]
-            active = idx[valid & (s[idx] < 1.0)]
+            stuck = (r >= 0.0) & (r < 1.0)
+            more = []
+            for i, at in zip(active[stuck], r[stuck]):
+                q = (1.0 - at) * qa[i] + at * qb[i]
+                ds = self._exact_step(q, qb[i] - qa[i], 1.0 - at)
+                if ds >= 1.0 - at:
+                    continue
+                if ds < floor[i]:  # touching, or a graze too close to certify
+                    ok[i] = False
+                    continue
+                s[i] = at + ds
+                more.append(i)
+            active = np.array(more, dtype=np.int64)
         return ok
+
+    def _exact_step(self, q: np.ndarray, dq: np.ndarray, cap: float) -> float:
+        """The share of ``dq`` certified free from ``q`` (at most ``cap``): the spheres bound
+        what is farther than :data:`EXACT_TAU`, the meshes' exact distances the rest (a link's
+        mesh points move at most ``link_reach @ |dq|``; two links close at most at the speeds
+        of the joints that move one but not the other). -1 when they touch."""
+        m, sp = self.model, self.spheres
+        sc = sp.scene
+        prs, start = (m.pairs, m.pairs_start) if self.self_collision else (
+            m.pairs[:0], m.pairs_start[:1] * 0)  # fmt: skip
+        env = np.zeros((len(m.origin), max(sc.n_obstacles, 1)), dtype=np.bool_)
+        grp = np.zeros(max(len(start) - 1, 1), dtype=np.bool_)
+        ds = certified_flags_nb(
+            np.ascontiguousarray(q), np.ascontiguousarray(dq), cap, m.kinematics(), m.s_link,
+            m.s_local, m.link_ball, prs, start, (sc.cuboids, sc.cylinders, sc.spheres, sc.balls),
+            self.margin, m.reach, m.table_arrays, EXACT_TAU, env, grp, self._frames,
+        )  # fmt: skip
+        if ds < 0.0:
+            return -1.0
+        links, obs = np.nonzero(env[:, : sc.n_obstacles])
+        pairs = sorted({(int(m.s_link[prs[start[g], 0]]), int(m.s_link[prs[start[g], 1]]))
+                        for g in np.nonzero(grp)[0]})  # fmt: skip
+        if not len(links) and not pairs:
+            return ds
+        self.mesh.place(self._frames, set(links.tolist()) | {lk for pr in pairs for lk in pr})
+        speed = m.link_reach * np.abs(dq)  # (L, dof): per joint
+        for la, o in zip(links, obs):
+            d = self.mesh.link_distance(int(la), int(o)) - self.margin
+            v = speed[la].sum()
+            if d <= 0.0:
+                return -1.0
+            if v > 0 and d < ds * v:
+                ds = d / v
+        for la, lb in pairs:
+            d = self.mesh.links_distance(la, lb)
+            if d <= 0.0:
+                return -1.0
+            a, b = m.link_reach[la] > 0, m.link_reach[lb] > 0
+            v = speed[la][a & ~b].sum() + speed[lb][b & ~a].sum()
+            if v > 0 and d < ds * v:
+                ds = d / v
+        return ds
 
     def for_search(self) -> ConfirmedChecker:
         """:meth:`PandaChecker.for_search` with the exact layer."""
