@@ -231,6 +231,39 @@ class OMPLExpert:
         info["iterations"] = info.get("iterations", 0) + count[0]
         return status
 
+    def _mend(self, checker, path: np.ndarray, cfg, t0: float, info: dict) -> np.ndarray | None:
+        """``path (M, D)`` with each motion ``checker`` rejects replaced by a local plan made
+        with ``checker`` between its two states (within what is left of the budget);
+        ``None`` when one cannot be made."""
+        ok = checker.motions_valid(path[:-1], path[1:])
+        out = [path[:1]]
+        for i in range(len(path) - 1):
+            if not ok[i]:
+                left = cfg.time_limit - (time.perf_counter() - t0)
+                if cfg.iterations is None and left <= 0:
+                    return None
+                ss, _, _ = self._setup(checker, path[i], path[i + 1])
+                self._solve(ss, replace(cfg, time_limit=max(left / 2, 1e-6)), info)
+                if not ss.haveExactSolutionPath():
+                    return None
+                info["mended"] = info.get("mended", 0) + 1
+                out.append(self._states(ss.getSolutionPath(), path.shape[1])[1:-1])
+            out.append(path[i + 1 : i + 2])
+        return np.concatenate(out)
+
+    @staticmethod
+    def _path(si, states: np.ndarray):
+        """An OMPL path through ``states (M, D)`` (for its simplifier)."""
+        _, og, _ = _ompl()
+        p = og.PathGeometric(si)
+        space = si.getStateSpace()
+        for q in states:
+            st = space.allocState()
+            for j, v in enumerate(q):
+                st[j] = float(v)
+            p.append(st)
+        return p
+
     @staticmethod
     def _states(path, d: int) -> np.ndarray:
         n = path.getStateCount()
@@ -268,41 +301,51 @@ class OMPLExpert:
             if inflated.states_valid(np.stack([start, goal])).all():
                 planning = inflated
         # a checker with a cheaper motion test for the search (sampled, where the true one is
-        # certified), when it has one; a path it finds that the true check rejects is searched
-        # for again with the true check
+        # certified), when it has one; the motions of its path that the true check rejects
+        # are planned again locally with the true check
         search = planning.for_search() if hasattr(planning, "for_search") else planning
         d = self.robot.dof
-        for k, checker in enumerate((search, planning) if search is not planning else (planning,)):
-            if k:  # one budget for both searches
-                left = cfg.time_limit - (time.perf_counter() - t0)
-                if cfg.iterations is None and left <= 0:
-                    return None, info
-                cfg = replace(cfg, time_limit=max(left, 1e-6))
-            ss, si, _mv = self._setup(checker, start, goal)
-            status = self._solve(ss, cfg, info)
-            info["plan_time_s"] = time.perf_counter() - t0
-            if not ss.haveExactSolutionPath():
-                info["error"] = f"no exact solution ({status})"
-                return None, info
-            path = ss.getSolutionPath()
-            best = self._states(path, d)
-            if path_valid(truth, best):
-                info.pop("error", None)
-                break
-            info["error"] = "planner path invalid under the true model"
-            info["searches"] = info.get("searches", 1) + 1
-        else:
+        ss, si, _mv = self._setup(search, start, goal)
+        status = self._solve(ss, cfg, info)
+        info["plan_time_s"] = time.perf_counter() - t0
+        if not ss.haveExactSolutionPath():
+            info["error"] = f"no exact solution ({status})"
             return None, info
+        path = ss.getSolutionPath()
+        best = self._states(path, d)
+        if not path_valid(truth, best):
+            mended = None if search is planning else self._mend(planning, best, cfg, t0, info)
+            if mended is not None and path_valid(truth, mended):
+                best = mended
+                path = self._path(si, best)
+            else:  # a whole search with the true check, in what is left of the budget
+                left = cfg.time_limit - (time.perf_counter() - t0)
+                if search is planning or (cfg.iterations is None and left <= 0):
+                    info["error"] = "planner path invalid under the true model"
+                    return None, info
+                ss, si, _mv = self._setup(planning, start, goal)
+                status = self._solve(ss, replace(cfg, time_limit=max(left, 1e-6)), info)
+                info["searches"] = 2
+                if not ss.haveExactSolutionPath():
+                    info["error"] = f"no exact solution ({status}) with the true check"
+                    return None, info
+                path = ss.getSolutionPath()
+                best = self._states(path, d)
+                if not path_valid(truth, best):
+                    info["error"] = "planner path invalid under the true model"
+                    return None, info
         _, og, _ = _ompl()
         ps = og.PathSimplifier(si)
-        if cfg.simplify:
+        # past a time budget the path is returned as found (and resampled where asked)
+        spent = cfg.iterations is None and time.perf_counter() - t0 > cfg.time_limit
+        if cfg.simplify and not spent:
             ps.reduceVertices(path)
             ps.partialShortcutPath(path)
             ps.reduceVertices(path)
             cand = self._states(path, d)
             if path_valid(truth, cand):
                 best = cand
-        if cfg.smooth:
+        if cfg.smooth and not spent:
             ps.smoothBSpline(path, 3)
             cand = self._states(path, d)
             if path_valid(truth, cand):
@@ -322,9 +365,12 @@ class OMPLExpert:
             best = out
             if cfg.spline:
                 best, info["spline_lam"] = smooth_spline(best, truth)
+        checked = best.copy()
         best[0] = start
         best[-1] = goal
-        if not path_valid(truth, best):  # the last word: never return an invalid plan
+        # the last word: never return an invalid plan (every path above was validated; the
+        # ends are checked again only where setting them changed the plan)
+        if not np.array_equal(best, checked) and not path_valid(truth, best):
             info["error"] = "post-processed path invalid"
             return None, info
         info["total_time_s"] = time.perf_counter() - t0

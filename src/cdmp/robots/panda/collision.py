@@ -41,6 +41,18 @@ def _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link,
 
 
 @nb.njit(cache=True)
+def _link_ball_at(f, ball, out):
+    """A link's bounding ball ``ball (4,)`` (link frame) placed by its frame ``f (3, 4)``:
+    the world centre, also written to ``out (3,)``."""
+    bx, by, bz = ball[0], ball[1], ball[2]
+    cx = f[0, 0] * bx + f[0, 1] * by + f[0, 2] * bz + f[0, 3]
+    cy = f[1, 0] * bx + f[1, 1] * by + f[1, 2] * bz + f[1, 3]
+    cz = f[2, 0] * bx + f[2, 1] * by + f[2, 2] * bz + f[2, 3]
+    out[0], out[1], out[2] = cx, cy, cz
+    return cx, cy, cz
+
+
+@nb.njit(cache=True)
 def _valid_one(
     q,
     origin,
@@ -74,12 +86,7 @@ def _valid_one(
     k0 = 0
     for li in range(link_ball.shape[0]):
         # the link's bounding ball (link frame) culls the obstacles far from all its spheres
-        f = frames[li]
-        bx, by, bz = link_ball[li, 0], link_ball[li, 1], link_ball[li, 2]
-        cx = f[0, 0] * bx + f[0, 1] * by + f[0, 2] * bz + f[0, 3]
-        cy = f[1, 0] * bx + f[1, 1] * by + f[1, 2] * bz + f[1, 3]
-        cz = f[2, 0] * bx + f[2, 1] * by + f[2, 2] * bz + f[2, 3]
-        lb[li, 0], lb[li, 1], lb[li, 2] = cx, cy, cz
+        cx, cy, cz = _link_ball_at(frames[li], link_ball[li], lb[li])
         k1 = k0
         while k1 < s_link.shape[0] and s_link[k1] == li:
             k1 += 1
@@ -295,12 +302,7 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
     n_obs = bound.shape[0]
     k0 = 0
     for li in range(link_ball.shape[0]):
-        f = frames[li]
-        bx, by, bz = link_ball[li, 0], link_ball[li, 1], link_ball[li, 2]
-        cx = f[0, 0] * bx + f[0, 1] * by + f[0, 2] * bz + f[0, 3]
-        cy = f[1, 0] * bx + f[1, 1] * by + f[1, 2] * bz + f[1, 3]
-        cz = f[2, 0] * bx + f[2, 1] * by + f[2, 2] * bz + f[2, 3]
-        lb[li, 0], lb[li, 1], lb[li, 2] = cx, cy, cz
+        cx, cy, cz = _link_ball_at(frames[li], link_ball[li], lb[li])
         k1 = k0
         while k1 < s_link.shape[0] and s_link[k1] == li:
             k1 += 1
