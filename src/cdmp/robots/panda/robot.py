@@ -110,9 +110,7 @@ class PandaChecker:
         dof = self.model.dof
         qa, qb = np.empty((1, dof)), np.empty((1, dof))
         if self.certified:
-            cargs = self._certified_args()
-
-            s0 = np.zeros(1)
+            cargs, s0 = self._certified_args(), np.zeros(1)
 
             def check(a, b):
                 return certified_reach_nb(a, b, s0, *cargs, False)[0] >= 1.0
