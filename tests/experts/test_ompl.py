@@ -92,3 +92,34 @@ def test_hybrid_spline_lowers_jerk_and_stays_valid():
         assert got[True] <= got[False] + 1e-9
         bent += got[False] > 1e-3
     assert bent  # at least one plan was not straight, and its jerk went down
+
+
+def test_a_searched_motion_the_certificate_rejects_is_mended_locally():
+    """The Panda's search samples motions; a motion that grazes a ball between its samples
+    is planned again with the certified check, and the mended path is certified."""
+    import time
+
+    from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert
+    from cdmp.robots import make_robot
+    from cdmp.types import Sphere
+
+    robot = make_robot("panda")
+    m = robot.model
+    qa = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.6, 0.785])
+    qb = qa.copy()
+    qb[0] += 0.6
+    steps = int(np.ceil(0.6 / robot.resolution))
+    w = m.centres_np((qa + (0.5 + steps // 2) / steps * (qb - qa))[None])[0]
+    k = int(np.argmax(np.linalg.norm(w[:, :2], axis=1) + m.s_local[:, 3]))
+    out = w[k] - np.array([0.0, 0.0, w[k, 2]])
+    ball = Sphere(tuple(w[k] + out / np.linalg.norm(out) * (m.s_local[k, 3] + 0.0038)), 0.004)
+    checker = robot.bind([ball])
+    path = np.stack([qa, qb])
+    assert checker.for_search().motions_valid(qa[None], qb[None])[0]
+    assert not path_valid(checker, path)
+    expert = OMPLExpert(robot, ExpertConfig("rrt-connect", 2.0, range=0.5))
+    info: dict = {}
+    mended = expert._mend(checker, path, expert.config, time.perf_counter(), info)
+    assert mended is not None and info["mended"] == 1 and len(mended) > 2
+    np.testing.assert_array_equal(mended[[0, -1]], path)
+    assert path_valid(checker, mended)

@@ -231,6 +231,18 @@ class OMPLExpert:
         info["iterations"] = info.get("iterations", 0) + count[0]
         return status
 
+    def _search(self, checker, start, goal, cfg, info: dict, what: str):
+        """One OMPL search -> ``(setup, space information, OMPL path, states (M, D))`` (the
+        path lives in the setup: keep both); the last two ``None`` (and ``info["error"]``
+        set) when it finds no exact solution."""
+        ss, si, _mv = self._setup(checker, start, goal)
+        status = self._solve(ss, cfg, info)
+        if not ss.haveExactSolutionPath():
+            info["error"] = f"no exact solution ({status}){what}"
+            return ss, si, None, None
+        path = ss.getSolutionPath()
+        return ss, si, path, self._states(path, self.robot.dof)
+
     def _mend(self, checker, path: np.ndarray, cfg, t0: float, info: dict) -> np.ndarray | None:
         """``path (M, D)`` with each motion ``checker`` rejects replaced by a local plan made
         with ``checker`` between its two states (within what is left of the budget);
@@ -261,7 +273,7 @@ class OMPLExpert:
             st = space.allocState()
             for j, v in enumerate(q):
                 st[j] = float(v)
-            p.append(st)
+            p.append(st)  # copied into the path (these bindings cannot free a state)
         return p
 
     @staticmethod
@@ -305,14 +317,10 @@ class OMPLExpert:
         # are planned again locally with the true check
         search = planning.for_search() if hasattr(planning, "for_search") else planning
         d = self.robot.dof
-        ss, si, _mv = self._setup(search, start, goal)
-        status = self._solve(ss, cfg, info)
+        ss, si, path, best = self._search(search, start, goal, cfg, info, "")
         info["plan_time_s"] = time.perf_counter() - t0
-        if not ss.haveExactSolutionPath():
-            info["error"] = f"no exact solution ({status})"
+        if best is None:
             return None, info
-        path = ss.getSolutionPath()
-        best = self._states(path, d)
         if not path_valid(truth, best):
             mended = None if search is planning else self._mend(planning, best, cfg, t0, info)
             if mended is not None and path_valid(truth, mended):
@@ -323,14 +331,12 @@ class OMPLExpert:
                 if search is planning or (cfg.iterations is None and left <= 0):
                     info["error"] = "planner path invalid under the true model"
                     return None, info
-                ss, si, _mv = self._setup(planning, start, goal)
-                status = self._solve(ss, replace(cfg, time_limit=max(left, 1e-6)), info)
                 info["searches"] = 2
-                if not ss.haveExactSolutionPath():
-                    info["error"] = f"no exact solution ({status}) with the true check"
+                again = replace(cfg, time_limit=max(left, 1e-6))
+                ss, si, path, best = self._search(planning, start, goal, again, info,
+                                                  " (true check)")  # fmt: skip
+                if best is None:
                     return None, info
-                path = ss.getSolutionPath()
-                best = self._states(path, d)
                 if not path_valid(truth, best):
                     info["error"] = "planner path invalid under the true model"
                     return None, info
