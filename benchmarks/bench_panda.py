@@ -47,14 +47,22 @@ def validity(n: int, rng) -> None:
         f"(x{slow / fast:.0f}); {np.mean(valid):.0%} of random configurations valid"
     )
     checker = robot.bind(random_primitives(rng, 20))
-    qa = rng.uniform(robot.lower, robot.upper, (2000, 7))
+    qa = rng.uniform(robot.lower, robot.upper, (4000, 7))
+    qa = qa[checker.states_valid(qa)][:2000]
     qb = np.clip(qa + rng.uniform(-0.2, 0.2, qa.shape), robot.lower, robot.upper)
-    checker.motions_valid(qa[:4], qb[:4])
-    t = time.perf_counter()
-    checker.motions_valid(qa, qb)
-    dt = (time.perf_counter() - t) / len(qa)
     res = robot.resolution
-    print(f"motion validity (|dq| <= 0.2 rad, {res} rad resolution): {dt * 1e6:.1f} us/motion")
+    out = {}
+    for name, c in (("sampled", checker.for_search()), ("certified", checker)):
+        c.motions_valid(qa[:4], qb[:4])
+        t = time.perf_counter()
+        ok = c.motions_valid(qa, qb)
+        out[name] = ((time.perf_counter() - t) / len(qa), ok)
+    (ts, oks), (tc, okc) = out["sampled"], out["certified"]
+    print(
+        f"motion validity (valid starts, |dq| <= 0.2 rad): sampled every {res} rad "
+        f"{ts * 1e6:.1f} us/motion ({oks.mean():.1%} free), certified {tc * 1e6:.1f} "
+        f"us/motion ({okc.mean():.1%} free; x{tc / ts:.1f} the sampled check's time)"
+    )
 
 
 def moveit_validity(n: int, rng) -> None:
@@ -82,6 +90,19 @@ def moveit_validity(n: int, rng) -> None:
     for name, ts in times.items():
         print(f"state validity, {name}: {np.median(ts) * 1e6:.2f} us/config "
               f"(x{np.median(ts) / base:.1f} the legacy spheres)")  # fmt: skip
+    c = models["moveit (spheres + exact)"].bind(obs)
+    qa = q[c.states_valid(q)][:200]
+    qb = np.clip(qa + rng.uniform(-0.2, 0.2, qa.shape), c.model.lower, c.model.upper)
+    got = {}
+    for name, chk in (("sampled", c.for_search()), ("certified", c)):
+        chk.motions_valid(qa[:2], qb[:2])
+        t = time.perf_counter()
+        ok = chk.motions_valid(qa, qb)
+        got[name] = ((time.perf_counter() - t) / max(len(qa), 1), ok.mean())
+    (ts, fs), (tc, fc) = got["sampled"], got["certified"]
+    print(f"motion validity, moveit (valid starts, |dq| <= 0.2 rad): sampled {ts * 1e6:.0f} "
+          f"us/motion ({fs:.1%} free), certified {tc * 1e6:.0f} us/motion ({fc:.1%} free; "
+          f"x{tc / ts:.1f})")  # fmt: skip
 
 
 def spheres_vs_meshes(n: int, seed: int) -> None:
