@@ -161,16 +161,13 @@ class MeshCollision:
     def link_hits(self, link: int, obstacle: int, margin: float = 0.0) -> bool:
         """Placed link ``link``'s meshes touch (or come within ``margin`` of) obstacle
         ``obstacle`` (pack order)."""
+        if margin > 0:
+            return self.link_distance(link, obstacle) <= margin
         fcl, b = self.fcl, self.scene[obstacle]
-        for i in self.link_parts[link]:
-            a = self.objects[i]
-            if margin > 0:
-                d = fcl.distance(a, b, fcl.DistanceRequest(), fcl.DistanceResult())
-                if d <= margin:
-                    return True
-            elif fcl.collide(a, b, fcl.CollisionRequest(), fcl.CollisionResult()):
-                return True
-        return False
+        return any(
+            fcl.collide(self.objects[i], b, fcl.CollisionRequest(), fcl.CollisionResult())
+            for i in self.link_parts[link]
+        )
 
     def link_distance(self, link: int, obstacle: int) -> float:
         """The distance between placed link ``link``'s meshes and obstacle ``obstacle`` (pack

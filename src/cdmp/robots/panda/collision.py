@@ -53,6 +53,15 @@ def _link_ball_at(f, ball, out):
 
 
 @nb.njit(cache=True)
+def _link_end(s_link, k0, li):
+    """One past the last sphere of link ``li``, its first at ``k0`` (spheres sorted by link)."""
+    k1 = k0
+    while k1 < s_link.shape[0] and s_link[k1] == li:
+        k1 += 1
+    return k1
+
+
+@nb.njit(cache=True)
 def _valid_one(
     q,
     origin,
@@ -87,9 +96,7 @@ def _valid_one(
     for li in range(link_ball.shape[0]):
         # the link's bounding ball (link frame) culls the obstacles far from all its spheres
         cx, cy, cz = _link_ball_at(frames[li], link_ball[li], lb[li])
-        k1 = k0
-        while k1 < s_link.shape[0] and s_link[k1] == li:
-            k1 += 1
+        k1 = _link_end(s_link, k0, li)
         for o in range(n_obs):
             dx, dy, dz = cx - bound[o, 0], cy - bound[o, 1], cz - bound[o, 2]
             rr = link_ball[li, 3] + bound[o, 3] + margin
@@ -303,9 +310,7 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
     k0 = 0
     for li in range(link_ball.shape[0]):
         cx, cy, cz = _link_ball_at(frames[li], link_ball[li], lb[li])
-        k1 = k0
-        while k1 < s_link.shape[0] and s_link[k1] == li:
-            k1 += 1
+        k1 = _link_end(s_link, k0, li)
         if k1 == k0:
             continue
         for o in range(n_obs):

@@ -148,6 +148,9 @@ class ConfirmedChecker:
         self._env = np.empty((len(m.origin), sc.n_obstacles), dtype=np.bool_)
         self._self = np.empty(len(m.pairs), dtype=np.bool_)
         self._pair_links = m.s_link[m.pairs] if len(m.pairs) else np.zeros((0, 2), np.int64)
+        # the certified march's flags: link-obstacle pairs, self pair groups
+        self._flags = (np.zeros((len(m.origin), max(sc.n_obstacles, 1)), dtype=np.bool_),
+                       np.zeros(max(len(m.pairs_start) - 1, 1), dtype=np.bool_))  # fmt: skip
 
     def _resolve_args(self):
         m = self.model
@@ -261,8 +264,7 @@ class ConfirmedChecker:
         sc = sp.scene
         prs, start = (m.pairs, m.pairs_start) if self.self_collision else (
             m.pairs[:0], m.pairs_start[:1] * 0)  # fmt: skip
-        env = np.zeros((len(m.origin), max(sc.n_obstacles, 1)), dtype=np.bool_)
-        grp = np.zeros(max(len(start) - 1, 1), dtype=np.bool_)
+        env, grp = self._flags  # written by the kernel
         ds = certified_flags_nb(
             np.ascontiguousarray(q), np.ascontiguousarray(dq), cap, m.kinematics(), m.s_link,
             m.s_local, m.link_ball, prs, start, (sc.cuboids, sc.cylinders, sc.spheres, sc.balls),
