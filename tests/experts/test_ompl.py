@@ -118,8 +118,9 @@ def test_a_searched_motion_the_certificate_rejects_is_mended_locally():
     assert checker.for_search().motions_valid(qa[None], qb[None])[0]
     assert not path_valid(checker, path)
     expert = OMPLExpert(robot, ExpertConfig("rrt-connect", 2.0, range=0.5))
-    info: dict = {}
-    mended = expert._mend(checker, path, expert.config, time.perf_counter(), info)
-    assert mended is not None and info["mended"] == 1 and len(mended) > 2
-    np.testing.assert_array_equal(mended[[0, -1]], path)
-    assert path_valid(checker, mended)
+    for search in (None, checker.for_search()):  # searched certified, or sampled + certified
+        info: dict = {}
+        mended = expert._mend(checker, path, expert.config, time.perf_counter(), info, search)
+        assert mended is not None and info["mended"] == 1 and len(mended) > 2
+        np.testing.assert_array_equal(mended[[0, -1]], path)
+        assert path_valid(checker, mended)

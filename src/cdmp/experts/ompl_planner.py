@@ -34,6 +34,12 @@ PLANNERS = {
 OPTIMIZING = {"RRTstar", "InformedRRTstar", "SORRTstar", "BITstar", "PRMstar", "AORRTC"}
 
 
+# local plans for a motion the certificate rejects: searched with the sampled check and
+# certified this many times before a search with the certified check (costly near contact)
+MEND_TRIES = 3
+# searches with the sampled check (each path certified, then mended) before one with the
+# certified check
+SAMPLED_ROUNDS = 2
 HANG_GUARD_S = 120.0  # with an iteration budget: the clock only stops a hung planner
 
 
@@ -243,23 +249,62 @@ class OMPLExpert:
         path = ss.getSolutionPath()
         return ss, si, path, self._states(path, self.robot.dof)
 
-    def _mend(self, checker, path: np.ndarray, cfg, t0: float, info: dict) -> np.ndarray | None:
-        """``path (M, D)`` with each motion ``checker`` rejects replaced by a local plan made
-        with ``checker`` between its two states (within what is left of the budget);
-        ``None`` when one cannot be made."""
+    def _find(self, truth, planning, search, start, goal, cfg, t0: float, info: dict):
+        """A path valid under ``truth``: ``(setup, space information, OMPL path, states
+        (M, D))``, or None (``info["error"]`` set). Searched with ``search`` (when it is
+        cheaper than ``planning``: its path certified and each rejected motion mended), up to
+        :data:`SAMPLED_ROUNDS` times, then with ``planning`` itself, within one budget."""
+        rounds = [search] * (SAMPLED_ROUNDS if search is not planning else 0) + [planning]
+        for k, which in enumerate(rounds):
+            left = cfg.time_limit - (time.perf_counter() - t0)
+            if k > 0 and cfg.iterations is None and left <= 0:
+                info["error"] = "planner path invalid under the true model"
+                return None
+            info["searches"] = k + 1
+            what = " (true check)" if which is planning and k > 0 else ""
+            ss, si, path, best = self._search(
+                which, start, goal, replace(cfg, time_limit=max(left, 1e-6)), info, what
+            )
+            if best is None:
+                return None
+            if path_valid(truth, best):
+                return ss, si, path, best
+            if which is not planning:
+                mended = self._mend(planning, best, cfg, t0, info, search)
+                if mended is not None and path_valid(truth, mended):
+                    return ss, si, self._path(si, mended), mended
+        info["error"] = "planner path invalid under the true model"
+        return None
+
+    def _mend(self, checker, path: np.ndarray, cfg, t0: float, info: dict,
+              search=None) -> np.ndarray | None:  # fmt: skip
+        """``path (M, D)`` with each motion ``checker`` rejects replaced by a local plan
+        between its two states (within what is left of the budget): searched with the cheaper
+        ``search`` checker and certified by ``checker`` (up to :data:`MEND_TRIES` times), then
+        searched with ``checker`` itself; ``None`` when no plan can be made."""
         ok = checker.motions_valid(path[:-1], path[1:])
         out = [path[:1]]
         for i in range(len(path) - 1):
             if not ok[i]:
-                left = cfg.time_limit - (time.perf_counter() - t0)
-                if cfg.iterations is None and left <= 0:
-                    return None
-                ss, _, _ = self._setup(checker, path[i], path[i + 1])
-                self._solve(ss, replace(cfg, time_limit=max(left / 2, 1e-6)), info)
-                if not ss.haveExactSolutionPath():
+                piece = None
+                tries = [search] * (MEND_TRIES if search is not None else 0) + [checker]
+                for k, which in enumerate(tries):
+                    left = cfg.time_limit - (time.perf_counter() - t0)
+                    if cfg.iterations is None and left <= 0:
+                        return None
+                    ss, _, _ = self._setup(which, path[i], path[i + 1])
+                    share = left / 2 if which is checker else left / (2 * len(tries))
+                    self._solve(ss, replace(cfg, time_limit=max(share, 1e-6)), info)
+                    if not ss.haveExactSolutionPath():
+                        continue
+                    states = self._states(ss.getSolutionPath(), path.shape[1])
+                    if which is checker or path_valid(checker, states):
+                        piece = states
+                        break
+                if piece is None:
                     return None
                 info["mended"] = info.get("mended", 0) + 1
-                out.append(self._states(ss.getSolutionPath(), path.shape[1])[1:-1])
+                out.append(piece[1:-1])
             out.append(path[i + 1 : i + 2])
         return np.concatenate(out)
 
@@ -317,29 +362,11 @@ class OMPLExpert:
         # are planned again locally with the true check
         search = planning.for_search() if hasattr(planning, "for_search") else planning
         d = self.robot.dof
-        ss, si, path, best = self._search(search, start, goal, cfg, info, "")
+        found = self._find(truth, planning, search, start, goal, cfg, t0, info)
         info["plan_time_s"] = time.perf_counter() - t0
-        if best is None:
+        if found is None:
             return None, info
-        if not path_valid(truth, best):
-            mended = None if search is planning else self._mend(planning, best, cfg, t0, info)
-            if mended is not None and path_valid(truth, mended):
-                best = mended
-                path = self._path(si, best)
-            else:  # a whole search with the true check, in what is left of the budget
-                left = cfg.time_limit - (time.perf_counter() - t0)
-                if search is planning or (cfg.iterations is None and left <= 0):
-                    info["error"] = "planner path invalid under the true model"
-                    return None, info
-                info["searches"] = 2
-                again = replace(cfg, time_limit=max(left, 1e-6))
-                ss, si, path, best = self._search(planning, start, goal, again, info,
-                                                  " (true check)")  # fmt: skip
-                if best is None:
-                    return None, info
-                if not path_valid(truth, best):
-                    info["error"] = "planner path invalid under the true model"
-                    return None, info
+        ss, si, path, best = found
         _, og, _ = _ompl()
         ps = og.PathSimplifier(si)
         # past a time budget the path is returned as found (and resampled where asked)
