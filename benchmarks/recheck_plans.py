@@ -52,8 +52,10 @@ def main() -> None:
         q = dense_states(traj, args.step)
         if not checker.states_valid(q).all():
             bad.append(p.id)
-    print(f"{planner}: {checked} plans that pass the motion check re-checked every "
-          f"{args.step} rad; {len(bad)} collide{': ' + ', '.join(bad) if bad else ''}")
+    print(
+        f"{planner}: {checked} plans that pass the motion check re-checked every "
+        f"{args.step} rad; {len(bad)} collide{': ' + ', '.join(bad) if bad else ''}"
+    )
 
 
 if __name__ == "__main__":

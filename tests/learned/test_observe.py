@@ -79,6 +79,30 @@ def test_the_image_check_errs_at_corners_and_a_margin_of_two_thirds_of_a_pixel_c
     assert missed[0.65 * px] == 0
 
 
+def test_the_image_kernel_equals_the_minimum_over_every_occupied_pixel():
+    """image_clear_nb (pixels around each state) against a brute-force minimum over every
+    occupied centre, and never more permissive than the k nearest centres (distance)."""
+    from cdmp.learned.observe import ImageChecker, observe_image
+    from cdmp.robots import Disk2D
+    from cdmp.scenes import make_domain
+
+    d, robot = make_domain("nav2d"), Disk2D(0.03)
+    g = np.random.default_rng(5)
+    for i in range(5):
+        img = observe_image(d.sample(11, i), robot.bounds, 64)
+        check = ImageChecker.from_image(img, robot.bounds, 0.03, 0.01)
+        q = g.uniform(-0.97, 0.97, size=(3000, 2))
+        rows, cols = np.nonzero(img > 0)
+        px = 2 / 64
+        centres = np.c_[-1 + (cols + 0.5) * px, 1 - (rows + 0.5) * px]
+        brute = (np.linalg.norm(q[:, None] - centres[None], axis=2)
+                 + check.grid[rows, cols][None]).min(axis=1) > 0.04  # fmt: skip
+        got = check.states_valid(q)
+        np.testing.assert_array_equal(got, brute)
+        assert not (got & ~(check.distance(q) > 0.04)).any()
+        assert 0 < got.sum() < len(q)
+
+
 def test_many_plans_at_once_get_the_violations_of_each_alone():
     """violations_many (one batched call) against violations plan by plan (the reference),
     for the image check (sampled motions), the cloud check and an exact checker."""

@@ -288,7 +288,7 @@ class OMPLExpert:
             if not ok[i]:
                 piece = None
                 tries = [search] * (MEND_TRIES if search is not None else 0) + [checker]
-                for k, which in enumerate(tries):
+                for which in tries:
                     left = cfg.time_limit - (time.perf_counter() - t0)
                     if cfg.iterations is None and left <= 0:
                         return None

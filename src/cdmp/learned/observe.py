@@ -8,9 +8,11 @@ filled), so a user's sensor data replaces cdmp's rendering.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from cdmp.geometry import Scene2D, render_occupancy
@@ -44,14 +46,17 @@ class ImageChecker:
     The image is anti-aliased (``render_occupancy``): a grey pixel's value ``v`` tells the
     signed distance at its centre, ``(0.5 - v) * pixel``, and a full one lies at least half a
     pixel inside. Since a signed distance is 1-Lipschitz, ``min_c |p - c| + sdf(c)`` over the
-    occupied pixel centres ``c`` near ``p`` estimates the distance from ``p`` to the obstacles
-    to within about a pixel's curvature error; a state is valid when that exceeds
-    ``radius + margin``. Motions are sampled at a quarter pixel. A binary image (no grey
-    levels, e.g. rasterised points) is treated the same way, conservatively.
+    occupied pixel centres ``c`` estimates the distance from ``p`` to the obstacles to within
+    about a pixel's curvature error; a state is valid when that exceeds ``radius + margin``.
+    Motions are sampled at a quarter pixel. A binary image (no grey levels, e.g. rasterised
+    points) is treated the same way, conservatively.
+
+    ``states_valid`` takes the minimum over every occupied centre that can reach the
+    threshold (a numba kernel over the pixels around each state: :func:`image_clear_nb`);
+    ``distance`` estimates the distance itself from the ``k`` nearest centres.
     """
 
-    tree: object  # scipy cKDTree of occupied pixel centres, or None
-    offset: np.ndarray  # (M,) signed distance at each occupied centre (<= 0.5 px)
+    grid: np.ndarray  # (S, S) signed distance at each occupied pixel centre (<= 0.5 px), inf
     bounds: np.ndarray
     radius: float
     margin: float
@@ -62,36 +67,44 @@ class ImageChecker:
     def from_image(
         img: np.ndarray, bounds: np.ndarray, radius: float, margin: float = 0.0
     ) -> ImageChecker:
+        bounds = np.asarray(bounds, float)
+        v = np.asarray(img, dtype=np.float64)
+        pix = float(((bounds[1] - bounds[0]) / v.shape[0]).mean())
+        grid = np.where(v >= 1.0, -0.5, 0.5 - v) * pix
+        grid[v <= 0.0] = np.inf
+        return ImageChecker(grid, bounds, radius, margin, pix)
+
+    @functools.cached_property
+    def _centres(self):
+        """``(tree of the occupied centres, their offsets (M,))``; the tree None if none."""
         from scipy.spatial import cKDTree
 
-        bounds = np.asarray(bounds, float)
-        size = img.shape[0]
-        px = (bounds[1] - bounds[0]) / size
-        rows, cols = np.nonzero(img > 0.0)
-        pix = float(px.mean())
+        rows, cols = np.nonzero(np.isfinite(self.grid))
         if not len(rows):
-            return ImageChecker(None, np.zeros(0), bounds, radius, margin, pix)
-        centres = np.c_[bounds[0][0] + (cols + 0.5) * px[0], bounds[1][1] - (rows + 0.5) * px[1]]
-        v = img[rows, cols].astype(float)
-        off = np.where(v >= 1.0, -0.5, 0.5 - v) * pix
-        return ImageChecker(cKDTree(centres), off, bounds, radius, margin, pix)
+            return None, np.zeros(0)
+        lo, hi = self.bounds
+        px = (hi - lo) / self.grid.shape[0]
+        centres = np.c_[lo[0] + (cols + 0.5) * px[0], hi[1] - (rows + 0.5) * px[1]]
+        return cKDTree(centres), self.grid[rows, cols]
 
     def distance(self, q: np.ndarray) -> np.ndarray:
-        """Estimated distance from points ``q (N, 2)`` to the observed obstacles."""
-        if self.tree is None:
+        """Estimated distance from points ``q (N, 2)`` to the observed obstacles (from the
+        ``k`` nearest occupied centres)."""
+        tree, offset = self._centres
+        if tree is None:
             return np.full(len(q), np.inf)
-        k = min(self.k, len(self.offset))
-        d, i = self.tree.query(q, k=k)
+        k = min(self.k, len(offset))
+        d, i = tree.query(q, k=k)
         if k == 1:
             d, i = d[:, None], i[:, None]
-        return (d + self.offset[i]).min(axis=1)
+        return (d + offset[i]).min(axis=1)
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, float).reshape(-1, 2)
+        q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 2))
         lo, hi = self.bounds
         r = self.radius
         inside = np.all((q >= lo + r) & (q <= hi - r), axis=1)
-        return inside & (self.distance(q) > r + self.margin)
+        return inside & image_clear_nb(q, self.grid, lo, hi, r + self.margin)
 
     def motion_sampling(self) -> tuple[float, str]:
         """How :meth:`motions_valid` samples a motion: (step, metric)."""
@@ -99,6 +112,39 @@ class ImageChecker:
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         return sampled_motions_valid(self.states_valid, qa, qb, 0.25 * self.pixel, 2, "l2")
+
+
+@nb.njit(cache=True)
+def image_clear_nb(
+    q: np.ndarray, grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float
+) -> np.ndarray:
+    """``q (N, 2)`` -> ``(N,)``: ``min_c |q - c| + grid[c] > thresh`` over the occupied pixel
+    centres ``c`` of ``grid (S, S)`` (row 0 at the top; ``inf`` where empty). Only centres
+    within ``thresh`` plus the largest offset can reach the threshold, so only the pixels
+    around each point are visited."""
+    s = grid.shape[0]
+    px, py = (hi[0] - lo[0]) / s, (hi[1] - lo[1]) / s
+    reach = thresh + 0.5 * max(px, py)
+    out = np.ones(q.shape[0], dtype=np.bool_)
+    for i in range(q.shape[0]):
+        x, y = q[i, 0], q[i, 1]
+        c0 = max(0, int(np.floor((x - reach - lo[0]) / px - 0.5)))
+        c1 = min(s - 1, int(np.ceil((x + reach - lo[0]) / px - 0.5)))
+        r0 = max(0, int(np.floor((hi[1] - y - reach) / py - 0.5)))
+        r1 = min(s - 1, int(np.ceil((hi[1] - y + reach) / py - 0.5)))
+        for r in range(r0, r1 + 1):
+            dy = hi[1] - (r + 0.5) * py - y
+            for c in range(c0, c1 + 1):
+                off = grid[r, c]
+                if off == np.inf:
+                    continue
+                dx = lo[0] + (c + 0.5) * px - x
+                if np.sqrt(dx * dx + dy * dy) + off <= thresh:
+                    out[i] = False
+                    break
+            if not out[i]:
+                break
+    return out
 
 
 class TruthChecker:

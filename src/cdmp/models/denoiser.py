@@ -14,6 +14,7 @@ from cdmp.models.encoders import (
     ImageEncoder,
     PointNet2Encoder,
 )
+from cdmp.models.fast import fast_unet
 from cdmp.models.layers import SinusoidalEmbedding, mlp
 from cdmp.models.unet import TemporalUnet
 
@@ -92,6 +93,8 @@ class Denoiser(nn.Module):
         ref: torch.Tensor | None = None,
     ) -> torch.Tensor:
         cond = torch.cat([obs_feat, self.cfg_encoder(q), self.time(t)], dim=-1)
+        if not (self.training or torch.is_grad_enabled()):  # sampling: the same, faster
+            return fast_unet(self.unet)(x, cond, ref)
         return self.unet(x, cond, ref)
 
     def n_params(self) -> int:
