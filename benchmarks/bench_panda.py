@@ -6,7 +6,9 @@
 * inverse kinematics: the numba kernel against the numpy reference on the same targets;
 * problems per second for each scene family (IK and validity included);
 * expert plans per second on pre-sampled problems: RRT-Connect + shortcut + smoothing,
-  resampled to 49 states, and an optimising planner with a fixed budget.
+  resampled to 49 states, and an optimising planner with a fixed budget;
+* the learned planners' point-cloud check: the numba grid kernel against a KD-tree query per
+  sphere per sampled state (the first implementation) on the same motions, as a ratio.
 
     python benchmarks/bench_panda.py [--configs 10000] [--problems 40]
 """
@@ -180,6 +182,43 @@ def problems_and_experts(n: int, seed: int) -> None:
         )
 
 
+def cloud_check(n_motions: int, seed: int) -> None:
+    from scipy.spatial import cKDTree
+
+    from cdmp.learned.observe import CloudChecker, observe_cloud
+    from cdmp.robots.panda.robot import Panda
+    from cdmp.scenes import make_domain
+
+    g = np.random.default_rng(seed)
+    panda = Panda()
+    m = panda.model
+    t_kernel = t_tree = 0.0
+    agree = total = 0
+    for i in range(10):
+        p = make_domain("panda-mixed").sample(seed, i)
+        check = CloudChecker(observe_cloud(p, g, 1024, 512), panda, 0.01)
+        qa = p.start + g.normal(0, 0.3, (n_motions // 10, 7))
+        qb = qa + g.normal(0, 0.1, qa.shape)
+        t = time.perf_counter()
+        fast = check.motions_valid(qa, qb)
+        t_kernel += time.perf_counter() - t
+        t = time.perf_counter()
+        tree = cKDTree(check.points)  # the first implementation: per state, per sphere
+        slow = []
+        for a, b in zip(qa, qb):
+            k = max(2, int(np.ceil(np.abs(b - a).max() / panda.resolution)) + 1)
+            q = np.linspace(a, b, k)
+            d, _ = tree.query(m.centres_np(q).reshape(-1, 3))
+            clear = (d.reshape(k, -1) > m.s_local[:, 3] + 0.01).all(axis=1)
+            slow.append(bool(clear.all() and check.alone.states_valid(q).all()))
+        t_tree += time.perf_counter() - t
+        agree += int((fast == np.array(slow)).sum())
+        total += len(qa)
+    print(f"cloud check, {total} motions (|dq| ~ 0.1 rad a joint, 1,024 points): grid kernel "
+          f"{t_kernel / total * 1e6:.0f} us/motion, KD-tree {t_tree / total * 1e6:.0f} us/motion "
+          f"({t_tree / t_kernel:.1f}x); the same answer on {agree} of {total}")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--configs", type=int, default=10000)
@@ -187,6 +226,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
+    cloud_check(2000, a.seed + 4)
     moveit_validity(max(200, a.configs // 10), rng)
     validity(100_000, rng)
     spheres_vs_meshes(a.configs, a.seed + 1)

@@ -163,6 +163,7 @@ SAMPLING_OPTIONS = (
     "candidates",
     "top_candidates",
     "sample_steps",
+    "lower_steps",
     "repair_rounds",
     "repair_samples",
     "replan_rounds",
@@ -506,6 +507,12 @@ def _learned_options(s) -> None:
         help="top-level plans screened per problem before the best are refined",
     )
     g.add_argument("--sample-steps", type=int, default=None, help="DDIM steps per level")
+    g.add_argument(
+        "--lower-steps",
+        type=int,
+        default=None,
+        help="DDIM steps of the levels below the top (0: --sample-steps; repair keeps it)",
+    )
     g.add_argument(
         "--repair-rounds",
         type=int,

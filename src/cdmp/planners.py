@@ -54,8 +54,11 @@ REGISTRY.update(
     {
         "cascade": _diffusion("cascade"),
         "cascade-norepair": _diffusion("cascade-norepair", repair=False),
-        # beyond the paper: what repair leaves invalid is re-planned by RRT-Connect locally
-        "cascade-fallback": _diffusion("cascade-fallback", fallback=True, refine=True),
+        # beyond the paper: refined where no candidate passes the check, then what repair
+        # leaves invalid is re-planned by RRT-Connect locally
+        "cascade-fallback": _diffusion(
+            "cascade-fallback", fallback=True, refine=True, refine_valid=False
+        ),
         # beyond the paper: every candidate refined by a short trajectory optimisation
         # against the observation's distance field before the best is chosen
         "cascade-opt": _diffusion("cascade-opt", refine=True),

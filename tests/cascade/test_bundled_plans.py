@@ -17,6 +17,9 @@ from cdmp.planners import PlannerOptions, make_planner
 from cdmp.planning import bundled_checkpoint
 
 GOLDEN = Path(__file__).parent / "golden" / "nav2d-demo-seed0.json"
+# the sampling the plans were recorded with, where the bundled checkpoint's differs now (its
+# lower level samples in one step since; the recording had every level at sample_steps)
+RECORDED = {"lower_steps": 0}
 
 
 def _demo():
@@ -41,7 +44,7 @@ def test_bundled_cascade_makes_the_recorded_plans(name):
         )
     ps = _demo()
     # no time budget: what the plans are must not hang on how fast the machine is
-    opts = PlannerOptions(time_limit=math.inf)
+    opts = PlannerOptions(time_limit=math.inf, sampling=RECORDED)
     rows, plans = run_planner(make_planner(name, opts), ps, seed=golden["seed"])
     want = golden["plans"][name]
     assert set(want) == {pid for pid, _ in plans}

@@ -120,6 +120,10 @@ class SamplingConfig:
 
     sampler: str = "ddim"
     sample_steps: int = 5  # denoising steps per level
+    # denoising steps of the levels below the top when other than sample_steps (0): they
+    # start from the densified plan above, a smaller correction than repair's (which bends a
+    # reference through an obstacle, and keeps sample_steps)
+    lower_steps: int = 0
     candidates: int = 4  # dense plans per problem, in one batch (the best is kept)
     top_candidates: int = 64  # top-level plans screened (cheaply) before the best are refined
     repair_rounds: int = 1
@@ -142,6 +146,7 @@ class SamplingConfig:
             "sample_steps": 1,
             "candidates": 1,
             "top_candidates": 0,
+            "lower_steps": 0,
             "repair_rounds": 0,
             "repair_samples": 1,
             "replan_rounds": 0,
@@ -254,6 +259,11 @@ class Cascade:
             guide=guide,
         )
 
+    @property
+    def _lower_steps(self) -> int | None:
+        """Denoising steps below the top level (None: ``sample_steps``)."""
+        return self.sampling.lower_steps or None
+
     @torch.no_grad()
     def encode(self, obs: torch.Tensor) -> dict[int, torch.Tensor]:
         """Observation ``(P, S, S)`` -> per-level features ``{k: (P, obs_dim)}`` (once)."""
@@ -299,6 +309,7 @@ class Cascade:
                 last,
                 None,
                 gen,
+                self._lower_steps,
             )
             return stitch(out.reshape(b, n - 1, r + 1, -1))
         win = coarse_windows(coarse)  # (B, W, 3, D)
@@ -307,8 +318,9 @@ class Cascade:
         ref = densify(flat, r)
         first, last = flat[:, 0], flat[:, 2]
         out = self._sample(
-            k, feat.repeat_interleave(w, 0), torch.cat([first, last], -1), first, last, ref, gen
-        )
+            k, feat.repeat_interleave(w, 0), torch.cat([first, last], -1), first, last, ref, gen,
+            self._lower_steps,
+        )  # fmt: skip
         return stitch(out.reshape(b, w, 2 * r + 1, -1))
 
     @torch.no_grad()

@@ -36,7 +36,9 @@ class CascadeVariant:
     the options' ``collision_check``; ``guidance``: a top-level guide (``gt``, ``noisy``,
     ``edmp``), None for the options' (cascade family only); ``fallback``: classical
     re-planning of what is left invalid; ``refine``: every candidate optimised against the
-    observation's distance field before the best is chosen (:mod:`cdmp.cascade.refine`)."""
+    observation's distance field before the best is chosen (:mod:`cdmp.cascade.refine`);
+    ``refine_valid``: refine them also when one already passes the check (for its path; off:
+    refinement only where it is needed to pass, for speed)."""
 
     family: str = "cascade"
     repair: bool = True
@@ -44,6 +46,7 @@ class CascadeVariant:
     guidance: str | None = None
     fallback: bool = False
     refine: bool = False
+    refine_valid: bool = True
 
 
 class CascadePlanner:
@@ -197,7 +200,9 @@ class CascadePlanner:
             cands[:, 0], cands[:, -1] = problem.start, problem.goal
             counts = violations_many(checker, cands).sum(axis=1)
         cut = None
-        if field is not None and deadline.passed():
+        if field is not None and not self.variant.refine_valid and (counts == 0).any():
+            pass  # a candidate passes already
+        elif field is not None and deadline.passed():
             cut = "refine"
         elif field is not None:
             with rec.stage("refine"):

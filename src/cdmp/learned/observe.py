@@ -294,40 +294,58 @@ def observe_cloud(
 
 class CloudChecker:
     """Panda validity against observed obstacle points: every collision sphere must be more
-    than its radius + ``margin`` from every observed point (a KD-tree); joint limits and
-    self-collision are the robot's own model (the robot knows itself). Motions at the robot's
-    joint resolution. Points lie on surfaces only, so a sphere wholly inside a large obstacle
-    is not seen; the planner's results are scored against the true geometry."""
+    than its radius + ``margin`` from every observed point (a hashed grid of the points,
+    queried in numba: :mod:`cdmp.learned.cloud_kernels`); joint limits and self-collision
+    are the robot's own model (the robot knows itself). Each motion is sampled at the robot's
+    joint resolution with its own number of states. Points lie on surfaces only, so a sphere
+    wholly inside a large obstacle is not seen; the planner's results are scored against the
+    true geometry."""
+
+    CELL = 0.04  # m, the grid's cells: about a sphere's radius plus the margin
 
     def __init__(self, points: np.ndarray, robot, margin: float = 0.01):
-        from scipy.spatial import cKDTree
+        from cdmp.learned.cloud_kernels import PointGrid
 
         pts = np.asarray(points, dtype=np.float64)
         if pts.shape[1] == 4:
             pts = pts[pts[:, 3] > 0.5, :3]
-        self.tree = cKDTree(pts) if len(pts) else None
+        self.points = pts
+        self.grid = PointGrid.build(pts, self.CELL)
         self.robot = robot
         self.alone = robot.bind([])
         self.margin = margin
+        m = robot.model
+        self._args = (m.kinematics(), m.s_link, m.s_local, float(margin), self.grid.arrays(),
+                      len(m.origin))  # fmt: skip
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64).reshape(-1, 7)
-        ok = self.alone.states_valid(q)
-        if self.tree is None or not ok.any():
-            return ok
-        m = self.robot.model
-        w = m.centres_np(q[ok])
-        d, _ = self.tree.query(w.reshape(-1, 3))
-        clear = (d.reshape(len(w), -1) > m.s_local[:, 3] + self.margin).all(axis=1)
-        ok[np.nonzero(ok)[0]] = clear
+        from cdmp.learned.cloud_kernels import cloud_states_clear_nb
+
+        q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 7))
+        ok = cloud_states_clear_nb(q, *self._args) if len(self.points) else np.ones(len(q), bool)
+        idx = np.nonzero(ok)[0]
+        ok[idx] = self.alone.states_valid(q[idx])
         return ok
 
-    def motion_sampling(self) -> tuple[float, str]:
-        """How :meth:`motions_valid` samples a motion: (step, metric)."""
-        return self.robot.resolution, "max"
-
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        return sampled_motions_valid(self.states_valid, qa, qb, self.robot.resolution, 7, "max")
+        from cdmp.learned.cloud_kernels import cloud_motions_clear_nb, motion_samples
+
+        qa = np.ascontiguousarray(np.asarray(qa, dtype=np.float64).reshape(-1, 7))
+        qb = np.ascontiguousarray(np.asarray(qb, dtype=np.float64).reshape(-1, 7))
+        counts = motion_samples(qa, qb, self.robot.resolution)
+        ok = (cloud_motions_clear_nb(qa, qb, counts, *self._args) if len(self.points)
+              else np.ones(len(qa), bool))  # fmt: skip
+        idx = np.nonzero(ok)[0]
+        if not len(idx):
+            return ok
+        # the robot's own check (limits, self-collision) at the same samples
+        n = counts[idx]
+        rows = np.repeat(idx, n)
+        first = np.concatenate([[0], np.cumsum(n)[:-1]])
+        t = (np.arange(n.sum()) - np.repeat(first, n)) / np.repeat(n - 1, n)
+        q = (1.0 - t)[:, None] * qa[rows] + t[:, None] * qb[rows]
+        ok[idx] = np.logical_and.reduceat(self.alone.states_valid(q), first)
+        return ok
 
 
 def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarray:

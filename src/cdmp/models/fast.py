@@ -1,8 +1,8 @@
 """An inference-only form of the temporal U-Net (:class:`~cdmp.models.unet.TemporalUnet`):
 the same function, in fewer and cheaper CPU operations.
 
-What it changes, measured on this 2-core CPU (`benchmarks/bench_core.py` prints it against
-the module as a ratio):
+What it changes (`benchmarks/bench_cascade.py` prints its time against the module's, as a
+ratio):
 
 - a convolution of kernel ``k`` is one matrix product over the unfolded horizon
   (``(B*H, C*k) @ (C*k, O)``, weights packed once): oneDNN's 1-D convolution is slower at these

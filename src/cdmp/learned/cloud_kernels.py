@@ -1,0 +1,128 @@
+"""The point-cloud check's kernels: the observed points in a uniform hashed grid (one per
+problem), and the Panda's spheres tested against it along each motion, in numba.
+
+A motion ``qa -> qb`` is sampled at ``n = max(2, ceil(max|qb - qa| / resolution) + 1)``
+evenly spaced states, its own count (not the longest motion's of the batch); a state is clear
+when every sphere centre is more than its radius + margin from every point. The kernel stops
+at the first sphere of a state that touches a point and at the first such state of a motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from cdmp.robots.panda.collision import _sphere_centres
+
+
+@dataclass(frozen=True)
+class PointGrid:
+    """Points ``(M, 3)`` bucketed in cubic cells of side ``cell`` over their bounding box:
+    the points of cell ``c`` (flat index) are ``points[start[c]:start[c + 1]]``."""
+
+    points: np.ndarray  # (M, 3), sorted by cell
+    start: np.ndarray  # (C + 1,) int64
+    lo: np.ndarray  # (3,) the grid's corner
+    dims: np.ndarray  # (3,) int64 cells per axis
+    cell: float
+
+    @staticmethod
+    def build(points: np.ndarray, cell: float = 0.04) -> PointGrid:
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if not len(pts):
+            return PointGrid(pts, np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64), cell)
+        lo = pts.min(axis=0)
+        dims = np.maximum(1, np.ceil((pts.max(axis=0) - lo) / cell).astype(np.int64) + 1)
+        ijk = np.minimum(((pts - lo) / cell).astype(np.int64), dims - 1)
+        flat = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+        order = np.argsort(flat, kind="stable")
+        counts = np.bincount(flat, minlength=int(dims.prod()))
+        start = np.zeros(len(counts) + 1, np.int64)
+        np.cumsum(counts, out=start[1:])
+        return PointGrid(pts[order], start, lo, dims, float(cell))
+
+    def arrays(self) -> tuple:
+        return self.points, self.start, self.lo, self.dims, self.cell
+
+
+@nb.njit(cache=True)
+def _touches(x, y, z, rad, points, start, lo, dims, cell) -> bool:
+    """Whether any point lies within ``rad`` of ``(x, y, z)``."""
+    r2 = rad * rad
+    i0 = max(0, int(np.floor((x - rad - lo[0]) / cell)))
+    i1 = min(dims[0] - 1, int(np.floor((x + rad - lo[0]) / cell)))
+    j0 = max(0, int(np.floor((y - rad - lo[1]) / cell)))
+    j1 = min(dims[1] - 1, int(np.floor((y + rad - lo[1]) / cell)))
+    k0 = max(0, int(np.floor((z - rad - lo[2]) / cell)))
+    k1 = min(dims[2] - 1, int(np.floor((z + rad - lo[2]) / cell)))
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            base = (i * dims[1] + j) * dims[2]
+            for c in range(base + k0, base + k1 + 1):
+                for p in range(start[c], start[c + 1]):
+                    dx = points[p, 0] - x
+                    dy = points[p, 1] - y
+                    dz = points[p, 2] - z
+                    if dx * dx + dy * dy + dz * dz <= r2:
+                        return True
+    return False
+
+
+@nb.njit(cache=True)
+def _state_clear(q, kin, s_link, s_local, margin, grid, frames, centres) -> bool:
+    origin, parent, joint, kind, axis, scale, offset = kin
+    points, start, lo, dims, cell = grid
+    _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
+                    frames, centres)  # fmt: skip
+    for s in range(centres.shape[0]):
+        rad = s_local[s, 3] + margin
+        if _touches(centres[s, 0], centres[s, 1], centres[s, 2], rad, points, start, lo, dims,
+                    cell):  # fmt: skip
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def cloud_states_clear_nb(q, kin, s_link, s_local, margin, grid, n_links):
+    """``q (N, dof)`` -> ``(N,)``: every sphere more than radius + ``margin`` from the points."""
+    frames = np.empty((n_links, 3, 4))
+    centres = np.empty((s_link.shape[0], 3))
+    out = np.empty(q.shape[0], dtype=np.bool_)
+    for i in range(q.shape[0]):
+        out[i] = _state_clear(q[i], kin, s_link, s_local, margin, grid, frames, centres)
+    return out
+
+
+@nb.njit(cache=True)
+def motion_samples(qa, qb, resolution):
+    """Per motion, its sample count ``(N,)``: ``max(2, ceil(max|qb - qa| / resolution) + 1)``."""
+    n = np.empty(qa.shape[0], dtype=np.int64)
+    for i in range(qa.shape[0]):
+        d = 0.0
+        for j in range(qa.shape[1]):
+            d = max(d, abs(qb[i, j] - qa[i, j]))
+        n[i] = max(2, int(np.ceil(d / resolution)) + 1)
+    return n
+
+
+@nb.njit(cache=True)
+def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, margin, grid, n_links):
+    """Motions ``qa[i] -> qb[i] (N, dof)``, each at ``counts[i]`` evenly spaced states (ends
+    included) -> ``(N,)``: every sample clear of the points."""
+    dof = qa.shape[1]
+    frames = np.empty((n_links, 3, 4))
+    centres = np.empty((s_link.shape[0], 3))
+    q = np.empty(dof)
+    out = np.ones(qa.shape[0], dtype=np.bool_)
+    for i in range(qa.shape[0]):
+        n = counts[i]
+        for k in range(n):
+            t = k / (n - 1)
+            for j in range(dof):
+                q[j] = (1.0 - t) * qa[i, j] + t * qb[i, j]
+            if not _state_clear(q, kin, s_link, s_local, margin, grid, frames, centres):
+                out[i] = False
+                break
+    return out
