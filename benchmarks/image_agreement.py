@@ -32,6 +32,8 @@ def main() -> None:
     ap.add_argument("--per-scene", type=int, default=400, help="states of each kind")
     ap.add_argument("--margin", type=float, default=0.01, help="the check's (cascade: 0.01)")
     ap.add_argument("--image-size", type=int, default=64)
+    ap.add_argument("--step", type=float, default=0.0,
+                    help="the check's motion sampling (default: a quarter pixel)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
@@ -51,7 +53,7 @@ def main() -> None:
     for p in tqdm(problems, desc="scenes"):
         truth = robot.bind(p.obstacles)
         img = observe_image(p, robot.bounds, a.image_size)
-        check = ImageChecker.from_image(img, robot.bounds, robot.radius, a.margin)
+        check = ImageChecker.from_image(img, robot.bounds, robot.radius, a.margin, a.step)
         lo, hi = robot.lower + robot.radius, robot.upper - robot.radius
         uni = g.uniform(lo, hi, size=(a.per_scene, 2))
         # near contact: rejection-sample states whose rim is within 2 px of an obstacle

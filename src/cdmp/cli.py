@@ -170,6 +170,7 @@ SAMPLING_OPTIONS = (
     "attempts",
     "observed_guidance",
     "check_margin",
+    "check_image",
 )
 
 
@@ -521,6 +522,13 @@ def _learned_options(s) -> None:
     )
     g.add_argument(
         "--repair-samples", type=int, default=None, help="lowest-level samples per repaired window"
+    )
+    g.add_argument(
+        "--check-image",
+        type=int,
+        default=None,
+        help="2D: pixels a side of the image the observation check renders (0: the "
+        "network's input; default: the checkpoint's)",
     )
     g.add_argument(
         "--check-margin",

@@ -18,8 +18,9 @@ from cdmp.planning import bundled_checkpoint
 
 GOLDEN = Path(__file__).parent / "golden" / "nav2d-demo-seed0.json"
 # the sampling the plans were recorded with, where the bundled checkpoint's differs now (its
-# lower level samples in one step since; the recording had every level at sample_steps)
-RECORDED = {"lower_steps": 0}
+# lower level samples in one step since, and its check renders a finer image of its own; the
+# recording had every level at sample_steps and checked on the network's image)
+RECORDED = {"lower_steps": 0, "check_image": 0, "check_margin": 0.01}
 
 
 def _demo():

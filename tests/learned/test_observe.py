@@ -79,6 +79,42 @@ def test_the_image_check_errs_at_corners_and_a_margin_of_two_thirds_of_a_pixel_c
     assert missed[0.65 * px] == 0
 
 
+def test_a_finer_check_image_with_two_thirds_of_its_pixel_lets_nothing_through():
+    """observed_checker rendering its own 256² image (margin 0.65 of its pixel): no colliding
+    near-contact state or short motion called free in 40 scenes, and fewer free states
+    called colliding than the network's 64² image at the margin that is safe there."""
+    from cdmp.cascade.model import CascadeConfig
+    from cdmp.learned.observe import ImageChecker, observe_image, observed_checker
+    from cdmp.robots import Disk2D
+    from cdmp.scenes import make_domain
+
+    d, robot = make_domain("nav2d"), Disk2D(0.03)
+    cfg = CascadeConfig()
+    g = np.random.default_rng(1)
+    px = 2 / 64
+    missed = extra_fine = extra_coarse = colliding = 0
+    for i in range(40):
+        p = d.sample(2000, i)
+        truth = robot.bind(p.obstacles)
+        img = observe_image(p, robot.bounds, 64)
+        fine = observed_checker(img, robot, cfg, 0.65 * 2 / 256, p, 256)
+        assert fine.grid.shape == (256, 256) and fine.step == 0.25 * px
+        coarse = ImageChecker.from_image(img, robot.bounds, 0.03, 0.65 * px)
+        cand = g.uniform(-0.97, 0.97, size=(20000, 2))
+        near = cand[np.abs(truth.clearance(cand)) <= 2 * px]
+        ends = np.clip(near + g.normal(0, px, near.shape), -0.97, 0.97)
+        bad, free = ~truth.states_valid(near), truth.states_valid(near)
+        bad_m = ~truth.motions_valid(near, ends)
+        colliding += bad.sum()
+        missed += int((fine.states_valid(near) & bad).sum())
+        missed += int((fine.motions_valid(near, ends) & bad_m).sum())
+        extra_fine += int((~fine.states_valid(near) & free).sum())
+        extra_coarse += int((~coarse.states_valid(near) & free).sum())
+    assert colliding > 5000
+    assert missed == 0
+    assert extra_fine < 0.8 * extra_coarse
+
+
 def test_the_image_kernel_equals_the_minimum_over_every_occupied_pixel():
     """image_clear_nb (pixels around each state) against a brute-force minimum over every
     occupied centre, and never more permissive than the k nearest centres (distance)."""

@@ -138,6 +138,9 @@ class SamplingConfig:
     # fresh draws while the plan still fails the observation check (planners with repair)
     attempts: int = 1
     check_margin: float = 0.01  # clearance the observation check asks for
+    # 2D: pixels a side of the scene image the observation check renders for itself (0: it
+    # checks on the network's input image)
+    check_image: int = 0
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -147,6 +150,7 @@ class SamplingConfig:
             "candidates": 1,
             "top_candidates": 0,
             "lower_steps": 0,
+            "check_image": 0,
             "repair_rounds": 0,
             "repair_samples": 1,
             "replan_rounds": 0,

@@ -140,7 +140,8 @@ class CascadePlanner:
             if self.check == "truth":
                 checker = TruthChecker(robot, problem)
             else:
-                checker = observed_checker(obs, robot, c.cfg, sp.check_margin)
+                checker = observed_checker(obs, robot, c.cfg, sp.check_margin, problem,
+                                           sp.check_image)  # fmt: skip
         field = None
         if self.variant.refine:
             with rec.stage("observe"):  # the observation's distance field

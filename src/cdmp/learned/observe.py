@@ -48,8 +48,8 @@ class ImageChecker:
     pixel inside. Since a signed distance is 1-Lipschitz, ``min_c |p - c| + sdf(c)`` over the
     occupied pixel centres ``c`` estimates the distance from ``p`` to the obstacles to within
     about a pixel's curvature error; a state is valid when that exceeds ``radius + margin``.
-    Motions are sampled at a quarter pixel. A binary image (no grey levels, e.g. rasterised
-    points) is treated the same way, conservatively.
+    Motions are sampled at a quarter pixel (or ``step``). A binary image (no grey levels, e.g.
+    rasterised points) is treated the same way, conservatively.
 
     ``states_valid`` takes the minimum over every occupied centre that can reach the
     threshold (a numba kernel over the pixels around each state: :func:`image_clear_nb`);
@@ -62,17 +62,18 @@ class ImageChecker:
     margin: float
     pixel: float
     k: int = 12
+    step: float = 0.0  # motions are sampled this far apart (0: a quarter pixel)
 
     @staticmethod
     def from_image(
-        img: np.ndarray, bounds: np.ndarray, radius: float, margin: float = 0.0
+        img: np.ndarray, bounds: np.ndarray, radius: float, margin: float = 0.0, step: float = 0.0
     ) -> ImageChecker:
         bounds = np.asarray(bounds, float)
         v = np.asarray(img, dtype=np.float64)
         pix = float(((bounds[1] - bounds[0]) / v.shape[0]).mean())
         grid = np.where(v >= 1.0, -0.5, 0.5 - v) * pix
         grid[v <= 0.0] = np.inf
-        return ImageChecker(grid, bounds, radius, margin, pix)
+        return ImageChecker(grid, bounds, radius, margin, pix, step=step)
 
     @functools.cached_property
     def _centres(self):
@@ -108,10 +109,11 @@ class ImageChecker:
 
     def motion_sampling(self) -> tuple[float, str]:
         """How :meth:`motions_valid` samples a motion: (step, metric)."""
-        return 0.25 * self.pixel, "l2"
+        return self.step or 0.25 * self.pixel, "l2"
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        return sampled_motions_valid(self.states_valid, qa, qb, 0.25 * self.pixel, 2, "l2")
+        step = self.step or 0.25 * self.pixel
+        return sampled_motions_valid(self.states_valid, qa, qb, step, 2, "l2")
 
 
 @nb.njit(cache=True)
@@ -357,10 +359,21 @@ def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarra
     return observe_cloud(problem, rng, cfg.n_scene_points, cfg.n_robot_points).astype(np.float32)
 
 
-def observed_checker(obs: np.ndarray, robot, cfg, margin: float):
+def observed_checker(
+    obs: np.ndarray, robot, cfg, margin: float, problem: Problem | None = None, image: int = 0
+):
     """A checker against what the robot sees (``obs`` from :func:`observe`), asking for
-    ``margin`` of clearance."""
+    ``margin`` of clearance. ``image`` > 0: a 2D check on its own rendering of the scene at
+    ``image`` pixels a side (finer than the network's input: tighter, and conservative with
+    a margin of two thirds of its pixel); a problem that brings its own point cloud is
+    checked on the observation itself (a sparse cloud leaves gaps in a fine raster)."""
     if cfg.obs == "image":
         radius = float(getattr(robot, "radius", 0.0))
-        return ImageChecker.from_image(obs, robot.bounds, radius, margin)
+        step = 0.0
+        if image and problem is not None and problem.pointcloud is None:
+            # motions sampled as on the network's image (a quarter of its pixel): the margin
+            # of the finer image covers what the disk sweeps between the samples
+            step = 0.25 * float(np.mean((robot.upper - robot.lower) / obs.shape[0]))
+            obs = observe_image(problem, robot.bounds, image)
+        return ImageChecker.from_image(obs, robot.bounds, radius, margin, step)
     return CloudChecker(obs, robot, margin)
