@@ -4,7 +4,8 @@ problem), and the Panda's spheres tested against it along each motion, in numba.
 A motion ``qa -> qb`` is sampled at ``n = max(2, ceil(max|qb - qa| / resolution) + 1)``
 evenly spaced states, its own count (not the longest motion's of the batch); a state is clear
 when every sphere centre is more than its radius + margin from every point. The kernel stops
-at the first sphere of a state that touches a point and at the first such state of a motion.
+at the first sphere of a state that touches a point and at the first such state of a motion;
+a sphere in a cell whose distance bound exceeds its radius is clear without visiting a point.
 """
 
 from __future__ import annotations
@@ -20,19 +21,24 @@ from cdmp.robots.panda.collision import _sphere_centres
 @dataclass(frozen=True)
 class PointGrid:
     """Points ``(M, 3)`` bucketed in cubic cells of side ``cell`` over their bounding box:
-    the points of cell ``c`` (flat index) are ``points[start[c]:start[c + 1]]``."""
+    the points of cell ``c`` (flat index) are ``points[start[c]:start[c + 1]]``;
+    ``clear[c]`` is a lower bound of the distance from anywhere in cell ``c`` to the points
+    (the distance between cell centres to the nearest occupied cell, less a cell's
+    diagonal), so a ball that fits in it is settled without visiting a point."""
 
     points: np.ndarray  # (M, 3), sorted by cell
     start: np.ndarray  # (C + 1,) int64
     lo: np.ndarray  # (3,) the grid's corner
     dims: np.ndarray  # (3,) int64 cells per axis
     cell: float
+    clear: np.ndarray  # (C,) m
 
     @staticmethod
     def build(points: np.ndarray, cell: float = 0.04) -> PointGrid:
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if not len(pts):
-            return PointGrid(pts, np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64), cell)
+            return PointGrid(pts, np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64), cell,
+                             np.full(1, np.inf))  # fmt: skip
         lo = pts.min(axis=0)
         dims = np.maximum(1, np.ceil((pts.max(axis=0) - lo) / cell).astype(np.int64) + 1)
         ijk = np.minimum(((pts - lo) / cell).astype(np.int64), dims - 1)
@@ -41,15 +47,24 @@ class PointGrid:
         counts = np.bincount(flat, minlength=int(dims.prod()))
         start = np.zeros(len(counts) + 1, np.int64)
         np.cumsum(counts, out=start[1:])
-        return PointGrid(pts[order], start, lo, dims, float(cell))
+        from scipy.ndimage import distance_transform_edt
+
+        edt = distance_transform_edt(counts.reshape(tuple(dims)) == 0) * cell
+        clear = (edt - cell * np.sqrt(3.0)).ravel()
+        return PointGrid(pts[order], start, lo, dims, float(cell), clear)
 
     def arrays(self) -> tuple:
-        return self.points, self.start, self.lo, self.dims, self.cell
+        return self.points, self.start, self.lo, self.dims, self.cell, self.clear
 
 
 @nb.njit(cache=True)
-def _touches(x, y, z, rad, points, start, lo, dims, cell) -> bool:
+def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
     """Whether any point lies within ``rad`` of ``(x, y, z)``."""
+    ci, cj, ck = (int(np.floor((x - lo[0]) / cell)), int(np.floor((y - lo[1]) / cell)),
+                  int(np.floor((z - lo[2]) / cell)))  # fmt: skip
+    if 0 <= ci < dims[0] and 0 <= cj < dims[1] and 0 <= ck < dims[2]:
+        if clear[(ci * dims[1] + cj) * dims[2] + ck] > rad:
+            return False
     r2 = rad * rad
     i0 = max(0, int(np.floor((x - rad - lo[0]) / cell)))
     i1 = min(dims[0] - 1, int(np.floor((x + rad - lo[0]) / cell)))
@@ -73,13 +88,13 @@ def _touches(x, y, z, rad, points, start, lo, dims, cell) -> bool:
 @nb.njit(cache=True)
 def _state_clear(q, kin, s_link, s_local, margin, grid, frames, centres) -> bool:
     origin, parent, joint, kind, axis, scale, offset = kin
-    points, start, lo, dims, cell = grid
+    points, start, lo, dims, cell, clear = grid
     _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
                     frames, centres)  # fmt: skip
     for s in range(centres.shape[0]):
         rad = s_local[s, 3] + margin
         if _touches(centres[s, 0], centres[s, 1], centres[s, 2], rad, points, start, lo, dims,
-                    cell):  # fmt: skip
+                    cell, clear):  # fmt: skip
             return False
     return True
 
