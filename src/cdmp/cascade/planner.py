@@ -201,11 +201,11 @@ class CascadePlanner:
             cands[:, 0], cands[:, -1] = problem.start, problem.goal
             counts = violations_many(checker, cands).sum(axis=1)
         cut = None
-        if field is not None and not self.variant.refine_valid and (counts == 0).any():
-            pass  # a candidate passes already
-        elif field is not None and deadline.passed():
+        # refinement, unless only wanted to pass and a candidate passes already
+        wanted = field is not None and (self.variant.refine_valid or not (counts == 0).any())
+        if wanted and deadline.passed():
             cut = "refine"
-        elif field is not None:
+        elif wanted:
             with rec.stage("refine"):
                 better = self._clip(refine(cands, field, robot), robot)
                 better[:, 0], better[:, -1] = problem.start, problem.goal

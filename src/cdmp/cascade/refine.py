@@ -110,7 +110,7 @@ def _panda_cost(field: DistanceField, robot, margin: float):
     squared hinges on each sphere's observed clearance and on the gaps of the self pairs the
     optimiser watches (only those within 2 cm carry gradients: the rest are far apart); and
     the spheres' reach ``(S, 7)`` (how far each moves per radian of each joint)."""
-    sm = _sphere_model(robot)
+    sm = robot.model.torch_spheres
     r = sm.s_local[:, 3].float()
     pairs = torch.as_tensor(_self_pairs(robot))
 
@@ -136,19 +136,6 @@ def _panda_cost(field: DistanceField, robot, margin: float):
 SELF_GAP = 0.005  # m, kept between the spheres of a watched self pair
 
 
-_SPHERES: dict[str, object] = {}
-
-
-def _sphere_model(robot):
-    """The robot's differentiable sphere model (once per collision model), float32."""
-    from cdmp.robots.panda.collision import SphereModel
-
-    key = robot.model_id
-    if key not in _SPHERES:
-        _SPHERES[key] = SphereModel(robot.model).float()
-    return _SPHERES[key]
-
-
 def _self_pairs(robot) -> np.ndarray:
     """The self-collision sphere pairs the optimiser keeps apart: those of link pairs that
     no distance table covers (a table's pair, e.g. link 5 against the hand, overlaps as
@@ -165,10 +152,9 @@ def field_for(obs: np.ndarray, robot, cfg) -> DistanceField:
     """The distance field of an observation (:func:`cdmp.learned.observe.observe`)."""
     if cfg.obs == "image":
         return DistanceField.from_image(obs, robot.bounds)
-    pts = np.asarray(obs, dtype=np.float64)
-    if pts.shape[1] == 4:
-        pts = pts[pts[:, 3] > 0.5, :3]
-    return DistanceField.from_points(pts, within=REACH)
+    from cdmp.learned.observe import obstacle_points
+
+    return DistanceField.from_points(obstacle_points(obs), within=REACH)
 
 
 # where the Panda's spheres can be (base at the origin): a grid beyond this is never asked

@@ -112,8 +112,8 @@ class ImageChecker:
         return self.step or 0.25 * self.pixel, "l2"
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        step = self.step or 0.25 * self.pixel
-        return sampled_motions_valid(self.states_valid, qa, qb, step, 2, "l2")
+        step, metric = self.motion_sampling()
+        return sampled_motions_valid(self.states_valid, qa, qb, step, 2, metric)
 
 
 @nb.njit(cache=True)
@@ -294,6 +294,13 @@ def observe_cloud(
     )
 
 
+def obstacle_points(cloud: np.ndarray) -> np.ndarray:
+    """The obstacle points ``(M, 3)`` of a cloud: all of an unlabelled ``(N, 3)`` one, the
+    obstacle-labelled rows of a labelled ``(N, 4)`` one (:func:`observe_points`)."""
+    pts = np.asarray(cloud, dtype=np.float64)
+    return pts[pts[:, 3] > 0.5, :3] if pts.shape[1] == 4 else pts
+
+
 class CloudChecker:
     """Panda validity against observed obstacle points: every collision sphere must be more
     than its radius + ``margin`` from every observed point (a hashed grid of the points,
@@ -308,10 +315,7 @@ class CloudChecker:
     def __init__(self, points: np.ndarray, robot, margin: float = 0.01):
         from cdmp.learned.cloud_kernels import PointGrid
 
-        pts = np.asarray(points, dtype=np.float64)
-        if pts.shape[1] == 4:
-            pts = pts[pts[:, 3] > 0.5, :3]
-        self.points = pts
+        self.points = pts = obstacle_points(points)
         self.grid = PointGrid.build(pts, self.CELL)
         self.robot = robot
         self.alone = robot.bind([])

@@ -804,6 +804,11 @@ class PandaModel:
         self.dof = self.description.dof
 
     @functools.cached_property
+    def torch_spheres(self) -> SphereModel:
+        """This model's differentiable spheres (:class:`SphereModel`, float32), made once."""
+        return SphereModel(self).float()
+
+    @functools.cached_property
     def pair_tables(self) -> dict:
         """``{(a, b): PairTable}``: distance certificates for the self pairs that two joints
         move against each other (:func:`cdmp.robots.meshes.pair_tables`), shipped for the

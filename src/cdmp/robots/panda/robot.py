@@ -47,13 +47,17 @@ class PandaChecker:
     self_collision: bool = True
     certified: bool = True
 
+    def _pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The self pairs checked, grouped (``pairs``, ``pairs_start``): none without
+        self-collision."""
+        m = self.model
+        if self.self_collision:
+            return m.pairs, m.pairs_start
+        return m.pairs[:0], m.pairs_start[:1] * 0
+
     def _args(self):
         m, s = self.model, self.scene
-        prs, start = (
-            (m.pairs, m.pairs_start)
-            if self.self_collision
-            else (m.pairs[:0], m.pairs_start[:1] * 0)
-        )
+        prs, start = self._pairs()
         robot = (*m.kinematics(), m.s_link, m.s_local, m.link_ball, prs, start)
         scene = (s.cuboids, s.cylinders, s.spheres, s.balls)
         return (*robot, *scene, m.lower, m.upper, self.margin)
@@ -64,11 +68,7 @@ class PandaChecker:
 
     def _certified_args(self, tables: bool = False):
         m, s = self.model, self.scene
-        prs, start = (
-            (m.pairs, m.pairs_start)
-            if self.self_collision
-            else (m.pairs[:0], m.pairs_start[:1] * 0)
-        )
+        prs, start = self._pairs()
         tabs = m.table_arrays if tables else m.no_tables
         return (CERTIFIED_MIN_STEP, m.kinematics(), m.s_link, m.s_local, m.link_ball, prs, start,
                 (s.cuboids, s.cylinders, s.spheres, s.balls), m.lower, m.upper, self.margin,
@@ -262,8 +262,7 @@ class ConfirmedChecker:
         of the joints that move one but not the other). -1 when they touch."""
         m, sp = self.model, self.spheres
         sc = sp.scene
-        prs, start = (m.pairs, m.pairs_start) if self.self_collision else (
-            m.pairs[:0], m.pairs_start[:1] * 0)  # fmt: skip
+        prs, start = sp._pairs()
         env, grp = self._flags  # written by the kernel
         ds = certified_flags_nb(
             np.ascontiguousarray(q), np.ascontiguousarray(dq), cap, m.kinematics(), m.s_link,
