@@ -8,7 +8,8 @@
 * expert plans per second on pre-sampled problems: RRT-Connect + shortcut + smoothing,
   resampled to 49 states, and an optimising planner with a fixed budget;
 * the learned planners' point-cloud check: the numba grid kernel against a KD-tree query per
-  sphere per sampled state (the first implementation) on the same motions, as a ratio.
+  sphere per sampled state (the first implementation) on the same motions, as a ratio, and
+  against the true obstacles both ways.
 
     python benchmarks/bench_panda.py [--configs 10000] [--problems 40]
 """
@@ -219,6 +220,34 @@ def cloud_check(n_motions: int, seed: int) -> None:
           f"({t_tree / t_kernel:.1f}x); the same answer on {agree} of {total}")  # fmt: skip
 
 
+def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
+    """The cloud check (1,024 + 512 points, margin 0.01, the bundled checkpoint's) against
+    the true obstacles, both ways: states and short motions near the problems' starts."""
+    from cdmp.learned.observe import CloudChecker, observe_cloud
+    from cdmp.robots.panda.robot import Panda
+    from cdmp.scenes import make_domain
+
+    g = np.random.default_rng(seed)
+    panda = Panda()
+    c = {k: np.zeros(4, dtype=np.int64) for k in ("states", "motions")}
+    for i in range(n_scenes):
+        p = make_domain("panda-mixed").sample(seed, i)
+        check = CloudChecker(observe_cloud(p, g, 1024, 512), panda, 0.01)
+        truth = panda.bind(p.obstacles)
+        q = p.start + g.normal(0, 0.5, (per_scene, 7))
+        qb = q + g.normal(0, 0.05, q.shape)
+        pairs = {
+            "states": (check.states_valid(q), truth.states_valid(q)),
+            "motions": (check.motions_valid(q, qb), truth.motions_valid(q, qb)),
+        }
+        for k, (got, want) in pairs.items():
+            c[k] += [(~want).sum(), (~want & got).sum(), want.sum(), (want & ~got).sum()]
+    for k, (nc, missed, nf, extra) in c.items():
+        print(f"cloud check vs truth, {k}: colliding {nc}, called free {missed} "
+              f"({missed / max(nc, 1):.2%}); free {nf}, called colliding {extra} "
+              f"({extra / max(nf, 1):.1%})")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--configs", type=int, default=10000)
@@ -227,6 +256,7 @@ def main() -> None:
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
     cloud_check(2000, a.seed + 4)
+    cloud_agreement(20, 500, a.seed + 5)
     moveit_validity(max(200, a.configs // 10), rng)
     validity(100_000, rng)
     spheres_vs_meshes(a.configs, a.seed + 1)
