@@ -17,8 +17,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
+from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
@@ -221,29 +223,39 @@ def cloud_check(n_motions: int, seed: int) -> None:
 
 
 def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
-    """The cloud check (1,024 + 512 points, margin 0.01, the bundled checkpoint's) against
-    the true obstacles, both ways: states and short motions near the problems' starts."""
-    from cdmp.learned.observe import CloudChecker, observe_cloud
+    """The cloud check against the true obstacles, both ways, on states and short motions
+    near the problems' starts: on the network's own cloud (1,024 + 512 points, margin 0.01)
+    and on the check's own look at the scene (the bundled checkpoint's ``check_points`` and
+    ``check_margin``)."""
+    from cdmp.cascade.model import SamplingConfig
+    from cdmp.learned.observe import CloudChecker, check_points, observe_cloud
+    from cdmp.planning import bundled_checkpoint
     from cdmp.robots.panda.robot import Panda
     from cdmp.scenes import make_domain
 
+    cfg = json.loads((Path(bundled_checkpoint("panda")) / "cascade.json").read_text())
+    sp = SamplingConfig(**cfg["sampling"])
     g = np.random.default_rng(seed)
     panda = Panda()
-    c = {k: np.zeros(4, dtype=np.int64) for k in ("states", "motions")}
+    ways = {"network's cloud, 1024 points, margin 0.010": (0, 0.01),
+            f"check's cloud, {sp.check_points} points, margin {sp.check_margin:.3f}":
+                (sp.check_points, sp.check_margin)}  # fmt: skip
+    c = {(w, k): np.zeros(4, dtype=np.int64) for w in ways for k in ("states", "motions")}
     for i in range(n_scenes):
         p = make_domain("panda-mixed").sample(seed, i)
-        check = CloudChecker(observe_cloud(p, g, 1024, 512), panda, 0.01)
+        obs = observe_cloud(p, g, 1024, 512)
         truth = panda.bind(p.obstacles)
         q = p.start + g.normal(0, 0.5, (per_scene, 7))
         qb = q + g.normal(0, 0.05, q.shape)
-        pairs = {
-            "states": (check.states_valid(q), truth.states_valid(q)),
-            "motions": (check.motions_valid(q, qb), truth.motions_valid(q, qb)),
-        }
-        for k, (got, want) in pairs.items():
-            c[k] += [(~want).sum(), (~want & got).sum(), want.sum(), (want & ~got).sum()]
-    for k, (nc, missed, nf, extra) in c.items():
-        print(f"cloud check vs truth, {k}: colliding {nc}, called free {missed} "
+        want = {"states": truth.states_valid(q), "motions": truth.motions_valid(q, qb)}
+        for w, (n, margin) in ways.items():
+            check = CloudChecker(check_points(obs, p, n, g), panda, margin)
+            got = {"states": check.states_valid(q), "motions": check.motions_valid(q, qb)}
+            for k in want:
+                ok, say = want[k], got[k]
+                c[w, k] += [(~ok).sum(), (~ok & say).sum(), ok.sum(), (ok & ~say).sum()]
+    for (w, k), (nc, missed, nf, extra) in c.items():
+        print(f"cloud check vs truth ({w}), {k}: colliding {nc}, called free {missed} "
               f"({missed / max(nc, 1):.2%}); free {nf}, called colliding {extra} "
               f"({extra / max(nf, 1):.1%})")  # fmt: skip
 
@@ -256,7 +268,7 @@ def main() -> None:
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
     cloud_check(2000, a.seed + 4)
-    cloud_agreement(20, 500, a.seed + 5)
+    cloud_agreement(50, 500, a.seed + 5)
     moveit_validity(max(200, a.configs // 10), rng)
     validity(100_000, rng)
     spheres_vs_meshes(a.configs, a.seed + 1)

@@ -171,6 +171,7 @@ SAMPLING_OPTIONS = (
     "observed_guidance",
     "check_margin",
     "check_image",
+    "check_points",
 )
 
 
@@ -529,6 +530,13 @@ def _learned_options(s) -> None:
         default=None,
         help="2D: pixels a side of the image the observation check renders (0: the "
         "network's input; default: the checkpoint's)",
+    )
+    g.add_argument(
+        "--check-points",
+        type=int,
+        default=None,
+        help="point clouds: obstacle points of the observation check's own look at the scene "
+        "(0: the network's input cloud; default: the checkpoint's)",
     )
     g.add_argument(
         "--check-margin",

@@ -157,6 +157,23 @@ def test_summary_over_valid_problems_only():
     s = summarize(rows)
     assert s["n_valid"] == 2 and s["success_rate"] == 0.5 and s["median_time_s"] == 2.0
     assert s["median_path_length"] == 2.0  # over successes
+    assert s["passed_check"] == 0  # no record: a classical planner's rows
+
+
+def test_plans_the_check_passed_and_the_truth_rejects_are_counted():
+    def row(free, **rec):
+        return {"success": free, "collision_free": free, "goal_reached": True, "time_s": 1.0,
+                "path_length": 1.0, "record": {"violations_after": None, **rec}}  # fmt: skip
+
+    rows = [
+        row(True, violations_after=0),
+        row(False, violations_after=0),  # passed, collides
+        row(False, violations_after=3),  # the planner knew
+        row(False, violations_after=3, fallback="whole"),  # the fallback's plan passed
+        row(True, violations_after=2, fallback="failed"),
+    ]
+    s = summarize(rows)
+    assert s["passed_check"] == 3 and s["passed_check_collides"] == 2
 
 
 def test_registry_and_unknown_planner(capsys, foreign):

@@ -9,10 +9,12 @@ from cdmp.scenes import make_domain
 
 
 def _reference_clear(model, pts, q, margin):
-    """Every sphere more than radius + margin from every point (a KD-tree, numpy FK)."""
-    w = model.centres_np(q)
+    """Every sphere of a moving link (not the base, link 0) more than radius + margin from
+    every point (a KD-tree, numpy FK)."""
+    moving = model.s_link > 0
+    w = model.centres_np(q)[:, moving]
     d, _ = cKDTree(pts).query(w.reshape(-1, 3))
-    return (d.reshape(len(q), -1) > model.s_local[:, 3] + margin).all(axis=1)
+    return (d.reshape(len(q), -1) > model.s_local[moving, 3] + margin).all(axis=1)
 
 
 def test_states_and_motions_equal_the_reference():
@@ -38,8 +40,8 @@ def test_states_and_motions_equal_the_reference():
             n = max(2, int(np.ceil(np.abs(b - a).max() / res)) + 1)
             s = np.linspace(0, 1, n)[:, None]
             states = (1 - s) * a + s * b
-            want.append(bool((_reference_clear(m, pts, states, 0.01)
-                              & check.alone.states_valid(states)).all()))  # fmt: skip
+            want.append(bool(_reference_clear(m, pts, states, 0.01).all()
+                             and check.alone.motions_valid(a[None], b[None])[0]))  # fmt: skip
         got = check.motions_valid(qa, qb)
         np.testing.assert_array_equal(got, np.array(want))
         assert 0 < got.sum() < len(qa)
@@ -51,5 +53,89 @@ def test_an_empty_cloud_leaves_the_robots_own_check():
     q = np.random.default_rng(1).uniform(panda.lower, panda.upper, (200, 7))
     np.testing.assert_array_equal(check.states_valid(q), check.alone.states_valid(q))
     qa, qb = q[:-1], q[:-1] + 0.05
-    want = [check.alone.states_valid(np.linspace(a, b, 4)).all() for a, b in zip(qa, qb)]
-    np.testing.assert_array_equal(check.motions_valid(qa, qb), want)  # 0.05 rad: 4 samples
+    np.testing.assert_array_equal(check.motions_valid(qa, qb), check.alone.motions_valid(qa, qb))
+
+
+def test_the_base_is_not_checked_against_the_cloud():
+    """Points where only the base (link 0, no joint moves it) reaches: every state stays
+    valid; the same points at the hand make the start collide."""
+    panda = Panda()
+    m = panda.model
+    q = np.array([[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]])  # "ready"
+    assert panda.bind([]).states_valid(q).all()
+    w = m.centres_np(q)[0]
+    r = m.s_local[:, 3]
+    base = w[m.s_link == 0] - np.c_[0, 0, 0.9][0] * r[m.s_link == 0, None]  # under the base
+    d = np.linalg.norm(w[m.s_link > 0][:, None] - base[None], axis=-1) - r[m.s_link > 0, None]
+    assert d.min() > 0.01  # no moving sphere is near them
+    assert CloudChecker(base, panda, 0.01).states_valid(q).all()
+    hand = w[m.s_link == m.s_link.max()]
+    assert not CloudChecker(hand, panda, 0.01).states_valid(q).any()
+
+
+def test_the_checks_own_dense_look_lets_no_collision_through():
+    """States near the starts of fresh scenes: the network's sparse cloud (1,024 points)
+    calls some colliding states free; the check's own 32,768 points with a margin of 0.015
+    call none free, and most free states free."""
+    from cdmp.learned.observe import check_points
+
+    g = np.random.default_rng(11)
+    panda = Panda()
+    d = make_domain("panda-mixed")
+    sparse_missed = dense_missed = free = dense_free = 0
+    for i in range(4):
+        p = d.sample(77, i)
+        obs = observe_cloud(p, g, 1024, 128)
+        truth = panda.bind(p.obstacles).states_valid
+        q = p.start + g.normal(0, 0.5, (300, 7))
+        want = truth(q)
+        sparse = CloudChecker(check_points(obs, p, 0, g), panda, 0.01).states_valid(q)
+        dense = CloudChecker(check_points(obs, p, 32768, g), panda, 0.015).states_valid(q)
+        sparse_missed += (sparse & ~want).sum()
+        dense_missed += (dense & ~want).sum()
+        free += want.sum()
+        dense_free += (dense & want).sum()
+    assert sparse_missed > 0
+    assert dense_missed == 0
+    assert dense_free > 0.9 * free
+
+
+def test_a_problems_own_cloud_is_checked_whole():
+    """The network sees a resampled ``n_scene_points`` of a user's cloud; the check all of it."""
+    from dataclasses import replace
+
+    from cdmp.geometry.sampling3d import scene_points
+    from cdmp.learned.observe import check_points
+
+    g = np.random.default_rng(3)
+    p = make_domain("panda-mixed").sample(77, 0)
+    pts = scene_points(p.obstacles, 5000, g)
+    own = replace(p, pointcloud=pts)
+    obs = observe_cloud(own, g, 1024, 128)
+    np.testing.assert_array_equal(check_points(obs, own, 32768, g), pts)
+    assert len(check_points(obs, p, 32768, g)) == 32768
+    np.testing.assert_array_equal(check_points(obs, p, 0, g), obs[obs[:, 3] > 0.5, :3])
+
+
+def test_near_an_end_a_sphere_asks_only_for_the_clearance_it_has_there():
+    """A grasp-like goal 5 mm from a point (the margin is 10 mm): refused without the ends,
+    accepted with them; near it, a state that brings the sphere closer is refused, one that
+    keeps its distance is accepted."""
+    panda = Panda()
+    m = panda.model
+    q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    w = m.centres_np(q0[None])[0]
+    s = int(np.argmax(w[:, 2] * (m.s_link > 0) - 10 * (m.s_link == 0)))  # a high sphere
+    u = np.array([1.0, 0.0, 0.0])
+    pt = (w[s] + (m.s_local[s, 3] + 0.005) * u)[None]
+    assert not CloudChecker(pt, panda, 0.01).states_valid(q0[None])[0]
+    check = CloudChecker(pt, panda, 0.01, ends=q0[None])
+    assert check.states_valid(q0[None])[0]
+    g = np.random.default_rng(0)
+    q = q0 + g.normal(0, 0.02, (400, 7))
+    gap = np.linalg.norm(m.centres_np(q) - pt[None], axis=-1) - m.s_local[:, 3]  # (400, S)
+    closer = gap.min(1) < 0.005 - 1e-4
+    ok = check.states_valid(q)
+    assert closer.any() and not ok[closer].any()
+    kept = (gap.min(1) > 0.005 + 1e-4) & panda.bind([]).states_valid(q)
+    assert kept.any() and ok[kept].all()

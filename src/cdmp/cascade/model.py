@@ -141,6 +141,10 @@ class SamplingConfig:
     # 2D: pixels a side of the scene image the observation check renders for itself (0: it
     # checks on the network's input image)
     check_image: int = 0
+    # point clouds: obstacle points of the check's own look at the scene (a denser cloud
+    # than the network's input; 0: it checks on the network's cloud). A problem that brings
+    # its own cloud is checked on all of its points.
+    check_points: int = 0
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -151,6 +155,7 @@ class SamplingConfig:
             "top_candidates": 0,
             "lower_steps": 0,
             "check_image": 0,
+            "check_points": 0,
             "repair_rounds": 0,
             "repair_samples": 1,
             "replan_rounds": 0,

@@ -16,6 +16,7 @@ from cdmp.data.hierarchy import densify
 from cdmp.learned.frame import frame_for, into_frame, plan_back
 from cdmp.learned.observe import (
     TruthChecker,
+    check_points,
     observe,
     observed_checker,
     violations,
@@ -137,15 +138,18 @@ class CascadePlanner:
             if guide is None and c.cfg.obs == "image" and sp.observed_guidance > 0:
                 guide = observed_guide(obs, c, radius, sp.guidance_clearance, sp.observed_guidance)
         with rec.stage("check"):
+            seen = None  # a point cloud model's check (and refinement) looks for itself
+            if c.cfg.obs != "image":
+                seen = check_points(obs, problem, sp.check_points, rng)
             if self.check == "truth":
                 checker = TruthChecker(robot, problem)
             else:
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin, problem,
-                                           sp.check_image)  # fmt: skip
+                                           sp.check_image, seen)  # fmt: skip
         field = None
         if self.variant.refine:
             with rec.stage("observe"):  # the observation's distance field
-                field = field_for(obs, robot, c.cfg)
+                field = field_for(obs if seen is None else seen, robot, c.cfg)
 
         def screen(coarse: torch.Tensor) -> np.ndarray:
             # violations of each top-level plan, linearly densified to the dense resolution

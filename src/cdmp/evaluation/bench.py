@@ -94,6 +94,7 @@ def summarize(rows: Sequence[dict]) -> dict:
     times = np.array([r["time_s"] for r in valid])
     lengths = [r["path_length"] for r in valid if r["success"] and r["path_length"] is not None]
     stages = stage_times(valid)
+    passed = [r for r in valid if passed_check(r)]
     return {
         "n_valid": n,
         "success_rate": rate("success"),
@@ -106,7 +107,18 @@ def summarize(rows: Sequence[dict]) -> dict:
         # per stage, over every valid problem (0 where a plan did not need the stage)
         "median_stage_s": {k: float(np.median(v)) for k, v in stages.items()},
         "mean_stage_s": {k: float(np.mean(v)) for k, v in stages.items()},
+        # learned planners: plans their own (observation) check passed, and of those the ones
+        # the true geometry rejects (the check let a collision through)
+        "passed_check": len(passed),
+        "passed_check_collides": sum(not r["collision_free"] for r in passed),
     }
+
+
+def passed_check(row: dict) -> bool:
+    """Whether a result row's planner believed its plan free: its observation check passed
+    the plan it returned (after repair, or the classical fallback's plan)."""
+    rec = row.get("record") or {}
+    return rec.get("violations_after") == 0 or rec.get("fallback") in ("segments", "whole")
 
 
 def stage_times(rows: Sequence[dict]) -> dict[str, np.ndarray]:
@@ -245,6 +257,9 @@ def results_table(results: dict, title: str | None = None):
         for n, v in results["planners"].items()
     }
     cols = ["planner", "success", "coll-free", "goal", "t median", "t p95", "length"]
+    lied = any(r.get("passed_check") for r in results["planners"].values())
+    if lied:
+        cols.append("check passed, collides")
     if any(errors.values()):
         cols.append("crashed")
     for col in cols:
@@ -259,6 +274,9 @@ def results_table(results: dict, title: str | None = None):
             _fmt_time(r["median_time_s"]),
             _fmt_time(r["p95_time_s"]),
             "-" if ml is None else f"{ml:.3f}",
+            *([f"{r.get('passed_check_collides', 0)} of {r['passed_check']}"
+               if r.get("passed_check") else "-"] if lied else []),  # fmt: skip
+            *([str(errors[name])] if any(errors.values()) else []),
         )
     return t
 

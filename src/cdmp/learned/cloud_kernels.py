@@ -1,6 +1,11 @@
 """The point-cloud check's kernels: the observed points in a uniform hashed grid (one per
 problem), and the Panda's spheres tested against it along each motion, in numba.
 
+Each sphere asks for ``margin`` of clearance, except near the problem's ends: the start and
+goal are given (free by contract) and may lie closer to a surface than the margin (a grasp),
+so within ``near`` (max joint distance, rad) of an end a sphere asks only for the clearance
+it has there (``relief``, between 0 and the margin).
+
 A motion ``qa -> qb`` is sampled at ``n = max(2, ceil(max|qb - qa| / resolution) + 1)``
 evenly spaced states, its own count (not the longest motion's of the batch); a state is clear
 when every sphere centre is more than its radius + margin from every point. The kernel stops
@@ -86,13 +91,27 @@ def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
 
 
 @nb.njit(cache=True)
-def _state_clear(q, kin, s_link, s_local, margin, grid, frames, centres) -> bool:
+def _margins(q, margin, ends, relief, near, out):
+    """Each sphere's margin ``out (S,)`` at ``q``: ``margin``, or an end's ``relief`` within
+    ``near`` of it."""
+    out[:] = margin
+    for e in range(ends.shape[0]):
+        d = 0.0
+        for j in range(q.shape[0]):
+            d = max(d, abs(q[j] - ends[e, j]))
+        if d <= near:
+            for s in range(out.shape[0]):
+                out[s] = min(out[s], relief[e, s])
+
+
+@nb.njit(cache=True)
+def _state_clear(q, kin, s_link, s_local, margins, grid, frames, centres) -> bool:
     origin, parent, joint, kind, axis, scale, offset = kin
     points, start, lo, dims, cell, clear = grid
     _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
                     frames, centres)  # fmt: skip
     for s in range(centres.shape[0]):
-        rad = s_local[s, 3] + margin
+        rad = s_local[s, 3] + margins[s]
         if _touches(centres[s, 0], centres[s, 1], centres[s, 2], rad, points, start, lo, dims,
                     cell, clear):  # fmt: skip
             return False
@@ -100,13 +119,49 @@ def _state_clear(q, kin, s_link, s_local, margin, grid, frames, centres) -> bool
 
 
 @nb.njit(cache=True)
-def cloud_states_clear_nb(q, kin, s_link, s_local, margin, grid, n_links):
-    """``q (N, dof)`` -> ``(N,)``: every sphere more than radius + ``margin`` from the points."""
+def cloud_states_clear_nb(q, kin, s_link, s_local, margin, grid, n_links, ends, relief, near):
+    """``q (N, dof)`` -> ``(N,)``: every sphere more than radius + its margin from the points
+    (``ends (E, dof)``, ``relief (E, S)``: module docstring)."""
     frames = np.empty((n_links, 3, 4))
     centres = np.empty((s_link.shape[0], 3))
+    margins = np.empty(s_link.shape[0])
     out = np.empty(q.shape[0], dtype=np.bool_)
     for i in range(q.shape[0]):
-        out[i] = _state_clear(q[i], kin, s_link, s_local, margin, grid, frames, centres)
+        _margins(q[i], margin, ends, relief, near, margins)
+        out[i] = _state_clear(q[i], kin, s_link, s_local, margins, grid, frames, centres)
+    return out
+
+
+@nb.njit(cache=True)
+def sphere_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
+    """``q (dof,)`` -> each sphere's clearance ``(S,)`` (distance to the nearest point less
+    its radius), at most ``cap``."""
+    origin, parent, joint, kind, axis, scale, offset = kin
+    points, start, lo, dims, cell, clear = grid
+    frames = np.empty((n_links, 3, 4))
+    centres = np.empty((s_link.shape[0], 3))
+    _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
+                    frames, centres)  # fmt: skip
+    out = np.full(s_link.shape[0], cap)
+    for s in range(centres.shape[0]):
+        x, y, z = centres[s, 0], centres[s, 1], centres[s, 2]
+        w = s_local[s, 3] + cap
+        i0 = max(0, int(np.floor((x - w - lo[0]) / cell)))
+        i1 = min(dims[0] - 1, int(np.floor((x + w - lo[0]) / cell)))
+        j0 = max(0, int(np.floor((y - w - lo[1]) / cell)))
+        j1 = min(dims[1] - 1, int(np.floor((y + w - lo[1]) / cell)))
+        k0 = max(0, int(np.floor((z - w - lo[2]) / cell)))
+        k1 = min(dims[2] - 1, int(np.floor((z + w - lo[2]) / cell)))
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                base = (i * dims[1] + j) * dims[2]
+                for c in range(base + k0, base + k1 + 1):
+                    for p in range(start[c], start[c + 1]):
+                        dx = points[p, 0] - x
+                        dy = points[p, 1] - y
+                        dz = points[p, 2] - z
+                        d = np.sqrt(dx * dx + dy * dy + dz * dz) - s_local[s, 3]
+                        out[s] = min(out[s], d)
     return out
 
 
@@ -123,12 +178,14 @@ def motion_samples(qa, qb, resolution):
 
 
 @nb.njit(cache=True)
-def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, margin, grid, n_links):
+def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, margin, grid, n_links, ends,
+                           relief, near):  # fmt: skip
     """Motions ``qa[i] -> qb[i] (N, dof)``, each at ``counts[i]`` evenly spaced states (ends
     included) -> ``(N,)``: every sample clear of the points."""
     dof = qa.shape[1]
     frames = np.empty((n_links, 3, 4))
     centres = np.empty((s_link.shape[0], 3))
+    margins = np.empty(s_link.shape[0])
     q = np.empty(dof)
     out = np.ones(qa.shape[0], dtype=np.bool_)
     for i in range(qa.shape[0]):
@@ -137,7 +194,8 @@ def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, margin, grid, n
             t = k / (n - 1)
             for j in range(dof):
                 q[j] = (1.0 - t) * qa[i, j] + t * qb[i, j]
-            if not _state_clear(q, kin, s_link, s_local, margin, grid, frames, centres):
+            _margins(q, margin, ends, relief, near, margins)
+            if not _state_clear(q, kin, s_link, s_local, margins, grid, frames, centres):
                 out[i] = False
                 break
     return out

@@ -311,9 +311,14 @@ class CloudChecker:
     true geometry."""
 
     CELL = 0.04  # m, the grid's cells: about a sphere's radius plus the margin
+    NEAR = 0.1  # rad (max joint distance): how near an end its spheres' relief holds
 
-    def __init__(self, points: np.ndarray, robot, margin: float = 0.01):
-        from cdmp.learned.cloud_kernels import PointGrid
+    def __init__(
+        self, points: np.ndarray, robot, margin: float = 0.01, ends: np.ndarray | None = None
+    ):
+        """``ends (E, 7)``: the problem's start and goal (free by contract): within
+        :attr:`NEAR` of one, a sphere asks only for the clearance it has there."""
+        from cdmp.learned.cloud_kernels import PointGrid, sphere_clearances_nb
 
         self.points = pts = obstacle_points(points)
         self.grid = PointGrid.build(pts, self.CELL)
@@ -321,8 +326,26 @@ class CloudChecker:
         self.alone = robot.bind([])
         self.margin = margin
         m = robot.model
-        self._args = (m.kinematics(), m.s_link, m.s_local, float(margin), self.grid.arrays(),
-                      len(m.origin))  # fmt: skip
+        # a link no joint moves (the base) is where it is in every state: its contact with
+        # the scene is the scene's, not the plan's, and the observation cannot improve on the
+        # start's check of it
+        kin = m.kinematics()
+        parent, kind = kin[1], kin[3]
+        static = np.zeros(len(parent), dtype=bool)
+        for i in range(len(parent)):
+            static[i] = kind[i] == 0 and (parent[i] < 0 or static[parent[i]])
+        moving = ~static[m.s_link]
+        s_link = np.ascontiguousarray(m.s_link[moving])
+        s_local = np.ascontiguousarray(m.s_local[moving])
+        grid = self.grid.arrays()
+        self.ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64).reshape(-1, 7)
+        relief = np.array([sphere_clearances_nb(e, kin, s_link, s_local, float(margin), grid,
+                                                len(m.origin)) for e in self.ends])  # fmt: skip
+        # a hair less than the clearance there: the end itself stays clear
+        relief = relief.reshape(len(self.ends), len(s_link)) - 1e-6
+        self.relief = np.clip(relief, 0.0, margin)
+        self._args = (kin, s_link, s_local, float(margin), grid, len(m.origin), self.ends,
+                      self.relief, self.NEAR)  # fmt: skip
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
         from cdmp.learned.cloud_kernels import cloud_states_clear_nb
@@ -342,15 +365,8 @@ class CloudChecker:
         ok = (cloud_motions_clear_nb(qa, qb, counts, *self._args) if len(self.points)
               else np.ones(len(qa), bool))  # fmt: skip
         idx = np.nonzero(ok)[0]
-        if not len(idx):
-            return ok
-        # the robot's own check (limits, self-collision) at the same samples
-        n = counts[idx]
-        rows = np.repeat(idx, n)
-        first = np.concatenate([[0], np.cumsum(n)[:-1]])
-        t = (np.arange(n.sum()) - np.repeat(first, n)) / np.repeat(n - 1, n)
-        q = (1.0 - t)[:, None] * qa[rows] + t[:, None] * qb[rows]
-        ok[idx] = np.logical_and.reduceat(self.alone.states_valid(q), first)
+        if len(idx):  # the robot's own motion check (limits, self-collision between samples)
+            ok[idx] = self.alone.motions_valid(qa[idx], qb[idx])
         return ok
 
 
@@ -363,14 +379,31 @@ def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarra
     return observe_cloud(problem, rng, cfg.n_scene_points, cfg.n_robot_points).astype(np.float32)
 
 
+def check_points(
+    obs: np.ndarray, problem: Problem | None, n: int, rng: np.random.Generator
+) -> np.ndarray:
+    """The obstacle points ``(M, 3)`` a point-cloud check is made on: a problem's own cloud
+    whole (the network sees a resampled ``n_scene_points`` of it), else ``n`` > 0 fresh
+    points of the scene's surfaces (the sensor looked at more closely than the network's
+    input: 4,096 points over a 3 x 3 m floor leave 3 cm between neighbours, room for a
+    finger to slip between), else the network's observation ``obs``."""
+    if problem is not None and problem.pointcloud is not None:
+        return obstacle_points(problem.pointcloud)
+    if n > 0 and problem is not None:
+        return scene_points(problem.obstacles, n, rng)
+    return obstacle_points(obs)
+
+
 def observed_checker(
-    obs: np.ndarray, robot, cfg, margin: float, problem: Problem | None = None, image: int = 0
-):
+    obs: np.ndarray, robot, cfg, margin: float, problem: Problem | None = None, image: int = 0,
+    points: np.ndarray | None = None,
+):  # fmt: skip
     """A checker against what the robot sees (``obs`` from :func:`observe`), asking for
     ``margin`` of clearance. ``image`` > 0: a 2D check on its own rendering of the scene at
     ``image`` pixels a side (finer than the network's input: tighter, and conservative with
     a margin of two thirds of its pixel); a problem that brings its own point cloud is
-    checked on the observation itself (a sparse cloud leaves gaps in a fine raster)."""
+    checked on the observation itself (a sparse cloud leaves gaps in a fine raster). A point
+    cloud model is checked on ``points`` when given (:func:`check_points`), else on ``obs``."""
     if cfg.obs == "image":
         radius = float(getattr(robot, "radius", 0.0))
         step = 0.0
@@ -380,4 +413,5 @@ def observed_checker(
             step = 0.25 * float(np.mean((robot.upper - robot.lower) / obs.shape[0]))
             obs = observe_image(problem, robot.bounds, image)
         return ImageChecker.from_image(obs, robot.bounds, radius, margin, step)
-    return CloudChecker(obs, robot, margin)
+    ends = None if problem is None else np.stack([problem.start, problem.goal])
+    return CloudChecker(obs if points is None else points, robot, margin, ends)
