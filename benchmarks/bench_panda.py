@@ -225,7 +225,7 @@ def cloud_check(n_motions: int, seed: int) -> None:
 def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
     """The cloud check against the true obstacles, both ways, on states and short motions
     near the problems' starts: on the network's own cloud (1,024 + 512 points, margin 0.01)
-    and on the check's own look at the scene (the bundled checkpoint's ``check_points`` and
+    and on the check's own look at the scene (the bundled checkpoint's ``check_spacing`` and
     ``check_margin``)."""
     from cdmp.cascade.model import SamplingConfig
     from cdmp.learned.observe import CloudChecker, check_points, observe_cloud
@@ -238,8 +238,8 @@ def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
     g = np.random.default_rng(seed)
     panda = Panda()
     ways = {"network's cloud, 1024 points, margin 0.010": (0, 0.01),
-            f"check's cloud, {sp.check_points} points, margin {sp.check_margin:.3f}":
-                (sp.check_points, sp.check_margin)}  # fmt: skip
+            f"check's grid, spacing {sp.check_spacing}, margin {sp.check_margin:.3f}":
+                (sp.check_spacing, sp.check_margin)}  # fmt: skip
     c = {(w, k): np.zeros(4, dtype=np.int64) for w in ways for k in ("states", "motions")}
     for i in range(n_scenes):
         p = make_domain("panda-mixed").sample(seed, i)
@@ -249,7 +249,7 @@ def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
         qb = q + g.normal(0, 0.05, q.shape)
         want = {"states": truth.states_valid(q), "motions": truth.motions_valid(q, qb)}
         for w, (n, margin) in ways.items():
-            check = CloudChecker(check_points(obs, p, n, g), panda, margin)
+            check = CloudChecker(check_points(obs, p, n), panda, margin)
             got = {"states": check.states_valid(q), "motions": check.motions_valid(q, qb)}
             for k in want:
                 ok, say = want[k], got[k]

@@ -171,7 +171,7 @@ SAMPLING_OPTIONS = (
     "observed_guidance",
     "check_margin",
     "check_image",
-    "check_points",
+    "check_spacing",
 )
 
 
@@ -532,11 +532,12 @@ def _learned_options(s) -> None:
         "network's input; default: the checkpoint's)",
     )
     g.add_argument(
-        "--check-points",
-        type=int,
+        "--check-spacing",
+        type=float,
         default=None,
-        help="point clouds: obstacle points of the observation check's own look at the scene "
-        "(0: the network's input cloud; default: the checkpoint's)",
+        help="point clouds: spacing (m) of the even grid of surface points the observation "
+        "check looks at the scene with (0: the network's input cloud; default: the "
+        "checkpoint's); it lets nothing through when --check-margin >= spacing / sqrt(2)",
     )
     g.add_argument(
         "--check-margin",

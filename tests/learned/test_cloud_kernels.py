@@ -75,8 +75,8 @@ def test_the_base_is_not_checked_against_the_cloud():
 
 def test_the_checks_own_dense_look_lets_no_collision_through():
     """States near the starts of fresh scenes: the network's sparse cloud (1,024 points)
-    calls some colliding states free; the check's own 32,768 points with a margin of 0.015
-    call none free, and most free states free."""
+    calls some colliding states free; the check's own even grid (spacing 0.02) with a margin
+    of 0.015 calls none free, and most free states free."""
     from cdmp.learned.observe import check_points
 
     g = np.random.default_rng(11)
@@ -89,8 +89,8 @@ def test_the_checks_own_dense_look_lets_no_collision_through():
         truth = panda.bind(p.obstacles).states_valid
         q = p.start + g.normal(0, 0.5, (300, 7))
         want = truth(q)
-        sparse = CloudChecker(check_points(obs, p, 0, g), panda, 0.01).states_valid(q)
-        dense = CloudChecker(check_points(obs, p, 32768, g), panda, 0.015).states_valid(q)
+        sparse = CloudChecker(check_points(obs, p, 0), panda, 0.01).states_valid(q)
+        dense = CloudChecker(check_points(obs, p, 0.02), panda, 0.015).states_valid(q)
         sparse_missed += (sparse & ~want).sum()
         dense_missed += (dense & ~want).sum()
         free += want.sum()
@@ -112,30 +112,37 @@ def test_a_problems_own_cloud_is_checked_whole():
     pts = scene_points(p.obstacles, 5000, g)
     own = replace(p, pointcloud=pts)
     obs = observe_cloud(own, g, 1024, 128)
-    np.testing.assert_array_equal(check_points(obs, own, 32768, g), pts)
-    assert len(check_points(obs, p, 32768, g)) == 32768
-    np.testing.assert_array_equal(check_points(obs, p, 0, g), obs[obs[:, 3] > 0.5, :3])
+    np.testing.assert_array_equal(check_points(obs, own, 0.02), pts)
+    assert len(check_points(obs, p, 0.02)) > 20000
+    np.testing.assert_array_equal(check_points(obs, p, 0), obs[obs[:, 3] > 0.5, :3])
 
 
 def test_near_an_end_a_sphere_asks_only_for_the_clearance_it_has_there():
     """A grasp-like goal 5 mm from a point (the margin is 10 mm): refused without the ends,
-    accepted with them; near it, a state that brings the sphere closer is refused, one that
-    keeps its distance is accepted."""
+    accepted with them; near it, each sphere asks for its clearance at the end, tapering to
+    the whole margin at ``NEAR``: states inside that are refused, those outside accepted."""
     panda = Panda()
     m = panda.model
     q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    moving = m.s_link > 0
     w = m.centres_np(q0[None])[0]
-    s = int(np.argmax(w[:, 2] * (m.s_link > 0) - 10 * (m.s_link == 0)))  # a high sphere
-    u = np.array([1.0, 0.0, 0.0])
-    pt = (w[s] + (m.s_local[s, 3] + 0.005) * u)[None]
+    s = int(np.argmax(np.where(moving, w[:, 2], -np.inf)))  # a high sphere
+    pt = (w[s] + (m.s_local[s, 3] + 0.005) * np.array([1.0, 0.0, 0.0]))[None]
     assert not CloudChecker(pt, panda, 0.01).states_valid(q0[None])[0]
     check = CloudChecker(pt, panda, 0.01, ends=q0[None])
     assert check.states_valid(q0[None])[0]
+
+    def gaps(q):  # (N, S) each moving sphere's clearance from the point
+        c = m.centres_np(q)[:, moving]
+        return np.linalg.norm(c - pt[None], axis=-1) - m.s_local[moving, 3]
+
+    relief = np.clip(gaps(q0[None])[0] - 1e-6, 0.0, 0.01)
     g = np.random.default_rng(0)
-    q = q0 + g.normal(0, 0.02, (400, 7))
-    gap = np.linalg.norm(m.centres_np(q) - pt[None], axis=-1) - m.s_local[:, 3]  # (400, S)
-    closer = gap.min(1) < 0.005 - 1e-4
+    q = q0 + g.normal(0, 0.02, (600, 7))
+    t = np.minimum(1.0, np.abs(q - q0).max(1) / check.NEAR)[:, None]
+    asks = (1 - t) * relief + t * 0.01  # (N, S)
+    slack = (gaps(q) - asks).min(1)
     ok = check.states_valid(q)
-    assert closer.any() and not ok[closer].any()
-    kept = (gap.min(1) > 0.005 + 1e-4) & panda.bind([]).states_valid(q)
-    assert kept.any() and ok[kept].all()
+    inside, outside = slack < -1e-4, (slack > 1e-4) & panda.bind([]).states_valid(q)
+    assert inside.any() and not ok[inside].any()
+    assert outside.any() and ok[outside].all()

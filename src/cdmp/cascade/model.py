@@ -141,10 +141,11 @@ class SamplingConfig:
     # 2D: pixels a side of the scene image the observation check renders for itself (0: it
     # checks on the network's input image)
     check_image: int = 0
-    # point clouds: obstacle points of the check's own look at the scene (a denser cloud
-    # than the network's input; 0: it checks on the network's cloud). A problem that brings
-    # its own cloud is checked on all of its points.
-    check_points: int = 0
+    # point clouds: the spacing (m) of the even grid of surface points the check looks at the
+    # scene with (closer than the network's input; 0: it checks on the network's cloud); no
+    # collision gets through when check_margin >= check_spacing / sqrt(2). A problem that
+    # brings its own cloud is checked on all of its points.
+    check_spacing: float = 0.0
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -155,7 +156,6 @@ class SamplingConfig:
             "top_candidates": 0,
             "lower_steps": 0,
             "check_image": 0,
-            "check_points": 0,
             "repair_rounds": 0,
             "repair_samples": 1,
             "replan_rounds": 0,
@@ -165,7 +165,7 @@ class SamplingConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ValueError(f"sampling {name} must be an integer >= {low}, got {v!r}")
-        for name in ("observed_guidance", "guidance_clearance", "check_margin"):
+        for name in ("observed_guidance", "guidance_clearance", "check_margin", "check_spacing"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"sampling {name} must be >= 0, got {getattr(self, name)!r}")
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,7 @@ class CascadePlanner:
         kind = variant.guidance or (options.guidance if variant.family == "cascade" else None)
         self.guide = guide_factory(kind) if kind else None  # factory(problem, cascade, r, gen)
         self._cascades: dict[str, Cascade] = {}
+        self._field_s = 0.0  # what the last distance field took to make (refinement's budget)
 
     def cascade_for(self, robot_name: str) -> Cascade:
         """The checkpoint's cascade with the options' sampling overrides applied (once)."""
@@ -140,23 +142,32 @@ class CascadePlanner:
         with rec.stage("check"):
             seen = None  # a point cloud model's check (and refinement) looks for itself
             if c.cfg.obs != "image":
-                seen = check_points(obs, problem, sp.check_points, rng)
+                seen = check_points(obs, problem, sp.check_spacing)
             if self.check == "truth":
                 checker = TruthChecker(robot, problem)
             else:
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin, problem,
                                            sp.check_image, seen)  # fmt: skip
         field = None
-        if self.variant.refine:
-            with rec.stage("observe"):  # the observation's distance field
-                field = field_for(obs if seen is None else seen, robot, c.cfg)
+        if self.variant.refine:  # the observation's distance field, made when first needed
+            made: list = []
+
+            def field():
+                if not made:
+                    t0 = time.perf_counter()
+                    with rec.stage("observe"):
+                        made.append(field_for(obs if seen is None else seen, robot, c.cfg))
+                    self._field_s = time.perf_counter() - t0
+                return made[0]
+
+        ranker = checker.for_screening() if hasattr(checker, "for_screening") else checker
 
         def screen(coarse: torch.Tensor) -> np.ndarray:
             # violations of each top-level plan, linearly densified to the dense resolution
             r = c.cfg.T // (coarse.shape[1] - 1)
             lin = c.denorm(densify(coarse, r)).cpu().numpy().astype(np.float64)
             lengths = np.linalg.norm(np.diff(lin, axis=1), axis=2).sum(axis=1)
-            return violations_many(checker, lin).sum(axis=1) + 1e-3 * lengths
+            return violations_many(ranker, lin).sum(axis=1) + 1e-3 * lengths
 
         # a single full-horizon model has nothing cheap to screen
         top_n = sp.top_candidates if c.cfg.levels > 1 else None
@@ -193,7 +204,7 @@ class CascadePlanner:
         self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec, deadline,
         field=None,
     ):  # fmt: skip
-        """One batch of candidates (refined against ``field`` when given), the best of them
+        """One batch of candidates (refined against ``field()`` when given), the best of them
         repaired: ``(trajectory (H, D), what this draw did)``; its ``violations_after``
         counts the violations left under the planner's check, its ``out_of_time`` the step
         the deadline cut. Stage times go to ``rec``."""
@@ -207,11 +218,15 @@ class CascadePlanner:
         cut = None
         # refinement, unless only wanted to pass and a candidate passes already
         wanted = field is not None and (self.variant.refine_valid or not (counts == 0).any())
-        if wanted and deadline.passed():
+        # what is left must hold the field (as long as it took last time) and some steps
+        if wanted and deadline.left() < REFINE_NEEDS * self._field_s:
             cut = "refine"
         elif wanted:
-            with rec.stage("refine"):
-                better = self._clip(refine(cands, field, robot), robot)
+            f = field()  # counted under "observe"
+            with rec.stage("refine"):  # as many steps as the deadline leaves
+                better = self._clip(refine(cands, f, robot, stop=deadline.passed), robot)
+            if deadline.passed():
+                cut = "refine"
                 better[:, 0], better[:, -1] = problem.start, problem.goal
             with rec.stage("check"):  # a refined candidate replaces its seed unless worse
                 after = violations_many(checker, better).sum(axis=1)
@@ -261,6 +276,9 @@ class CascadePlanner:
         return traj, draw
 
 
+# refinement is tried when the time left is at least this times the last distance field's
+# cost (on a 2-core CPU the Panda's field takes 0.15 s and 30 steps 0.35 s; a disk's 24 ms all)
+REFINE_NEEDS = 2.0
 FALLBACK_SHARE = 0.5  # of the time budget, kept for the classical fallback
 FALLBACK_CAP_S = 60.0  # the fallback's budget when the planner has none (time_limit inf)
 

@@ -185,9 +185,11 @@ def _tunnel_guard(step, clear, reach, h: int, between: int) -> torch.Tensor:
 
 
 def refine(
-    trajs: np.ndarray, field: DistanceField, robot, cfg: RefineConfig = RefineConfig()
-) -> np.ndarray:
-    """Optimise plans ``trajs (B, H, D)`` (ends fixed) -> ``(B, H, D)`` float64."""
+    trajs: np.ndarray, field: DistanceField, robot, cfg: RefineConfig = RefineConfig(),
+    stop=None,
+) -> np.ndarray:  # fmt: skip
+    """Optimise plans ``trajs (B, H, D)`` (ends fixed) -> ``(B, H, D)`` float64. ``stop``: a
+    callable that says when time is up (the iterate so far is returned)."""
     x0 = torch.as_tensor(np.asarray(trajs), dtype=torch.float32)
     b, h, d = x0.shape
     if h < 3 or cfg.iterations <= 0:
@@ -212,6 +214,8 @@ def refine(
     opt = torch.optim.Adam([inner], lr=cfg.lr * float(span.mean()))
     t = torch.linspace(0, 1, cfg.between + 2)[1:-1]
     for _ in range(cfg.iterations):
+        if stop is not None and stop():
+            break
         x = torch.cat([x0[:, :1], inner, x0[:, -1:]], 1)
         mid = x[:, :-1, None] + t[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
         pts = torch.cat([x, mid.reshape(b, -1, d)], 1)

@@ -274,11 +274,16 @@ def results_table(results: dict, title: str | None = None):
             _fmt_time(r["median_time_s"]),
             _fmt_time(r["p95_time_s"]),
             "-" if ml is None else f"{ml:.3f}",
-            *([f"{r.get('passed_check_collides', 0)} of {r['passed_check']}"
-               if r.get("passed_check") else "-"] if lied else []),  # fmt: skip
+            *([_lied(r)] if lied else []),
             *([str(errors[name])] if any(errors.values()) else []),
         )
     return t
+
+
+def _lied(summary: dict) -> str:
+    """``"k of n"``: of the plans a planner's check passed, those that collide."""
+    n = summary.get("passed_check")
+    return f"{summary.get('passed_check_collides', 0)} of {n}" if n else "-"
 
 
 def stages_table(results: dict, title: str | None = None):

@@ -1,7 +1,9 @@
 """Points on 3D scenes: what a depth camera would give of the obstacles, as MπNets uses.
 
 ``scene_points``: points on the obstacles' surfaces, in proportion to their areas;
-``scene_points_rows``: the same for many packed dataset rows at once. (The robot's own points
+``scene_points_rows``: the same for many packed dataset rows at once; ``surface_grid``: an
+even grid on every surface, no point of which is farther than ``spacing / sqrt(2)`` from a
+grid point (a closer look than random points, whose gaps have no bound). (The robot's own points
 are the robot's business: ``cdmp.robots.panda.surface``.)
 """
 
@@ -24,6 +26,64 @@ def _area(o: Obstacle) -> float:
     if isinstance(o, Sphere):
         return 4 * np.pi * o.radius**2
     raise ValueError(f"not a 3D obstacle: {o.type}")
+
+
+def _grid(a: float, b: float, spacing: float) -> np.ndarray:
+    """Cell centres ``(n, 2)`` of the coarsest grid over ``[-a/2, a/2] x [-b/2, b/2]`` whose
+    cells are no wider than ``spacing`` on either side."""
+    na, nb = max(1, int(np.ceil(a / spacing))), max(1, int(np.ceil(b / spacing)))
+    u = (np.arange(na) + 0.5) / na * a - a / 2
+    v = (np.arange(nb) + 0.5) / nb * b - b / 2
+    return np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
+
+
+def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
+    """One primitive's surface grid (world frame) -> ``(n, 3)``: every point of the surface
+    within ``spacing / sqrt(2)`` of one (measured along the surface, so also in space)."""
+    if isinstance(o, Sphere):  # a latitude-longitude grid, rows spaced along the meridian
+        rows = max(1, int(np.ceil(np.pi * o.radius / spacing)))
+        pts = []
+        for i in range(rows):
+            th = (i + 0.5) / rows * np.pi
+            ring = max(1, int(np.ceil(2 * np.pi * o.radius * np.sin(th) / spacing)))
+            ph = (np.arange(ring) + 0.5) / ring * 2 * np.pi
+            pts.append(np.c_[np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph),
+                             np.full(ring, np.cos(th))])  # fmt: skip
+        return np.asarray(o.center) + o.radius * np.concatenate(pts)
+    r = quat_to_matrix(o.quaternion)
+    if isinstance(o, Cuboid):
+        a, b, c = o.size
+        loc = []
+        for axis, (u, v) in enumerate(((1, 2), (0, 2), (0, 1))):
+            uv = _grid(o.size[u], o.size[v], spacing)
+            for sign in (1.0, -1.0):
+                f = np.zeros((len(uv), 3))
+                f[:, u], f[:, v] = uv[:, 0], uv[:, 1]
+                f[:, axis] = sign * o.size[axis] / 2
+                loc.append(f)
+        loc = np.concatenate(loc)
+    else:  # cylinder: the side unrolled, and each cap's square cells, those past the rim on it
+        rad, h = o.radius, o.height
+        side = _grid(2 * np.pi * rad, h, spacing)
+        th = side[:, 0] / rad
+        loc = [np.c_[rad * np.cos(th), rad * np.sin(th), side[:, 1]]]
+        cap = _grid(2 * rad, 2 * rad, spacing)
+        d = np.linalg.norm(cap, axis=1)
+        cap = cap[d < rad + spacing]
+        cap = cap * np.minimum(1.0, rad / np.maximum(np.linalg.norm(cap, axis=1), 1e-12))[:, None]
+        for z in (h / 2, -h / 2):
+            loc.append(np.c_[cap, np.full(len(cap), z)])
+        loc = np.concatenate(loc)
+    return loc @ r.T + np.asarray(o.center)
+
+
+def surface_grid(obstacles: Sequence[Obstacle], spacing: float) -> np.ndarray:
+    """An even grid on every obstacle's surface -> ``(M, 3)``: each point of every surface
+    lies within ``spacing / sqrt(2)`` of a grid point, so a sphere that reaches into an
+    obstacle through its surface comes within its radius + ``spacing / sqrt(2)`` of one."""
+    if not len(obstacles):
+        return np.zeros((0, 3))
+    return np.concatenate([_surface_grid(o, spacing) for o in obstacles])
 
 
 def _on_surface(o: Obstacle, n: int, rng: np.random.Generator) -> np.ndarray:

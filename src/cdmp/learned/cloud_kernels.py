@@ -3,8 +3,9 @@ problem), and the Panda's spheres tested against it along each motion, in numba.
 
 Each sphere asks for ``margin`` of clearance, except near the problem's ends: the start and
 goal are given (free by contract) and may lie closer to a surface than the margin (a grasp),
-so within ``near`` (max joint distance, rad) of an end a sphere asks only for the clearance
-it has there (``relief``, between 0 and the margin).
+so at an end a sphere asks only for the clearance it has there (``relief``, between 0 and
+the margin), and for more with the distance from it, the full margin from ``near`` (max joint
+distance, rad) on.
 
 A motion ``qa -> qb`` is sampled at ``n = max(2, ceil(max|qb - qa| / resolution) + 1)``
 evenly spaced states, its own count (not the longest motion's of the batch); a state is clear
@@ -92,16 +93,17 @@ def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
 
 @nb.njit(cache=True)
 def _margins(q, margin, ends, relief, near, out):
-    """Each sphere's margin ``out (S,)`` at ``q``: ``margin``, or an end's ``relief`` within
-    ``near`` of it."""
+    """Each sphere's margin ``out (S,)`` at ``q``: ``margin``, less near an end (module
+    docstring)."""
     out[:] = margin
     for e in range(ends.shape[0]):
         d = 0.0
         for j in range(q.shape[0]):
             d = max(d, abs(q[j] - ends[e, j]))
-        if d <= near:
+        if d < near:  # the relief tapers from the end's clearance there to the margin
+            w = d / near
             for s in range(out.shape[0]):
-                out[s] = min(out[s], relief[e, s])
+                out[s] = min(out[s], (1.0 - w) * relief[e, s] + w * margin)
 
 
 @nb.njit(cache=True)

@@ -16,7 +16,7 @@ import numba as nb
 import numpy as np
 
 from cdmp.geometry import Scene2D, render_occupancy
-from cdmp.geometry.sampling3d import scene_points, scene_points_rows
+from cdmp.geometry.sampling3d import scene_points, scene_points_rows, surface_grid
 from cdmp.types import Obstacle, Problem
 
 
@@ -305,10 +305,14 @@ class CloudChecker:
     """Panda validity against observed obstacle points: every collision sphere must be more
     than its radius + ``margin`` from every observed point (a hashed grid of the points,
     queried in numba: :mod:`cdmp.learned.cloud_kernels`); joint limits and self-collision
-    are the robot's own model (the robot knows itself). Each motion is sampled at the robot's
-    joint resolution with its own number of states. Points lie on surfaces only, so a sphere
-    wholly inside a large obstacle is not seen; the planner's results are scored against the
-    true geometry."""
+    are the robot's own model (the robot knows itself), its motions checked as the robot
+    checks them. Each motion is sampled at the robot's joint resolution with its own number
+    of states. The base (a link no joint moves) is left out: where it is, it is in every
+    state. When no point of a surface is farther than ``margin`` from an observed point (an
+    even grid of spacing ``margin * sqrt(2)``: :func:`check_points`), a sphere that reaches
+    through that surface is always seen; random points promise nothing. Points lie on surfaces
+    only, so a sphere wholly inside a large obstacle is not seen; the planner's results are
+    scored against the true geometry."""
 
     CELL = 0.04  # m, the grid's cells: about a sphere's radius plus the margin
     NEAR = 0.1  # rad (max joint distance): how near an end its spheres' relief holds
@@ -316,8 +320,9 @@ class CloudChecker:
     def __init__(
         self, points: np.ndarray, robot, margin: float = 0.01, ends: np.ndarray | None = None
     ):
-        """``ends (E, 7)``: the problem's start and goal (free by contract): within
-        :attr:`NEAR` of one, a sphere asks only for the clearance it has there."""
+        """``ends (E, 7)``: the problem's start and goal (free by contract, and perhaps
+        nearer a surface than the margin): at one a sphere asks only for the clearance it has
+        there, and for the whole margin from :attr:`NEAR` away on."""
         from cdmp.learned.cloud_kernels import PointGrid, sphere_clearances_nb
 
         self.points = pts = obstacle_points(points)
@@ -325,6 +330,8 @@ class CloudChecker:
         self.robot = robot
         self.alone = robot.bind([])
         self.margin = margin
+        self.sampled_self = False
+        self.resolution = robot.resolution  # rad, between a motion's samples
         m = robot.model
         # a link no joint moves (the base) is where it is in every state: its contact with
         # the scene is the scene's, not the plan's, and the observation cannot improve on the
@@ -338,7 +345,8 @@ class CloudChecker:
         s_link = np.ascontiguousarray(m.s_link[moving])
         s_local = np.ascontiguousarray(m.s_local[moving])
         grid = self.grid.arrays()
-        self.ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64).reshape(-1, 7)
+        ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64)
+        self.ends = ends.reshape(-1, 7)
         relief = np.array([sphere_clearances_nb(e, kin, s_link, s_local, float(margin), grid,
                                                 len(m.origin)) for e in self.ends])  # fmt: skip
         # a hair less than the clearance there: the end itself stays clear
@@ -361,13 +369,35 @@ class CloudChecker:
 
         qa = np.ascontiguousarray(np.asarray(qa, dtype=np.float64).reshape(-1, 7))
         qb = np.ascontiguousarray(np.asarray(qb, dtype=np.float64).reshape(-1, 7))
-        counts = motion_samples(qa, qb, self.robot.resolution)
+        counts = motion_samples(qa, qb, self.resolution)
         ok = (cloud_motions_clear_nb(qa, qb, counts, *self._args) if len(self.points)
               else np.ones(len(qa), bool))  # fmt: skip
         idx = np.nonzero(ok)[0]
-        if len(idx):  # the robot's own motion check (limits, self-collision between samples)
+        if not len(idx):
+            return ok
+        if not self.sampled_self:  # the robot's own motion check (between samples too)
             ok[idx] = self.alone.motions_valid(qa[idx], qb[idx])
+            return ok
+        n = counts[idx]  # its state check at the same samples
+        rows = np.repeat(idx, n)
+        first = np.concatenate([[0], np.cumsum(n)[:-1]])
+        t = (np.arange(n.sum()) - np.repeat(first, n)) / np.repeat(n - 1, n)
+        q = (1.0 - t)[:, None] * qa[rows] + t[:, None] * qb[rows]
+        ok[idx] = np.logical_and.reduceat(self.alone.states_valid(q), first)
         return ok
+
+    SCREEN_COARSER = 3  # the screening check's motion samples: this times fewer
+
+    def for_screening(self) -> CloudChecker:
+        """The same check, coarser: motions sampled :attr:`SCREEN_COARSER` times less finely
+        and the robot's own collisions tested only at the samples (not by its certified
+        motion check, ten times dearer): for ranking many candidates, not for passing one."""
+        import copy
+
+        c = copy.copy(self)
+        c.sampled_self = True
+        c.resolution = self.resolution * self.SCREEN_COARSER
+        return c
 
 
 def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarray:
@@ -379,18 +409,17 @@ def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarra
     return observe_cloud(problem, rng, cfg.n_scene_points, cfg.n_robot_points).astype(np.float32)
 
 
-def check_points(
-    obs: np.ndarray, problem: Problem | None, n: int, rng: np.random.Generator
-) -> np.ndarray:
+def check_points(obs: np.ndarray, problem: Problem | None, spacing: float) -> np.ndarray:
     """The obstacle points ``(M, 3)`` a point-cloud check is made on: a problem's own cloud
-    whole (the network sees a resampled ``n_scene_points`` of it), else ``n`` > 0 fresh
-    points of the scene's surfaces (the sensor looked at more closely than the network's
-    input: 4,096 points over a 3 x 3 m floor leave 3 cm between neighbours, room for a
-    finger to slip between), else the network's observation ``obs``."""
+    whole (the network sees a resampled ``n_scene_points`` of it), else for ``spacing`` > 0
+    an even grid of that spacing on the scene's surfaces (the sensor looked at more closely
+    than the network's input: 4,096 random points over a 3 x 3 m floor leave gaps of 3 cm
+    and more, room for a finger to slip through; the grid leaves none wider than
+    ``spacing / sqrt(2)``), else the network's observation ``obs``."""
     if problem is not None and problem.pointcloud is not None:
         return obstacle_points(problem.pointcloud)
-    if n > 0 and problem is not None:
-        return scene_points(problem.obstacles, n, rng)
+    if spacing > 0 and problem is not None:
+        return surface_grid(problem.obstacles, spacing)
     return obstacle_points(obs)
 
 
