@@ -260,6 +260,41 @@ def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
               f"({extra / max(nf, 1):.1%})")  # fmt: skip
 
 
+def cloud_agreement_at_ends(n_problems: int, per_problem: int, seed: int) -> None:
+    """The bundled checkpoint's cloud check near the problems' starts and goals (which may lie
+    nearer a surface than the margin), with and without its relief there: ends refused, and
+    states and short motions within about 0.04 rad of an end against the true obstacles."""
+    from cdmp.cascade.model import SamplingConfig
+    from cdmp.learned.observe import CloudChecker, check_points
+    from cdmp.planning import bundled_checkpoint
+    from cdmp.robots.panda.robot import Panda
+    from cdmp.scenes import make_domain
+
+    cfg = json.loads((Path(bundled_checkpoint("panda")) / "cascade.json").read_text())
+    sp = SamplingConfig(**cfg["sampling"])
+    g = np.random.default_rng(seed)
+    panda = Panda()
+    c = {k: np.zeros(7, dtype=np.int64) for k in ("with relief", "without")}
+    for i in range(n_problems):
+        p = make_domain("panda-mixed").sample(seed, i)
+        truth = panda.bind(p.obstacles)
+        ends = np.stack([p.start, p.goal])
+        q = ends[g.integers(0, 2, per_problem)] + g.normal(0, 0.04, (per_problem, 7))
+        qb = q + g.normal(0, 0.03, q.shape)
+        ok, okm = truth.states_valid(q), truth.motions_valid(q, qb)
+        pts = check_points(None, p, sp.check_spacing)
+        for k in c:
+            check = CloudChecker(pts, panda, sp.check_margin, ends if k == "with relief" else None)
+            say, saym = check.states_valid(q), check.motions_valid(q, qb)
+            c[k] += [(~check.states_valid(ends)).sum(), (~ok).sum(), (~ok & say).sum(), ok.sum(),
+                     (ok & ~say).sum(), (~okm & saym).sum(), (okm & ~saym).sum()]  # fmt: skip
+    for k, (refused, nc, missed, nf, extra, mm, me) in c.items():
+        print(f"cloud check near the ends ({k}): ends refused {refused} of {2 * n_problems}; "
+              f"colliding states {nc}, called free {missed}; free {nf}, called colliding "
+              f"{extra} ({extra / max(nf, 1):.1%}); motions: {mm} colliding called free, "
+              f"{me} free called colliding")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--configs", type=int, default=10000)
@@ -268,7 +303,8 @@ def main() -> None:
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed)
     cloud_check(2000, a.seed + 4)
-    cloud_agreement(50, 500, a.seed + 5)
+    cloud_agreement(50, 500, a.seed + 6)  # seed + 5 tuned the check: not reported
+    cloud_agreement_at_ends(60, 400, a.seed + 7)
     moveit_validity(max(200, a.configs // 10), rng)
     validity(100_000, rng)
     spheres_vs_meshes(a.configs, a.seed + 1)

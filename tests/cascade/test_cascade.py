@@ -222,3 +222,20 @@ def test_panda_cascade_trains_and_plans_on_point_clouds(panda_tiny_data, tmp_pat
     np.testing.assert_allclose(r.trajectory[0], p.start)
     np.testing.assert_allclose(r.trajectory[-1], p.goal)
     assert robot.within_limits(r.trajectory).all()
+
+
+def test_seven_dimensional_references_bend_square_to_their_chord_both_ways():
+    g = torch.Generator().manual_seed(0)
+    ref = torch.linspace(0, 1, 17)[:, None] * torch.linspace(-0.5, 0.5, 7)[None]
+    v = reference_variants(ref, 7, 0.3, g)
+    assert v.shape == (7, 17, 7)
+    torch.testing.assert_close(v[0], ref)
+    torch.testing.assert_close(v[:, 0], ref[0].expand(7, 7))
+    torch.testing.assert_close(v[:, -1], ref[-1].expand(7, 7), atol=1e-6, rtol=0)
+    off = v[1:, 8] - ref[8]  # (6, 7) the bends at mid-window
+    chord = (ref[-1] - ref[0]) / (ref[-1] - ref[0]).norm()
+    torch.testing.assert_close(off @ chord, torch.zeros(6), atol=1e-5, rtol=0)
+    torch.testing.assert_close(off[0::2], -off[1::2])  # each direction both ways
+    torch.testing.assert_close(off[0::2].norm(dim=1), torch.tensor([0.1, 0.2, 0.3]))
+    dirs = off[0::2] / off[0::2].norm(dim=1, keepdim=True)
+    assert (dirs @ dirs.T - torch.eye(3)).abs().max() < 0.99  # three different directions

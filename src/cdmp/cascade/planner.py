@@ -218,16 +218,21 @@ class CascadePlanner:
         cut = None
         # refinement, unless only wanted to pass and a candidate passes already
         wanted = field is not None and (self.variant.refine_valid or not (counts == 0).any())
-        # what is left must hold the field (as long as it took last time) and some steps
-        if wanted and deadline.left() < REFINE_NEEDS * self._field_s:
+        # with a fallback to leave time for, refinement is tried only when what is left can
+        # hold the field (as long as it took last time) and some steps; each time it is not,
+        # that estimate shrinks, so a slow first field (a cold start) is measured again
+        if wanted and self.variant.fallback and deadline.left() < REFINE_NEEDS * self._field_s:
+            wanted, cut = False, "refine"
+            self._field_s *= 0.8
+        if wanted and deadline.passed():
             cut = "refine"
         elif wanted:
             f = field()  # counted under "observe"
             with rec.stage("refine"):  # as many steps as the deadline leaves
                 better = self._clip(refine(cands, f, robot, stop=deadline.passed), robot)
+                better[:, 0], better[:, -1] = problem.start, problem.goal
             if deadline.passed():
                 cut = "refine"
-                better[:, 0], better[:, -1] = problem.start, problem.goal
             with rec.stage("check"):  # a refined candidate replaces its seed unless worse
                 after = violations_many(checker, better).sum(axis=1)
                 keep = after <= counts
@@ -276,8 +281,9 @@ class CascadePlanner:
         return traj, draw
 
 
-# refinement is tried when the time left is at least this times the last distance field's
-# cost (on a 2-core CPU the Panda's field takes 0.15 s and 30 steps 0.35 s; a disk's 24 ms all)
+# with a fallback, refinement is tried when the time left is at least this times the last
+# distance field's cost (on a 2-core CPU the Panda's field takes 0.15 s and 30 steps 0.35 s;
+# a disk's field and steps 24 ms together)
 REFINE_NEEDS = 2.0
 FALLBACK_SHARE = 0.5  # of the time budget, kept for the classical fallback
 FALLBACK_CAP_S = 60.0  # the fallback's budget when the planner has none (time_limit inf)

@@ -47,22 +47,35 @@ def repair_windows(bad: np.ndarray, min_len: int) -> list[tuple[int, int]]:
     return out
 
 
-def reference_variants(ref: torch.Tensor, n: int, scale: float) -> torch.Tensor:
+def reference_variants(
+    ref: torch.Tensor, n: int, scale: float, gen: torch.Generator | None = None
+) -> torch.Tensor:
     """``n`` versions of a window's reference ``(H, D)``: the invalid states themselves first,
-    then the same bent to either side by a smooth bump (zero at the ends) of growing height
-    (``scale`` normalised units at most). The lowest level trusts its reference; bent ones let
-    it find the way around an obstacle that the invalid states run through."""
+    then the same bent by a smooth bump (zero at the ends) of growing height (``scale``
+    normalised units at most), to either side of the chord: in 2D along its normal, in more
+    dimensions along directions drawn at random (``gen``) square to the chord, each taken
+    both ways. The lowest level trusts its reference; bent ones let it find the way around
+    an obstacle that the invalid states run through."""
     h, d = ref.shape
     out = [ref]
     chord = ref[-1] - ref[0]
-    normal = torch.zeros(d, dtype=ref.dtype)
-    if d == 2 and float(chord.norm()) > 1e-9:
-        normal = torch.stack([-chord[1], chord[0]]) / chord.norm()
-    else:
-        normal[0] = 1.0
+    length = float(chord.norm())
     bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
     k = 1
+    normal = torch.zeros(d, dtype=ref.dtype)
     while len(out) < n:
+        if k % 2:  # a new direction for each pair of bends
+            if d == 2 and length > 1e-9:
+                normal = torch.stack([-chord[1], chord[0]]) / length
+            elif d == 2 or gen is None:
+                normal = torch.zeros(d, dtype=ref.dtype)
+                normal[0] = 1.0
+            else:
+                r = torch.randn(d, generator=gen, dtype=torch.float32).to(ref)
+                if length > 1e-9:
+                    u = chord / length
+                    r = r - (r @ u) * u
+                normal = r / r.norm().clamp(min=1e-12)
         amp = scale * ((k + 1) // 2) / max(1, n // 2)
         sign = 1.0 if k % 2 else -1.0
         out.append(ref + sign * amp * bump * normal)
@@ -105,7 +118,7 @@ def repair(
             refs.append(resample_index(x[None, a : b + 1], h1)[0])
         first = torch.stack(firsts).repeat_interleave(samples, 0)
         last = torch.stack(lasts).repeat_interleave(samples, 0)
-        ref = torch.cat([reference_variants(r, samples, bend) for r in refs])
+        ref = torch.cat([reference_variants(r, samples, bend, gen) for r in refs])
         out = cascade.refine_segments(feat.expand(len(first), -1), first, last, ref, gen)
         out = cascade.denorm(out).cpu().numpy().astype(np.float64)
         splice_best(traj, wins, out, samples, checker)
