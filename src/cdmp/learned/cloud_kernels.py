@@ -64,14 +64,10 @@ class PointGrid:
 
 
 @nb.njit(cache=True)
-def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
-    """Whether any point lies within ``rad`` of ``(x, y, z)``."""
-    ci, cj, ck = (int(np.floor((x - lo[0]) / cell)), int(np.floor((y - lo[1]) / cell)),
-                  int(np.floor((z - lo[2]) / cell)))  # fmt: skip
-    if 0 <= ci < dims[0] and 0 <= cj < dims[1] and 0 <= ck < dims[2]:
-        if clear[(ci * dims[1] + cj) * dims[2] + ck] > rad:
-            return False
-    r2 = rad * rad
+def _nearest2(x, y, z, rad, points, start, lo, dims, cell, enough2) -> float:
+    """The least squared distance from ``(x, y, z)`` to the points of the cells within
+    ``rad`` of it (inf when there are none); it stops at the first within ``enough2``."""
+    best = np.inf
     i0 = max(0, int(np.floor((x - rad - lo[0]) / cell)))
     i1 = min(dims[0] - 1, int(np.floor((x + rad - lo[0]) / cell)))
     j0 = max(0, int(np.floor((y - rad - lo[1]) / cell)))
@@ -86,9 +82,22 @@ def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
                     dx = points[p, 0] - x
                     dy = points[p, 1] - y
                     dz = points[p, 2] - z
-                    if dx * dx + dy * dy + dz * dz <= r2:
-                        return True
-    return False
+                    best = min(best, dx * dx + dy * dy + dz * dz)
+                    if best <= enough2:
+                        return best
+    return best
+
+
+@nb.njit(cache=True)
+def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
+    """Whether any point lies within ``rad`` of ``(x, y, z)``."""
+    ci, cj, ck = (int(np.floor((x - lo[0]) / cell)), int(np.floor((y - lo[1]) / cell)),
+                  int(np.floor((z - lo[2]) / cell)))  # fmt: skip
+    if 0 <= ci < dims[0] and 0 <= cj < dims[1] and 0 <= ck < dims[2]:
+        if clear[(ci * dims[1] + cj) * dims[2] + ck] > rad:
+            return False
+    r2 = rad * rad
+    return _nearest2(x, y, z, rad, points, start, lo, dims, cell, r2) <= r2
 
 
 @nb.njit(cache=True)
@@ -146,24 +155,10 @@ def sphere_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
                     frames, centres)  # fmt: skip
     out = np.full(s_link.shape[0], cap)
     for s in range(centres.shape[0]):
-        x, y, z = centres[s, 0], centres[s, 1], centres[s, 2]
-        w = s_local[s, 3] + cap
-        i0 = max(0, int(np.floor((x - w - lo[0]) / cell)))
-        i1 = min(dims[0] - 1, int(np.floor((x + w - lo[0]) / cell)))
-        j0 = max(0, int(np.floor((y - w - lo[1]) / cell)))
-        j1 = min(dims[1] - 1, int(np.floor((y + w - lo[1]) / cell)))
-        k0 = max(0, int(np.floor((z - w - lo[2]) / cell)))
-        k1 = min(dims[2] - 1, int(np.floor((z + w - lo[2]) / cell)))
-        for i in range(i0, i1 + 1):
-            for j in range(j0, j1 + 1):
-                base = (i * dims[1] + j) * dims[2]
-                for c in range(base + k0, base + k1 + 1):
-                    for p in range(start[c], start[c + 1]):
-                        dx = points[p, 0] - x
-                        dy = points[p, 1] - y
-                        dz = points[p, 2] - z
-                        d = np.sqrt(dx * dx + dy * dy + dz * dz) - s_local[s, 3]
-                        out[s] = min(out[s], d)
+        r = s_local[s, 3]
+        d2 = _nearest2(centres[s, 0], centres[s, 1], centres[s, 2], r + cap, points, start, lo,
+                       dims, cell, -1.0)  # fmt: skip
+        out[s] = min(cap, np.sqrt(d2) - r)
     return out
 
 

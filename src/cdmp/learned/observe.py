@@ -337,11 +337,7 @@ class CloudChecker:
         # the scene is the scene's, not the plan's, and the observation cannot improve on the
         # start's check of it
         kin = m.kinematics()
-        parent, kind = kin[1], kin[3]
-        static = np.zeros(len(parent), dtype=bool)
-        for i in range(len(parent)):
-            static[i] = kind[i] == 0 and (parent[i] < 0 or static[parent[i]])
-        moving = ~static[m.s_link]
+        moving = m.reach.any(axis=1)  # a sphere that some joint moves
         s_link = np.ascontiguousarray(m.s_link[moving])
         s_local = np.ascontiguousarray(m.s_local[moving])
         grid = self.grid.arrays()
