@@ -63,7 +63,7 @@ class PointGrid:
         return self.points, self.start, self.lo, self.dims, self.cell, self.clear
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _nearest2(x, y, z, rad, points, start, lo, dims, cell, enough2) -> float:
     """The least squared distance from ``(x, y, z)`` to the points of the cells within
     ``rad`` of it (inf when there are none); it stops at the first within ``enough2``."""
@@ -82,9 +82,11 @@ def _nearest2(x, y, z, rad, points, start, lo, dims, cell, enough2) -> float:
                     dx = points[p, 0] - x
                     dy = points[p, 1] - y
                     dz = points[p, 2] - z
-                    best = min(best, dx * dx + dy * dy + dz * dz)
-                    if best <= enough2:
-                        return best
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 < best:
+                        if d2 <= enough2:
+                            return d2
+                        best = d2
     return best
 
 
