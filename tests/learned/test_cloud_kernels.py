@@ -146,3 +146,13 @@ def test_near_an_end_a_sphere_asks_only_for_the_clearance_it_has_there():
     inside, outside = slack < -1e-4, (slack > 1e-4) & panda.bind([]).states_valid(q)
     assert inside.any() and not ok[inside].any()
     assert outside.any() and ok[outside].all()
+
+
+def test_points_out_of_the_arms_reach_are_dropped_and_could_never_be_touched():
+    panda = Panda()
+    m = panda.model
+    q = np.random.default_rng(4).uniform(panda.lower, panda.upper, (20000, 7))
+    far = (np.linalg.norm(m.centres_np(q), axis=-1) + m.s_local[:, 3]).max()
+    assert far <= m.max_extent < far + 0.3  # a bound, not a wild one
+    pts = np.array([[m.max_extent + 0.02, 0.0, 0.0], [0.5, 0.0, 0.3]])
+    assert len(CloudChecker(pts, panda, 0.01).points) == 1

@@ -325,7 +325,10 @@ class CloudChecker:
         there, and for the whole margin from :attr:`NEAR` away on."""
         from cdmp.learned.cloud_kernels import PointGrid, sphere_clearances_nb
 
-        self.points = pts = obstacle_points(points)
+        pts = obstacle_points(points)
+        # points no sphere can come within the margin of, in any configuration, are dropped
+        far = robot.model.max_extent + margin
+        self.points = pts = pts[np.einsum("ij,ij->i", pts, pts) <= far * far]
         self.grid = PointGrid.build(pts, self.CELL)
         self.robot = robot
         self.alone = robot.bind([])

@@ -913,6 +913,25 @@ class PandaModel:
                 out[li] = mine.max(0)
         return out
 
+    @functools.cached_property
+    def max_extent(self) -> float:
+        """m: no sphere reaches farther than this from the world origin in any configuration
+        (each sphere's offset and radius plus every frame offset up its chain, and a
+        prismatic joint's longest travel: the triangle inequality)."""
+        far = 0.0
+        for k, li in enumerate(self.s_link):
+            dist = float(np.linalg.norm(self.s_local[k, :3])) + float(self.s_local[k, 3])
+            node = int(li)
+            while node >= 0:
+                dist += float(np.linalg.norm(self.origin[node][:3, 3]))
+                j = int(self.joint[node])
+                if j >= 0 and self.kind[node] == 3:
+                    travel = max(abs(self.lower[j]), abs(self.upper[j]))
+                    dist += abs(float(self.scale[node])) * travel + abs(float(self.offset[node]))
+                node = int(self.parent[node])
+            far = max(far, dist)
+        return far
+
     def _reach(self, radius: float) -> np.ndarray:
         out = np.zeros((len(self.s_link), self.dof))
         for k, li in enumerate(self.s_link):
