@@ -17,10 +17,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
-from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
@@ -227,14 +225,13 @@ def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
     near the problems' starts: on the network's own cloud (1,024 + 512 points, margin 0.01)
     and on the check's own look at the scene (the bundled checkpoint's ``check_spacing`` and
     ``check_margin``)."""
-    from cdmp.cascade.model import SamplingConfig
+    from cdmp.cascade.model import read_configs
     from cdmp.learned.observe import CloudChecker, check_points, observe_cloud
     from cdmp.planning import bundled_checkpoint
     from cdmp.robots.panda.robot import Panda
     from cdmp.scenes import make_domain
 
-    cfg = json.loads((Path(bundled_checkpoint("panda")) / "cascade.json").read_text())
-    sp = SamplingConfig(**cfg["sampling"])
+    _, sp = read_configs(bundled_checkpoint("panda"))
     g = np.random.default_rng(seed)
     panda = Panda()
     ways = {"network's cloud, 1024 points, margin 0.010": (0, 0.01),
@@ -264,14 +261,13 @@ def cloud_agreement_at_ends(n_problems: int, per_problem: int, seed: int) -> Non
     """The bundled checkpoint's cloud check near the problems' starts and goals (which may lie
     nearer a surface than the margin), with and without its relief there: ends refused, and
     states and short motions within about 0.04 rad of an end against the true obstacles."""
-    from cdmp.cascade.model import SamplingConfig
+    from cdmp.cascade.model import read_configs
     from cdmp.learned.observe import CloudChecker, check_points
     from cdmp.planning import bundled_checkpoint
     from cdmp.robots.panda.robot import Panda
     from cdmp.scenes import make_domain
 
-    cfg = json.loads((Path(bundled_checkpoint("panda")) / "cascade.json").read_text())
-    sp = SamplingConfig(**cfg["sampling"])
+    _, sp = read_configs(bundled_checkpoint("panda"))
     g = np.random.default_rng(seed)
     panda = Panda()
     c = {k: np.zeros(7, dtype=np.int64) for k in ("with relief", "without")}

@@ -141,7 +141,7 @@ class CascadePlanner:
                 guide = observed_guide(obs, c, radius, sp.guidance_clearance, sp.observed_guidance)
         with rec.stage("check"):
             seen = None  # a point cloud model's check (and refinement) looks for itself
-            if c.cfg.obs != "image":
+            if c.cfg.obs != "image" and (self.check != "truth" or self.variant.refine):
                 seen = check_points(obs, problem, sp.check_spacing)
             if self.check == "truth":
                 checker = TruthChecker(robot, problem)

@@ -52,7 +52,6 @@ def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
         return np.asarray(o.center) + o.radius * np.concatenate(pts)
     r = quat_to_matrix(o.quaternion)
     if isinstance(o, Cuboid):
-        a, b, c = o.size
         loc = []
         for axis, (u, v) in enumerate(((1, 2), (0, 2), (0, 1))):
             uv = _grid(o.size[u], o.size[v], spacing)

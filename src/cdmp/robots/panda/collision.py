@@ -918,32 +918,31 @@ class PandaModel:
         """m: no sphere reaches farther than this from the world origin in any configuration
         (each sphere's offset and radius plus every frame offset up its chain, and a
         prismatic joint's longest travel: the triangle inequality)."""
-        far = 0.0
-        for k, li in enumerate(self.s_link):
-            dist = float(np.linalg.norm(self.s_local[k, :3])) + float(self.s_local[k, 3])
-            node = int(li)
-            while node >= 0:
-                dist += float(np.linalg.norm(self.origin[node][:3, 3]))
-                j = int(self.joint[node])
-                if j >= 0 and self.kind[node] == 3:
-                    travel = max(abs(self.lower[j]), abs(self.upper[j]))
-                    dist += abs(float(self.scale[node])) * travel + abs(float(self.offset[node]))
-                node = int(self.parent[node])
-            far = max(far, dist)
-        return far
+        return float(self._walk(1.0)[1].max())
 
     def _reach(self, radius: float) -> np.ndarray:
+        return self._walk(radius)[0]
+
+    def _walk(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Up each sphere's chain: its :attr:`reach` ``(S, dof)`` (centre plus ``radius``
+        times its radius), and how far ``(S,)`` it can be from the world origin."""
         out = np.zeros((len(self.s_link), self.dof))
+        extent = np.zeros(len(self.s_link))
         for k, li in enumerate(self.s_link):
             dist = float(np.linalg.norm(self.s_local[k, :3])) + radius * self.s_local[k, 3]
+            travel = 0.0
             node = int(li)
             while node >= 0:
                 j = int(self.joint[node])
                 if j >= 0:
                     out[k, j] += abs(self.scale[node]) * (dist if self.kind[node] != 3 else 1.0)
+                    if self.kind[node] == 3:
+                        lim = max(abs(self.lower[j]), abs(self.upper[j]))
+                        travel += abs(float(self.scale[node])) * lim + abs(float(self.offset[node]))
                 dist += float(np.linalg.norm(self.origin[node][:3, 3]))
                 node = int(self.parent[node])
-        return out
+            extent[k] = dist + travel
+        return out, extent
 
     @functools.cached_property
     def no_tables(self) -> tuple:
