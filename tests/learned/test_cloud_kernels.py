@@ -156,3 +156,31 @@ def test_points_out_of_the_arms_reach_are_dropped_and_could_never_be_touched():
     assert far <= m.max_extent < far + 0.3  # a bound, not a wild one
     pts = np.array([[m.max_extent + 0.02, 0.0, 0.0], [0.5, 0.0, 0.3]])
     assert len(CloudChecker(pts, panda, 0.01).points) == 1
+
+
+def test_plans_checked_state_by_state_once_equal_states_and_motions_apart():
+    """``paths_valid`` (each state checked once, the plan's states not apart) gives the
+    violations that the states' and the motions' checks give apart, for the full check and
+    the screening one, with states out of the limits and in self-collision among them."""
+    from cdmp.learned.observe import violations, violations_many
+
+    g = np.random.default_rng(3)
+    panda = Panda()
+    p = make_domain("panda-mixed").sample(4, 7)
+    ends = np.stack([p.start, p.goal])
+    full = CloudChecker(observe_cloud(p, g, 4096, 128), panda, 0.015, ends)
+    for check in (full, full.for_screening()):
+        s = np.linspace(0, 1, 12)[None, :, None]
+        trajs = p.start + s * (p.goal - p.start) + g.normal(0, 0.5, (40, 1, 7)) * np.sin(np.pi * s)
+        trajs[:5, 6] = panda.upper + 0.05  # out of the limits
+        trajs[:, 0], trajs[:, -1] = p.start, p.goal
+        m, h, _ = trajs.shape
+        want = ~check.states_valid(trajs.reshape(-1, 7)).reshape(m, h)
+        ok = check.motions_valid(trajs[:, :-1].reshape(-1, 7), trajs[:, 1:].reshape(-1, 7))
+        ok = ok.reshape(m, h - 1)
+        want[:, :-1] |= ~ok
+        want[:, 1:] |= ~ok
+        got = violations_many(check, trajs)
+        np.testing.assert_array_equal(got, want)
+        assert 0 < got.any(axis=1).sum() < m  # some plans pass, some do not
+        np.testing.assert_array_equal(violations(check, trajs[7]), want[7])

@@ -198,3 +198,39 @@ def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, margin, grid, n
                 out[i] = False
                 break
     return out
+
+
+@nb.njit(cache=True)
+def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, margin, grid, n_links, ends, relief,
+                         near):  # fmt: skip
+    """Plans ``trajs (M, H, dof)``, motion ``i`` of plan ``m`` sampled at ``counts[m, i]``
+    evenly spaced states (ends included) -> ``(M, H - 1)``: every sample of the motion clear
+    of the points. The same answer as :func:`cloud_motions_clear_nb` on each plan's motions,
+    with each state checked once (it ends one motion and starts the next), and a motion's
+    interior only when both its ends are clear."""
+    m_, h, dof = trajs.shape
+    frames = np.empty((n_links, 3, 4))
+    centres = np.empty((s_link.shape[0], 3))
+    margins = np.empty(s_link.shape[0])
+    q = np.empty(dof)
+    out = np.zeros((m_, h - 1), dtype=np.bool_)
+    for m in range(m_):
+        _margins(trajs[m, 0], margin, ends, relief, near, margins)
+        ok_a = _state_clear(trajs[m, 0], kin, s_link, s_local, margins, grid, frames, centres)
+        for i in range(h - 1):
+            qa, qb = trajs[m, i], trajs[m, i + 1]
+            _margins(qb, margin, ends, relief, near, margins)
+            ok_b = _state_clear(qb, kin, s_link, s_local, margins, grid, frames, centres)
+            ok = ok_a and ok_b
+            n = counts[m, i]
+            k = 1
+            while ok and k < n - 1:
+                t = k / (n - 1)
+                for j in range(dof):
+                    q[j] = (1.0 - t) * qa[j] + t * qb[j]
+                _margins(q, margin, ends, relief, near, margins)
+                ok = _state_clear(q, kin, s_link, s_local, margins, grid, frames, centres)
+                k += 1
+            out[m, i] = ok
+            ok_a = ok_b
+    return out

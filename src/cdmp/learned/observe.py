@@ -182,6 +182,12 @@ def violations_many(checker, trajs: np.ndarray) -> np.ndarray:
     motion needs, as :func:`violations` does)."""
     trajs = np.asarray(trajs, dtype=np.float64)
     m, h, dim = trajs.shape
+    if h >= 2 and hasattr(checker, "paths_valid"):  # its motions check their ends
+        ok = checker.paths_valid(trajs)
+        bad = np.zeros((m, h), dtype=bool)
+        bad[:, :-1] |= ~ok
+        bad[:, 1:] |= ~ok
+        return bad
     bad = ~checker.states_valid(trajs.reshape(-1, dim)).reshape(m, h)
     if h < 2:
         return bad
@@ -205,6 +211,8 @@ def violations_many(checker, trajs: np.ndarray) -> np.ndarray:
 
 def violations(checker, traj: np.ndarray) -> np.ndarray:
     """``traj (H, D)`` -> ``(H,)`` bool: the state is invalid or a motion touching it is."""
+    if len(traj) > 1 and hasattr(checker, "paths_valid"):
+        return violations_many(checker, np.asarray(traj)[None])[0]
     bad = ~checker.states_valid(traj)
     if len(traj) > 1:
         m = ~checker.motions_valid(traj[:-1], traj[1:])
@@ -371,6 +379,26 @@ class CloudChecker:
         counts = motion_samples(qa, qb, self.resolution)
         ok = (cloud_motions_clear_nb(qa, qb, counts, *self._args) if len(self.points)
               else np.ones(len(qa), bool))  # fmt: skip
+        return self._and_self(qa, qb, counts, ok)
+
+    def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
+        """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
+        of ``trajs[:, :-1] -> trajs[:, 1:]``, each state checked against the points once. A
+        motion is valid only if both its ends are, so a plan's states need no check of
+        their own (:func:`violations_many`)."""
+        from cdmp.learned.cloud_kernels import cloud_paths_clear_nb, motion_samples
+
+        trajs = np.ascontiguousarray(np.asarray(trajs, dtype=np.float64))
+        m, h, _ = trajs.shape
+        qa, qb = trajs[:, :-1].reshape(-1, 7), trajs[:, 1:].reshape(-1, 7)
+        counts = motion_samples(qa, qb, self.resolution)
+        ok = (cloud_paths_clear_nb(trajs, counts.reshape(m, h - 1), *self._args).ravel()
+              if len(self.points) else np.ones(len(qa), bool))  # fmt: skip
+        return self._and_self(qa, qb, counts, ok).reshape(m, h - 1)
+
+    def _and_self(self, qa, qb, counts, ok) -> np.ndarray:
+        """``ok (N,)`` (motions clear of the points, sampled at ``counts``) and the robot's
+        own check of those motions (limits, self-collision)."""
         idx = np.nonzero(ok)[0]
         if not len(idx):
             return ok
