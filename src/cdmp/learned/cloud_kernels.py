@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from cdmp.robots.panda.collision import _sphere_centres
+from cdmp.robots.panda.collision import _sphere_centres, _valid_one
+from cdmp.robots.panda.kinematics import link_frames_nb
 
 
 @dataclass(frozen=True)
@@ -90,14 +91,25 @@ def _nearest2(x, y, z, rad, points, start, lo, dims, cell, enough2) -> float:
     return best
 
 
-@nb.njit(cache=True)
-def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
-    """Whether any point lies within ``rad`` of ``(x, y, z)``."""
+@nb.njit(cache=True, inline="always")
+def _bound(x, y, z, lo, dims, cell, clear) -> float:
+    """A lower bound of the distance from ``(x, y, z)`` to the points: its cell's ``clear``
+    in the grid, the distance to the grid's box outside it."""
     ci, cj, ck = (int(np.floor((x - lo[0]) / cell)), int(np.floor((y - lo[1]) / cell)),
                   int(np.floor((z - lo[2]) / cell)))  # fmt: skip
     if 0 <= ci < dims[0] and 0 <= cj < dims[1] and 0 <= ck < dims[2]:
-        if clear[(ci * dims[1] + cj) * dims[2] + ck] > rad:
-            return False
+        return clear[(ci * dims[1] + cj) * dims[2] + ck]
+    gx = max(0.0, lo[0] - x, x - (lo[0] + dims[0] * cell))
+    gy = max(0.0, lo[1] - y, y - (lo[1] + dims[1] * cell))
+    gz = max(0.0, lo[2] - z, z - (lo[2] + dims[2] * cell))
+    return np.sqrt(gx * gx + gy * gy + gz * gz)
+
+
+@nb.njit(cache=True)
+def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
+    """Whether any point lies within ``rad`` of ``(x, y, z)``."""
+    if _bound(x, y, z, lo, dims, cell, clear) > rad:
+        return False
     r2 = rad * rad
     return _nearest2(x, y, z, rad, points, start, lo, dims, cell, r2) <= r2
 
@@ -118,30 +130,48 @@ def _margins(q, margin, ends, relief, near, out):
 
 
 @nb.njit(cache=True)
-def _state_clear(q, kin, s_link, s_local, margins, grid, frames, centres) -> bool:
+def _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames) -> bool:
+    """Every sphere of ``q`` more than its radius + ``margins`` from the points; a link
+    whose bounding ball ``balls[link] (4,)`` (link frame) is that clear of them everywhere
+    settles its spheres at once (spheres sorted by link)."""
     origin, parent, joint, kind, axis, scale, offset = kin
     points, start, lo, dims, cell, clear = grid
-    _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
-                    frames, centres)  # fmt: skip
-    for s in range(centres.shape[0]):
-        rad = s_local[s, 3] + margins[s]
-        if _touches(centres[s, 0], centres[s, 1], centres[s, 2], rad, points, start, lo, dims,
-                    cell, clear):  # fmt: skip
-            return False
+    link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
+    k, n = 0, s_link.shape[0]
+    while k < n:
+        li = s_link[k]
+        f = frames[li]
+        k1, m = k, 0.0
+        while k1 < n and s_link[k1] == li:
+            m = max(m, margins[k1])
+            k1 += 1
+        b = balls[li]
+        bx = f[0, 0] * b[0] + f[0, 1] * b[1] + f[0, 2] * b[2] + f[0, 3]
+        by = f[1, 0] * b[0] + f[1, 1] * b[1] + f[1, 2] * b[2] + f[1, 3]
+        bz = f[2, 0] * b[0] + f[2, 1] * b[1] + f[2, 2] * b[2] + f[2, 3]
+        if _bound(bx, by, bz, lo, dims, cell, clear) <= b[3] + m:
+            for s in range(k, k1):
+                x, y, z = s_local[s, 0], s_local[s, 1], s_local[s, 2]
+                cx = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
+                cy = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
+                cz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
+                if _touches(cx, cy, cz, s_local[s, 3] + margins[s], points, start, lo, dims,
+                            cell, clear):  # fmt: skip
+                    return False
+        k = k1
     return True
 
 
 @nb.njit(cache=True)
-def cloud_states_clear_nb(q, kin, s_link, s_local, margin, grid, n_links, ends, relief, near):
+def cloud_states_clear_nb(q, kin, s_link, s_local, balls, margin, grid, n_links, ends, relief, near):
     """``q (N, dof)`` -> ``(N,)``: every sphere more than radius + its margin from the points
     (``ends (E, dof)``, ``relief (E, S)``: module docstring)."""
     frames = np.empty((n_links, 3, 4))
-    centres = np.empty((s_link.shape[0], 3))
     margins = np.empty(s_link.shape[0])
     out = np.empty(q.shape[0], dtype=np.bool_)
     for i in range(q.shape[0]):
         _margins(q[i], margin, ends, relief, near, margins)
-        out[i] = _state_clear(q[i], kin, s_link, s_local, margins, grid, frames, centres)
+        out[i] = _state_clear(q[i], kin, s_link, s_local, balls, margins, grid, frames)
     return out
 
 
@@ -177,13 +207,12 @@ def motion_samples(qa, qb, resolution):
 
 
 @nb.njit(cache=True)
-def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, margin, grid, n_links, ends,
+def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, balls, margin, grid, n_links, ends,
                            relief, near):  # fmt: skip
     """Motions ``qa[i] -> qb[i] (N, dof)``, each at ``counts[i]`` evenly spaced states (ends
     included) -> ``(N,)``: every sample clear of the points."""
     dof = qa.shape[1]
     frames = np.empty((n_links, 3, 4))
-    centres = np.empty((s_link.shape[0], 3))
     margins = np.empty(s_link.shape[0])
     q = np.empty(dof)
     out = np.ones(qa.shape[0], dtype=np.bool_)
@@ -194,14 +223,14 @@ def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, margin, grid, n
             for j in range(dof):
                 q[j] = (1.0 - t) * qa[i, j] + t * qb[i, j]
             _margins(q, margin, ends, relief, near, margins)
-            if not _state_clear(q, kin, s_link, s_local, margins, grid, frames, centres):
+            if not _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames):
                 out[i] = False
                 break
     return out
 
 
 @nb.njit(cache=True)
-def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, margin, grid, n_links, ends, relief,
+def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, balls, margin, grid, n_links, ends, relief,
                          near):  # fmt: skip
     """Plans ``trajs (M, H, dof)``, motion ``i`` of plan ``m`` sampled at ``counts[m, i]``
     evenly spaced states (ends included) -> ``(M, H - 1)``: every sample of the motion clear
@@ -210,17 +239,16 @@ def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, margin, grid, n_li
     interior only when both its ends are clear."""
     m_, h, dof = trajs.shape
     frames = np.empty((n_links, 3, 4))
-    centres = np.empty((s_link.shape[0], 3))
     margins = np.empty(s_link.shape[0])
     q = np.empty(dof)
     out = np.zeros((m_, h - 1), dtype=np.bool_)
     for m in range(m_):
         _margins(trajs[m, 0], margin, ends, relief, near, margins)
-        ok_a = _state_clear(trajs[m, 0], kin, s_link, s_local, margins, grid, frames, centres)
+        ok_a = _state_clear(trajs[m, 0], kin, s_link, s_local, balls, margins, grid, frames)
         for i in range(h - 1):
             qa, qb = trajs[m, i], trajs[m, i + 1]
             _margins(qb, margin, ends, relief, near, margins)
-            ok_b = _state_clear(qb, kin, s_link, s_local, margins, grid, frames, centres)
+            ok_b = _state_clear(qb, kin, s_link, s_local, balls, margins, grid, frames)
             ok = ok_a and ok_b
             n = counts[m, i]
             k = 1
@@ -229,8 +257,40 @@ def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, margin, grid, n_li
                 for j in range(dof):
                     q[j] = (1.0 - t) * qa[j] + t * qb[j]
                 _margins(q, margin, ends, relief, near, margins)
-                ok = _state_clear(q, kin, s_link, s_local, margins, grid, frames, centres)
+                ok = _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames)
                 k += 1
             out[m, i] = ok
             ok_a = ok_b
+    return out
+
+
+@nb.njit(cache=True)
+def cloud_sampled_motions_nb(qa, qb, resolution, kin, s_link, s_local, balls, margin, grid,
+                             n_links, ends, relief, near, own):  # fmt: skip
+    """Motions ``qa[i] -> qb[i] (N, dof)`` -> ``(N,)``: at each of the motion's own
+    :func:`motion_samples` evenly spaced states, clear of the points and valid under the
+    robot's own state check (``own``: the argument tuple of
+    :func:`cdmp.robots.panda.collision.states_valid_nb` less the states, an empty scene),
+    in one call: what a tree search asks thousands of times, one motion at a time."""
+    dof = qa.shape[1]
+    frames = np.empty((n_links, 3, 4))
+    w = np.empty((own[7].shape[0], 3))
+    lb = np.empty((n_links, 3))
+    margins = np.empty(s_link.shape[0])
+    q = np.empty(dof)
+    out = np.ones(qa.shape[0], dtype=np.bool_)
+    for i in range(qa.shape[0]):
+        d = 0.0
+        for j in range(dof):
+            d = max(d, abs(qb[i, j] - qa[i, j]))
+        n = max(2, int(np.ceil(d / resolution)) + 1)
+        for k in range(n):
+            t = k / (n - 1)
+            for j in range(dof):
+                q[j] = (1.0 - t) * qa[i, j] + t * qb[i, j]
+            _margins(q, margin, ends, relief, near, margins)
+            if not (_state_clear(q, kin, s_link, s_local, balls, margins, grid, frames)
+                    and _valid_one(q, *own, frames, w, lb)):  # fmt: skip
+                out[i] = False
+                break
     return out

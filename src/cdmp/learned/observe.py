@@ -359,8 +359,8 @@ class CloudChecker:
         # a hair less than the clearance there: the end itself stays clear
         relief = relief.reshape(len(self.ends), len(s_link)) - 1e-6
         self.relief = np.clip(relief, 0.0, margin)
-        self._args = (kin, s_link, s_local, float(margin), grid, len(m.origin), self.ends,
-                      self.relief, self.NEAR)  # fmt: skip
+        self._args = (kin, s_link, s_local, m.link_ball, float(margin), grid, len(m.origin),
+                      self.ends, self.relief, self.NEAR)  # fmt: skip
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
         from cdmp.learned.cloud_kernels import cloud_states_clear_nb
@@ -372,14 +372,75 @@ class CloudChecker:
         return ok
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        from cdmp.learned.cloud_kernels import cloud_motions_clear_nb, motion_samples
+        from cdmp.learned.cloud_kernels import (
+            cloud_motions_clear_nb,
+            cloud_sampled_motions_nb,
+            motion_samples,
+        )
 
         qa = np.ascontiguousarray(np.asarray(qa, dtype=np.float64).reshape(-1, 7))
         qb = np.ascontiguousarray(np.asarray(qb, dtype=np.float64).reshape(-1, 7))
+        if self.sampled_self:  # both checks at each sample, in one kernel
+            return cloud_sampled_motions_nb(qa, qb, self.resolution, *self._args, self._own())
         counts = motion_samples(qa, qb, self.resolution)
         ok = (cloud_motions_clear_nb(qa, qb, counts, *self._args) if len(self.points)
               else np.ones(len(qa), bool))  # fmt: skip
         return self._and_self(qa, qb, counts, ok)
+
+    def _own(self) -> tuple:
+        """The robot's own state check's arguments (an empty scene)."""
+        return self.alone._args()
+
+    def state_fn(self):
+        """``fn(q) -> bool`` for one state (any indexable ``q``): a planner's inner loop."""
+        from cdmp.learned.cloud_kernels import cloud_states_clear_nb
+
+        args, own, q = self._args, self.alone.state_fn(), np.empty((1, 7))
+
+        def fn(s) -> bool:
+            for i in range(7):
+                q[0, i] = s[i]
+            return bool(cloud_states_clear_nb(q, *args)[0]) and own(s)
+
+        return fn
+
+    def motion_fn(self):
+        """``fn(a, b) -> bool`` for one motion: :meth:`motions_valid`, without its batch
+        overhead."""
+        from cdmp.learned.cloud_kernels import cloud_motions_clear_nb, cloud_sampled_motions_nb
+
+        args, res = self._args, self.resolution
+        qa, qb, one = np.empty((1, 7)), np.empty((1, 7)), np.empty(1, np.int64)
+        if self.sampled_self:
+            own = self._own()
+
+            def check() -> bool:
+                return bool(cloud_sampled_motions_nb(qa, qb, res, *args, own)[0])
+        else:
+            alone = self.alone.motion_fn()
+
+            def check() -> bool:
+                d = float(np.abs(qb - qa).max())
+                one[0] = max(2, int(np.ceil(d / res)) + 1)
+                return bool(cloud_motions_clear_nb(qa, qb, one, *args)[0]) and alone(qa[0], qb[0])
+
+        def fn(s1, s2) -> bool:
+            for i in range(7):
+                qa[0, i] = s1[i]
+                qb[0, i] = s2[i]
+            return check()
+
+        return fn
+
+    def for_search(self) -> CloudChecker:
+        """The same check with the robot's own collisions tested at the motion's samples
+        (not by its certified motion check, ten times dearer): for a tree search, whose path
+        the full check certifies after (:meth:`OMPLExpert.plan_checked`)."""
+        import copy
+
+        c = copy.copy(self)
+        c.sampled_self = True
+        return c
 
     def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
         """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
