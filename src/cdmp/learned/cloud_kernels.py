@@ -163,7 +163,8 @@ def _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames) -> bool:
 
 
 @nb.njit(cache=True)
-def cloud_states_clear_nb(q, kin, s_link, s_local, balls, margin, grid, n_links, ends, relief, near):
+def cloud_states_clear_nb(q, kin, s_link, s_local, balls, margin, grid, n_links, ends, relief,
+                          near):  # fmt: skip
     """``q (N, dof)`` -> ``(N,)``: every sphere more than radius + its margin from the points
     (``ends (E, dof)``, ``relief (E, S)``: module docstring)."""
     frames = np.empty((n_links, 3, 4))
@@ -207,8 +208,8 @@ def motion_samples(qa, qb, resolution):
 
 
 @nb.njit(cache=True)
-def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, balls, margin, grid, n_links, ends,
-                           relief, near):  # fmt: skip
+def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, balls, margin, grid, n_links,
+                           ends, relief, near):  # fmt: skip
     """Motions ``qa[i] -> qb[i] (N, dof)``, each at ``counts[i]`` evenly spaced states (ends
     included) -> ``(N,)``: every sample clear of the points."""
     dof = qa.shape[1]
@@ -230,8 +231,8 @@ def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, balls, margin, 
 
 
 @nb.njit(cache=True)
-def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, balls, margin, grid, n_links, ends, relief,
-                         near):  # fmt: skip
+def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, balls, margin, grid, n_links,
+                         ends, relief, near):  # fmt: skip
     """Plans ``trajs (M, H, dof)``, motion ``i`` of plan ``m`` sampled at ``counts[m, i]``
     evenly spaced states (ends included) -> ``(M, H - 1)``: every sample of the motion clear
     of the points. The same answer as :func:`cloud_motions_clear_nb` on each plan's motions,
