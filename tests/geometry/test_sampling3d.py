@@ -33,3 +33,33 @@ def test_no_surface_point_is_farther_than_spacing_over_root_two(shape, spacing):
             "cylinder": lambda o: 2 * np.pi * o.radius * (o.radius + o.height),
             "sphere": lambda o: 4 * np.pi * o.radius**2}[shape.type](shape)  # fmt: skip
     assert len(grid) < 3 * area / spacing**2 + 50
+
+
+@pytest.mark.parametrize("spacing", [0.02, 0.04])
+def test_a_ball_touching_an_obstacle_has_a_grid_point_within_radius_plus_its_margin(spacing):
+    """GridCover's promise at its limit: balls that just touch a shape (centre outside at
+    distance r, or inside at depth r; radii 2-9 cm, near faces, edges, corners, rims) each
+    have a grid point within r + margin(r); among boxes, for a 5 cm ball, the plain bound
+    rho is about twice that or more."""
+    from cdmp.geometry.sampling3d import GridCover
+
+    g = np.random.default_rng(1)
+    worst = 0.0
+    for shape in SHAPES:
+        grid = surface_grid([shape], spacing)
+        tree = cKDTree(grid)
+        scene = Scene3D.from_obstacles([shape])
+        lo, hi = grid.min(axis=0) - 0.1, grid.max(axis=0) + 0.1
+        c = g.uniform(lo, hi, (400000, 3))
+        d = sdf_np(scene, c)
+        r = np.abs(d)
+        keep = (r >= 0.02) & (r <= 0.09)
+        c, r = c[keep], r[keep]
+        cover = GridCover.of([shape], spacing)
+        m = cover.margins(r)
+        near, _ = tree.query(c)
+        assert (near <= r + m + 1e-9).all(), shape.type
+        worst = max(worst, float((near - r).max()))
+        if shape.type == "cuboid":  # flat faces: far less than the plain bound
+            assert cover.margins(np.array([0.05]))[0] < 0.55 * cover.rho
+    assert worst > 0.0  # some balls are not touched by a grid point: the margin is needed

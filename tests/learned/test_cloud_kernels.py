@@ -31,10 +31,12 @@ def test_states_and_motions_equal_the_reference():
         got = check.states_valid(q)
         np.testing.assert_array_equal(got, ref)
         assert 0 < got.sum() < len(q)
-        # motions: each at its own count of samples, every sample as a state
+        # motions: certified by advancement; the reference samples each 50 times more finely
+        # than the robot's resolution: nothing certified may touch there, and little that is
+        # clear there is refused (only a graze within a hair of the margin)
         qa = q[:200]
         qb = qa + g.normal(0, 0.15, qa.shape) * g.integers(1, 4, (len(qa), 1))
-        res = panda.resolution
+        res = panda.resolution / 50
         want = []
         for a, b in zip(qa, qb):
             n = max(2, int(np.ceil(np.abs(b - a).max() / res)) + 1)
@@ -42,9 +44,21 @@ def test_states_and_motions_equal_the_reference():
             states = (1 - s) * a + s * b
             want.append(bool(_reference_clear(m, pts, states, 0.01).all()
                              and check.alone.motions_valid(a[None], b[None])[0]))  # fmt: skip
+        want = np.array(want)
         got = check.motions_valid(qa, qb)
-        np.testing.assert_array_equal(got, np.array(want))
+        assert not (got & ~want).any()
+        assert (want & ~got).sum() <= 0.02 * want.sum()
         assert 0 < got.sum() < len(qa)
+        # sampled (screening, search): each motion at its own count of samples
+        sampled, res = check.for_search(), panda.resolution
+        want = []
+        for a, b in zip(qa, qb):
+            n = max(2, int(np.ceil(np.abs(b - a).max() / res)) + 1)
+            s = np.linspace(0, 1, n)[:, None]
+            states = (1 - s) * a + s * b
+            want.append(bool(_reference_clear(m, pts, states, 0.01).all()
+                             and check.alone.states_valid(states).all()))  # fmt: skip
+        np.testing.assert_array_equal(sampled.motions_valid(qa, qb), np.array(want))
 
 
 def test_an_empty_cloud_leaves_the_robots_own_check():
@@ -74,30 +88,43 @@ def test_the_base_is_not_checked_against_the_cloud():
 
 
 def test_the_checks_own_dense_look_lets_no_collision_through():
-    """States near the starts of fresh scenes: the network's sparse cloud (1,024 points)
-    calls some colliding states free; the check's own even grid (spacing 0.02) with a margin
-    of 0.015 calls none free, and most free states free."""
-    from cdmp.learned.observe import check_points
+    """States and motions near the starts of fresh scenes: the network's sparse cloud (1,024
+    points) calls some colliding states free; the check's own even grid (spacing 0.02), each
+    sphere keeping what the grid's cover asks for 1 mm of true clearance, calls no colliding
+    state free and certifies no motion the true check refuses, and calls most free ones
+    free."""
+    from cdmp.learned.observe import check_cover, check_points
 
     g = np.random.default_rng(11)
     panda = Panda()
     d = make_domain("panda-mixed")
     sparse_missed = dense_missed = free = dense_free = 0
+    moves_missed = moves_free = moves_dense_free = 0
     for i in range(4):
         p = d.sample(77, i)
         obs = observe_cloud(p, g, 1024, 128)
-        truth = panda.bind(p.obstacles).states_valid
+        truth = panda.bind(p.obstacles)
         q = p.start + g.normal(0, 0.5, (300, 7))
-        want = truth(q)
+        want = truth.states_valid(q)
         sparse = CloudChecker(check_points(obs, p, 0), panda, 0.01).states_valid(q)
-        dense = CloudChecker(check_points(obs, p, 0.02), panda, 0.015).states_valid(q)
+        check = CloudChecker(check_points(obs, p, 0.02), panda, 0.001,
+                             cover=check_cover(p, 0.02))  # fmt: skip
+        dense = check.states_valid(q)
         sparse_missed += (sparse & ~want).sum()
         dense_missed += (dense & ~want).sum()
         free += want.sum()
         dense_free += (dense & want).sum()
+        qa = q[want][:100]
+        qb = qa + g.normal(0, 0.1, qa.shape)
+        ok = truth.motions_valid(qa, qb)
+        got = check.motions_valid(qa, qb)
+        moves_missed += (got & ~ok).sum()
+        moves_free += ok.sum()
+        moves_dense_free += (got & ok).sum()
     assert sparse_missed > 0
-    assert dense_missed == 0
-    assert dense_free > 0.9 * free
+    assert dense_missed == 0 and moves_missed == 0
+    assert dense_free > 0.95 * free
+    assert moves_dense_free > 0.9 * moves_free
 
 
 def test_a_problems_own_cloud_is_checked_whole():
@@ -117,10 +144,11 @@ def test_a_problems_own_cloud_is_checked_whole():
     np.testing.assert_array_equal(check_points(obs, p, 0), obs[obs[:, 3] > 0.5, :3])
 
 
-def test_near_an_end_a_sphere_asks_only_for_the_clearance_it_has_there():
+def test_near_an_end_a_sphere_asks_only_for_half_the_clearance_it_has_there():
     """A grasp-like goal 5 mm from a point (the margin is 10 mm): refused without the ends,
-    accepted with them; near it, each sphere asks for its clearance at the end, tapering to
-    the whole margin at ``NEAR``: states inside that are refused, those outside accepted."""
+    accepted with them; near it, each sphere asks for half its clearance at the end (room to
+    leave it certified), tapering to the whole margin at ``NEAR``: states inside that are
+    refused, those outside accepted; a motion out of the end is certified."""
     panda = Panda()
     m = panda.model
     q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
@@ -136,7 +164,7 @@ def test_near_an_end_a_sphere_asks_only_for_the_clearance_it_has_there():
         c = m.centres_np(q)[:, moving]
         return np.linalg.norm(c - pt[None], axis=-1) - m.s_local[moving, 3]
 
-    relief = np.clip(gaps(q0[None])[0] - 1e-6, 0.0, 0.01)
+    relief = np.clip(0.5 * gaps(q0[None])[0], 0.0, 0.01)
     g = np.random.default_rng(0)
     q = q0 + g.normal(0, 0.02, (600, 7))
     t = np.minimum(1.0, np.abs(q - q0).max(1) / check.NEAR)[:, None]
@@ -146,6 +174,8 @@ def test_near_an_end_a_sphere_asks_only_for_the_clearance_it_has_there():
     inside, outside = slack < -1e-4, (slack > 1e-4) & panda.bind([]).states_valid(q)
     assert inside.any() and not ok[inside].any()
     assert outside.any() and ok[outside].all()
+    away = q0 - np.array([0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0])  # the hand backs off
+    assert (gaps(away[None]) > 0.02).all() and check.motions_valid(q0[None], away[None])[0]
 
 
 def test_points_out_of_the_arms_reach_are_dropped_and_could_never_be_touched():

@@ -17,6 +17,7 @@ from cdmp.data.hierarchy import densify
 from cdmp.learned.frame import frame_for, into_frame, plan_back
 from cdmp.learned.observe import (
     TruthChecker,
+    check_cover,
     check_points,
     observe,
     observed_checker,
@@ -146,8 +147,9 @@ class CascadePlanner:
             if self.check == "truth":
                 checker = TruthChecker(robot, problem)
             else:
+                cover = check_cover(problem, sp.check_spacing) if seen is not None else None
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin, problem,
-                                           sp.check_image, seen)  # fmt: skip
+                                           sp.check_image, seen, cover)  # fmt: skip
         field = None
         if self.variant.refine:  # the observation's distance field, made when first needed
             made: list = []

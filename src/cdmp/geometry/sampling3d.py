@@ -2,14 +2,16 @@
 
 ``scene_points``: points on the obstacles' surfaces, in proportion to their areas;
 ``scene_points_rows``: the same for many packed dataset rows at once; ``surface_grid``: an
-even grid on every surface, no point of which is farther than ``spacing / sqrt(2)`` from a
-grid point (a closer look than random points, whose gaps have no bound). (The robot's own points
+even grid on every surface, its edges and corners, no point of which is farther than
+``spacing / sqrt(2)`` from a grid point (a closer look than random points, whose gaps have no
+bound), and ``GridCover``: what that grid promises a sphere check. (The robot's own points
 are the robot's business: ``cdmp.robots.panda.surface``.)
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,9 +39,17 @@ def _grid(a: float, b: float, spacing: float) -> np.ndarray:
     return np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
 
 
+def _segment(a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray:
+    """Points ``(n, 3)`` from ``a`` to ``b``, both included, no more than ``spacing`` apart."""
+    n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+    return a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+
+
 def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
     """One primitive's surface grid (world frame) -> ``(n, 3)``: every point of the surface
-    within ``spacing / sqrt(2)`` of one (measured along the surface, so also in space)."""
+    within ``spacing / sqrt(2)`` of one (measured along the surface, so also in space), and
+    the edges (a box's, a cylinder's rims) sampled no more than ``spacing`` apart, corners
+    included (:class:`GridCover`)."""
     if isinstance(o, Sphere):  # a latitude-longitude grid, rows spaced along the meridian
         rows = max(1, int(np.ceil(np.pi * o.radius / spacing)))
         pts = []
@@ -60,6 +70,16 @@ def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
                 f[:, u], f[:, v] = uv[:, 0], uv[:, 1]
                 f[:, axis] = sign * o.size[axis] / 2
                 loc.append(f)
+        h = np.asarray(o.size, dtype=np.float64) / 2
+        for axis in range(3):  # the 12 edges, each from corner to corner
+            for su in (1.0, -1.0):
+                for sv in (1.0, -1.0):
+                    a = np.zeros(3)
+                    u, v = [k for k in range(3) if k != axis]
+                    a[u], a[v] = su * h[u], sv * h[v]
+                    b = a.copy()
+                    a[axis], b[axis] = -h[axis], h[axis]
+                    loc.append(_segment(a, b, spacing))
         loc = np.concatenate(loc)
     else:  # cylinder: the side unrolled, and each cap's square cells, those past the rim on it
         rad, h = o.radius, o.height
@@ -70,19 +90,62 @@ def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
         d = np.linalg.norm(cap, axis=1)
         cap = cap[d < rad + spacing]
         cap = cap * np.minimum(1.0, rad / np.maximum(np.linalg.norm(cap, axis=1), 1e-12))[:, None]
+        n_rim = max(3, int(np.ceil(2 * np.pi * rad / spacing)))
+        ph = np.arange(n_rim) / n_rim * 2 * np.pi
         for z in (h / 2, -h / 2):
             loc.append(np.c_[cap, np.full(len(cap), z)])
+            loc.append(np.c_[rad * np.cos(ph), rad * np.sin(ph), np.full(n_rim, z)])  # the rim
         loc = np.concatenate(loc)
     return loc @ r.T + np.asarray(o.center)
 
 
 def surface_grid(obstacles: Sequence[Obstacle], spacing: float) -> np.ndarray:
-    """An even grid on every obstacle's surface -> ``(M, 3)``: each point of every surface
-    lies within ``spacing / sqrt(2)`` of a grid point, so a sphere that reaches into an
-    obstacle through its surface comes within its radius + ``spacing / sqrt(2)`` of one."""
+    """An even grid on every obstacle's surface, edges and corners -> ``(M, 3)``: each point
+    of every surface lies within ``spacing / sqrt(2)`` of a grid point; what that promises a
+    sphere check: :class:`GridCover`."""
     if not len(obstacles):
         return np.zeros((0, 3))
     return np.concatenate([_surface_grid(o, spacing) for o in obstacles])
+
+
+@dataclass(frozen=True)
+class GridCover:
+    """What :func:`surface_grid` of spacing ``s`` promises: a ball of radius ``r`` that
+    touches an obstacle has a grid point within ``r + margin(r)`` of its centre.
+
+    Why, for a convex primitive (each obstacle is one): let ``p`` be the obstacle's point
+    nearest the centre ``c`` (outside), or the surface point nearest it (inside, at depth
+    ``<= r``: else the ball touches no surface, and no surface point can tell), ``h = |c - p|
+    <= r``, and ``g`` the grid point of ``p``'s face cell, edge or rim nearest ``p``. Then
+    ``|c - g|^2 = h^2 + |p - g|^2 + 2 (c - p).(p - g)``, with ``|p - g| <= rho = s / sqrt(2)``.
+    On a flat face ``c - p`` is normal to it and ``p - g`` lies in it (the term is 0); on a
+    box's edge ``c - p`` is normal to the edge and ``p - g`` along it, and at a corner
+    ``g = p``; on a cylinder's side or rim ``p - g`` leaves the tangent plane by at most the
+    sagitta ``sag = s^2 / (8 R)`` of an arc of ``s / 2`` on radius ``R`` (inside, the term is
+    negative). So ``|c - g|^2 <= r^2 + rho^2 + 2 r sag``: ``margin(r) = sqrt(r^2 + rho^2 + 2 r
+    sag) - r`` (2 mm for a 5 cm sphere at ``s`` = 2 cm among boxes), far less than ``rho``.
+    A sphere obstacle's latitude-longitude grid is held to the plain bound ``rho`` (``|c - g|
+    <= h + |p - g|``)."""
+
+    rho: float  # m, no surface point farther from a grid point
+    sag: float  # m, the curved surfaces' sagitta (0 among boxes)
+    plain: bool  # a sphere obstacle: the margin is rho
+
+    @staticmethod
+    def of(obstacles: Sequence[Obstacle], spacing: float) -> GridCover:
+        radii = [o.radius for o in obstacles if isinstance(o, Cylinder)]
+        sag = spacing**2 / (8 * min(radii)) if radii else 0.0
+        plain = any(isinstance(o, Sphere) for o in obstacles)
+        return GridCover(spacing / np.sqrt(2.0), float(sag), plain)
+
+    def margins(self, radii: np.ndarray, extra: float = 0.0) -> np.ndarray:
+        """What each ball of ``radii (S,)`` must keep from the grid points to keep ``extra``
+        (m) from the obstacles -> ``(S,)``: :meth:`margin` of the ball grown by ``extra``,
+        plus ``extra``."""
+        r = np.asarray(radii, dtype=np.float64) + extra
+        if self.plain:
+            return np.full(r.shape, extra + self.rho)
+        return extra + np.sqrt(r * r + self.rho**2 + 2 * r * self.sag) - r
 
 
 def _on_surface(o: Obstacle, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,17 +1,20 @@
 """The point-cloud check's kernels: the observed points in a uniform hashed grid (one per
 problem), and the Panda's spheres tested against it along each motion, in numba.
 
-Each sphere asks for ``margin`` of clearance, except near the problem's ends: the start and
-goal are given (free by contract) and may lie closer to a surface than the margin (a grasp),
-so at an end a sphere asks only for the clearance it has there (``relief``, between 0 and
-the margin), and for more with the distance from it, the full margin from ``near`` (max joint
-distance, rad) on.
+Each sphere ``s`` asks for its own ``margin[s]`` of clearance (what the points' cover needs
+for that radius: :class:`cdmp.geometry.sampling3d.GridCover`), except near the problem's
+ends: the start and goal are given (free by contract) and may lie closer to a surface than the
+margin (a grasp), so at an end a sphere asks only for half the clearance it has there
+(``relief``, between 0 and its margin), and for more with the distance from it, the full
+margin from ``near`` (max joint distance, rad) on.
 
-A motion ``qa -> qb`` is sampled at ``n = max(2, ceil(max|qb - qa| / resolution) + 1)``
-evenly spaced states, its own count (not the longest motion's of the batch); a state is clear
-when every sphere centre is more than its radius + margin from every point. The kernel stops
-at the first sphere of a state that touches a point and at the first such state of a motion;
-a sphere in a cell whose distance bound exceeds its radius is clear without visiting a point.
+A state is clear when every sphere centre is more than its radius + margin from every point.
+A motion ``qa -> qb`` is either sampled at ``n = max(2, ceil(max|qb - qa| / resolution) + 1)``
+evenly spaced states, its own count (the screening and the tree search's quick test), or
+certified (:func:`cloud_motions_certified_nb`: conservative advancement, nothing between
+the states it stops at can touch). The kernels stop at the first sphere of a state that
+touches a point and at the first such state of a motion; a sphere (or a whole link) whose
+cell's distance bound exceeds what it asks for is clear without visiting a point.
 """
 
 from __future__ import annotations
@@ -116,7 +119,7 @@ def _touches(x, y, z, rad, points, start, lo, dims, cell, clear) -> bool:
 
 @nb.njit(cache=True)
 def _margins(q, margin, ends, relief, near, out):
-    """Each sphere's margin ``out (S,)`` at ``q``: ``margin``, less near an end (module
+    """Each sphere's margin ``out (S,)`` at ``q``: ``margin (S,)``, less near an end (module
     docstring)."""
     out[:] = margin
     for e in range(ends.shape[0]):
@@ -126,7 +129,7 @@ def _margins(q, margin, ends, relief, near, out):
         if d < near:  # the relief tapers from the end's clearance there to the margin
             w = d / near
             for s in range(out.shape[0]):
-                out[s] = min(out[s], (1.0 - w) * relief[e, s] + w * margin)
+                out[s] = min(out[s], (1.0 - w) * relief[e, s] + w * margin[s])
 
 
 @nb.njit(cache=True)
@@ -294,4 +297,129 @@ def cloud_sampled_motions_nb(qa, qb, resolution, kin, s_link, s_local, balls, ma
                     and _valid_one(q, *own, frames, w, lb)):  # fmt: skip
                 out[i] = False
                 break
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _clear_on(qa, dq, t, q, args) -> bool:
+    """The state ``qa + t dq`` (written to ``q``) clear of the points."""
+    margin, ends, relief, near, margins, kin, s_link, s_local, balls, grid, frames = args
+    for j in range(q.shape[0]):
+        q[j] = qa[j] + t * dq[j]
+    _margins(q, margin, ends, relief, near, margins)
+    return _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames)
+
+
+@nb.njit(cache=True)
+def _advance(q, dq, speed, link_speed, kin, s_link, s_local, balls, margins, grid, frames,
+             cap) -> float:  # fmt: skip
+    """How far a straight motion may go from ``q`` along ``dq`` (a share of ``dq``, at most
+    ``cap``) with every sphere certainly more than its radius + margin from the points: a
+    sphere closes on them at most at ``speed[s]`` per unit of the motion (its joints' reach,
+    and its margin's growth away from an end), so a clearance ``c`` lasts ``c / speed[s]``.
+    ``-1.0`` when a sphere touches at ``q``."""
+    origin, parent, joint, kind, axis, scale, offset = kin
+    points, start, lo, dims, cell, clear = grid
+    link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
+    ds = cap
+    k, n = 0, s_link.shape[0]
+    while k < n:
+        li = s_link[k]
+        f = frames[li]
+        k1, m = k, 0.0
+        while k1 < n and s_link[k1] == li:
+            m = max(m, margins[k1])
+            k1 += 1
+        b = balls[li]
+        bx = f[0, 0] * b[0] + f[0, 1] * b[1] + f[0, 2] * b[2] + f[0, 3]
+        by = f[1, 0] * b[0] + f[1, 1] * b[1] + f[1, 2] * b[2] + f[1, 3]
+        bz = f[2, 0] * b[0] + f[2, 1] * b[1] + f[2, 2] * b[2] + f[2, 3]
+        c = _bound(bx, by, bz, lo, dims, cell, clear) - b[3] - m
+        if c > 0.0 and c >= ds * link_speed[li]:
+            k = k1
+            continue  # the whole link stays clear for the rest of the step
+        for s in range(k, k1):
+            x, y, z = s_local[s, 0], s_local[s, 1], s_local[s, 2]
+            cx = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
+            cy = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
+            cz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
+            req = s_local[s, 3] + margins[s]
+            c = _bound(cx, cy, cz, lo, dims, cell, clear) - req
+            if c <= 0.0 or c < ds * speed[s]:  # the cell's bound is not enough: the points
+                look = req + ds * speed[s]  # farther than this cannot shorten the step
+                d2 = _nearest2(cx, cy, cz, look, points, start, lo, dims, cell, req * req)
+                if d2 <= req * req:
+                    return -1.0
+                dist = np.sqrt(d2)
+                if dist >= look:
+                    continue  # nothing within reach of this step
+                c = dist - req
+            if c < ds * speed[s]:
+                ds = c / speed[s]
+        k = k1
+    return ds
+
+
+@nb.njit(cache=True)
+def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid, n_links, ends,
+                               relief, near, reach, min_step, resolution):  # fmt: skip
+    """Straight motions ``qa[i] -> qb[i] (N, dof)`` certified clear of the points by
+    conservative advancement -> ``(N,)`` bool: from each state the motion advances as far
+    as the spheres' clearance certainly lasts (:func:`_advance`), so nothing between the
+    states it stops at comes within radius + margin of a point; it fails where a sphere
+    touches, or where the advance falls below ``min_step`` rad (largest joint), a graze that
+    close. ``reach (S, dof)``: how far each sphere moves per radian of each joint. A motion
+    is first sampled at ``resolution`` (rad), coarse to fine: one that touches at a sample
+    fails at once (advancement could not pass it either, only slower)."""
+    dof = qa.shape[1]
+    n_s = s_link.shape[0]
+    frames = np.empty((n_links, 3, 4))
+    margins = np.empty(n_s)
+    speed = np.empty(n_s)
+    link_speed = np.empty(n_links)
+    q = np.empty(dof)
+    dq = np.empty(dof)
+    out = np.zeros(qa.shape[0], dtype=np.bool_)
+    for i in range(qa.shape[0]):
+        d = 0.0
+        for j in range(dof):
+            dq[j] = qb[i, j] - qa[i, j]
+            d = max(d, abs(dq[j]))
+        link_speed[:] = 0.0
+        for s in range(n_s):
+            v = margin[s] / near * d  # the margin grows away from an end at most this fast
+            for j in range(dof):
+                v += reach[s, j] * abs(dq[j])
+            speed[s] = v
+            link_speed[s_link[s]] = max(link_speed[s_link[s]], v)
+        n = max(2, int(np.ceil(d / resolution)) + 1)
+        args = (margin, ends, relief, near, margins, kin, s_link, s_local, balls, grid, frames)
+        hit = not (_clear_on(qa[i], dq, 0.0, q, args) and _clear_on(qa[i], dq, 1.0, q, args))
+        step = 1  # then samples 1, 3, 5... of the coarsest power of two, then finer
+        while step * 2 <= n - 2:
+            step *= 2
+        while not hit and step >= 1:
+            kk = step
+            while kk < n - 1:
+                if not _clear_on(qa[i], dq, kk / (n - 1), q, args):
+                    hit = True
+                    break
+                kk += 2 * step
+            step //= 2
+        if hit:
+            continue
+        floor = min_step / d if d > 0.0 else 1.0
+        t = 0.0
+        while True:
+            for j in range(dof):
+                q[j] = qa[i, j] + t * dq[j]
+            _margins(q, margin, ends, relief, near, margins)
+            ds = _advance(q, dq, speed, link_speed, kin, s_link, s_local, balls, margins, grid,
+                          frames, 1.0 - t)  # fmt: skip
+            if ds >= 1.0 - t:
+                out[i] = True
+                break
+            if ds < floor:  # touching (ds < 0), or a graze closer than min_step certifies
+                break
+            t += ds
     return out

@@ -16,7 +16,7 @@ import numba as nb
 import numpy as np
 
 from cdmp.geometry import Scene2D, render_occupancy
-from cdmp.geometry.sampling3d import scene_points, scene_points_rows, surface_grid
+from cdmp.geometry.sampling3d import GridCover, scene_points, scene_points_rows, surface_grid
 from cdmp.types import Obstacle, Problem
 
 
@@ -311,38 +311,38 @@ def obstacle_points(cloud: np.ndarray) -> np.ndarray:
 
 class CloudChecker:
     """Panda validity against observed obstacle points: every collision sphere must be more
-    than its radius + ``margin`` from every observed point (a hashed grid of the points,
+    than its radius + its margin from every observed point (a hashed grid of the points,
     queried in numba: :mod:`cdmp.learned.cloud_kernels`); joint limits and self-collision
     are the robot's own model (the robot knows itself), its motions checked as the robot
-    checks them. Each motion is sampled at the robot's joint resolution with its own number
-    of states. The base (a link no joint moves) is left out: where it is, it is in every
-    state. When no point of a surface is farther than ``margin`` from an observed point (an
-    even grid of spacing ``margin * sqrt(2)``: :func:`check_points`), a sphere that reaches
-    through that surface is always seen; random points promise nothing. Points lie on surfaces
-    only, so a sphere wholly inside a large obstacle is not seen; the planner's results are
-    scored against the true geometry."""
+    checks them. The base (a link no joint moves) is left out: where it is, it is in every
+    state.
+
+    With ``cover`` (the points are :func:`~cdmp.geometry.sampling3d.surface_grid`'s, which
+    promises :class:`~cdmp.geometry.sampling3d.GridCover`), each sphere's margin is what
+    keeps it ``margin`` clear of the true surfaces, and motions are certified by
+    conservative advancement: a plan this check passes touches no obstacle anywhere along
+    it (a sphere wholly inside an obstacle, out of sight of its surface, aside). Without a
+    cover (random points, a user's cloud), every sphere asks for ``margin`` and nothing is
+    promised. :meth:`for_screening` and :meth:`for_search` sample motions instead, for
+    ranking and for a tree search whose path the full check certifies after."""
 
     CELL = 0.04  # m, the grid's cells: about a sphere's radius plus the margin
     NEAR = 0.1  # rad (max joint distance): how near an end its spheres' relief holds
+    KEEP = 100_000  # certified motions remembered (then forgotten at once)
 
     def __init__(
-        self, points: np.ndarray, robot, margin: float = 0.01, ends: np.ndarray | None = None
+        self,
+        points: np.ndarray,
+        robot,
+        margin: float = 0.01,
+        ends: np.ndarray | None = None,
+        cover: GridCover | None = None,
     ):
         """``ends (E, 7)``: the problem's start and goal (free by contract, and perhaps
-        nearer a surface than the margin): at one a sphere asks only for the clearance it has
-        there, and for the whole margin from :attr:`NEAR` away on."""
+        nearer a surface than the margin): at one a sphere asks only for half the clearance
+        it has there, and for its whole margin from :attr:`NEAR` away on."""
         from cdmp.learned.cloud_kernels import PointGrid, sphere_clearances_nb
 
-        pts = obstacle_points(points)
-        # points no sphere can come within the margin of, in any configuration, are dropped
-        far = robot.model.max_extent + margin
-        self.points = pts = pts[np.einsum("ij,ij->i", pts, pts) <= far * far]
-        self.grid = PointGrid.build(pts, self.CELL)
-        self.robot = robot
-        self.alone = robot.bind([])
-        self.margin = margin
-        self.sampled_self = False
-        self.resolution = robot.resolution  # rad, between a motion's samples
         m = robot.model
         # a link no joint moves (the base) is where it is in every state: its contact with
         # the scene is the scene's, not the plan's, and the observation cannot improve on the
@@ -351,16 +351,33 @@ class CloudChecker:
         moving = m.reach.any(axis=1)  # a sphere that some joint moves
         s_link = np.ascontiguousarray(m.s_link[moving])
         s_local = np.ascontiguousarray(m.s_local[moving])
+        radii = s_local[:, 3]
+        self.margins = (cover.margins(radii, margin) if cover is not None
+                        else np.full(len(radii), float(margin)))  # fmt: skip
+        self.cover = cover
+        pts = obstacle_points(points)
+        # points no sphere can come within its margin of, in any configuration, are dropped
+        far = m.max_extent + float(self.margins.max(initial=0.0))
+        self.points = pts = pts[np.einsum("ij,ij->i", pts, pts) <= far * far]
+        self.grid = PointGrid.build(pts, self.CELL)
+        self.robot = robot
+        self.alone = robot.bind([])
+        self.margin = margin
+        self.sampled = False  # motions certified (False) or sampled at resolution (True)
+        self.resolution = robot.resolution  # rad, between a sampled motion's states
         grid = self.grid.arrays()
         ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64)
         self.ends = ends.reshape(-1, 7)
-        relief = np.array([sphere_clearances_nb(e, kin, s_link, s_local, float(margin), grid,
+        cap = float(self.margins.max(initial=0.0))
+        relief = np.array([sphere_clearances_nb(e, kin, s_link, s_local, cap, grid,
                                                 len(m.origin)) for e in self.ends])  # fmt: skip
-        # a hair less than the clearance there: the end itself stays clear
-        relief = relief.reshape(len(self.ends), len(s_link)) - 1e-6
-        self.relief = np.clip(relief, 0.0, margin)
-        self._args = (kin, s_link, s_local, m.link_ball, float(margin), grid, len(m.origin),
+        # half the clearance there: the end stays clear, with room to leave it certified
+        relief = 0.5 * relief.reshape(len(self.ends), len(s_link))
+        self.relief = np.clip(relief, 0.0, self.margins)
+        self._args = (kin, s_link, s_local, m.link_ball, self.margins, grid, len(m.origin),
                       self.ends, self.relief, self.NEAR)  # fmt: skip
+        self._reach = np.ascontiguousarray(m.reach[moving])
+        self._known: dict[bytes, bool] = {}  # motion (its two states' bytes) -> valid
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
         from cdmp.learned.cloud_kernels import cloud_states_clear_nb
@@ -372,20 +389,65 @@ class CloudChecker:
         return ok
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        from cdmp.learned.cloud_kernels import (
-            cloud_motions_clear_nb,
-            cloud_sampled_motions_nb,
-            motion_samples,
-        )
+        """Straight motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)``: certified (or, for
+        :meth:`for_screening` and :meth:`for_search`, sampled) clear of the points, and valid
+        under the robot's own motion check."""
+        from cdmp.learned.cloud_kernels import cloud_sampled_motions_nb
 
         qa = np.ascontiguousarray(np.asarray(qa, dtype=np.float64).reshape(-1, 7))
         qb = np.ascontiguousarray(np.asarray(qb, dtype=np.float64).reshape(-1, 7))
-        if self.sampled_self:  # both checks at each sample, in one kernel
+        if self.sampled:  # both checks at each sample, in one kernel
             return cloud_sampled_motions_nb(qa, qb, self.resolution, *self._args, self._own())
+        # a planner asks again about the motions it keeps (repair re-counts a whole plan
+        # after mending a window of it): each answer is kept
+        keys = [a.tobytes() + b.tobytes() for a, b in zip(qa, qb)]
+        known = self._known
+        ok = np.array([known.get(k, False) for k in keys], dtype=bool)
+        new = np.array([k not in known for k in keys], dtype=bool)
+        if new.any():
+            fresh = self._certified(qa[new], qb[new])
+            idx = np.nonzero(fresh)[0]
+            if len(idx):  # the robot's own motion check (between samples too)
+                fresh[idx] = self.alone.motions_valid(qa[new][idx], qb[new][idx])
+            ok[new] = fresh
+            if len(known) > self.KEEP:
+                known.clear()
+            known.update(zip((k for k, n in zip(keys, new) if n), fresh.tolist()))
+        return ok
+
+    def _certified(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        from cdmp.learned.cloud_kernels import cloud_motions_certified_nb
+        from cdmp.robots.panda.robot import CERTIFIED_MIN_STEP
+
+        if not len(self.points):
+            return np.ones(len(qa), bool)
+        return cloud_motions_certified_nb(qa, qb, *self._args, self._reach, CERTIFIED_MIN_STEP,
+                                          self.resolution)  # fmt: skip
+
+    def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
+        """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
+        of ``trajs[:, :-1] -> trajs[:, 1:]`` (sampled: each state checked against the points
+        once). A motion is valid only if both its ends are, so a plan's states need no check
+        of their own (:func:`violations_many`)."""
+        from cdmp.learned.cloud_kernels import cloud_paths_clear_nb, motion_samples
+
+        trajs = np.ascontiguousarray(np.asarray(trajs, dtype=np.float64))
+        m, h, _ = trajs.shape
+        qa, qb = trajs[:, :-1].reshape(-1, 7), trajs[:, 1:].reshape(-1, 7)
+        if not self.sampled:
+            return self.motions_valid(qa, qb).reshape(m, h - 1)
         counts = motion_samples(qa, qb, self.resolution)
-        ok = (cloud_motions_clear_nb(qa, qb, counts, *self._args) if len(self.points)
-              else np.ones(len(qa), bool))  # fmt: skip
-        return self._and_self(qa, qb, counts, ok)
+        ok = (cloud_paths_clear_nb(trajs, counts.reshape(m, h - 1), *self._args).ravel()
+              if len(self.points) else np.ones(len(qa), bool))  # fmt: skip
+        idx = np.nonzero(ok)[0]  # the robot's own state check at the same samples
+        if len(idx):
+            n = counts[idx]
+            rows = np.repeat(idx, n)
+            first = np.concatenate([[0], np.cumsum(n)[:-1]])
+            t = (np.arange(n.sum()) - np.repeat(first, n)) / np.repeat(n - 1, n)
+            q = (1.0 - t)[:, None] * qa[rows] + t[:, None] * qb[rows]
+            ok[idx] = np.logical_and.reduceat(self.alone.states_valid(q), first)
+        return ok.reshape(m, h - 1)
 
     def _own(self) -> tuple:
         """The robot's own state check's arguments (an empty scene)."""
@@ -407,12 +469,11 @@ class CloudChecker:
     def motion_fn(self):
         """``fn(a, b) -> bool`` for one motion: :meth:`motions_valid`, without its batch
         overhead."""
-        from cdmp.learned.cloud_kernels import cloud_motions_clear_nb, cloud_sampled_motions_nb
+        from cdmp.learned.cloud_kernels import cloud_sampled_motions_nb
 
-        args, res = self._args, self.resolution
-        qa, qb, one = np.empty((1, 7)), np.empty((1, 7)), np.empty(1, np.int64)
-        if self.sampled_self:
-            own = self._own()
+        qa, qb = np.empty((1, 7)), np.empty((1, 7))
+        if self.sampled:
+            args, res, own = self._args, self.resolution, self._own()
 
             def check() -> bool:
                 return bool(cloud_sampled_motions_nb(qa, qb, res, *args, own)[0])
@@ -420,9 +481,7 @@ class CloudChecker:
             alone = self.alone.motion_fn()
 
             def check() -> bool:
-                d = float(np.abs(qb - qa).max())
-                one[0] = max(2, int(np.ceil(d / res)) + 1)
-                return bool(cloud_motions_clear_nb(qa, qb, one, *args)[0]) and alone(qa[0], qb[0])
+                return bool(self._certified(qa, qb)[0]) and alone(qa[0], qb[0])
 
         def fn(s1, s2) -> bool:
             for i in range(7):
@@ -432,58 +491,22 @@ class CloudChecker:
 
         return fn
 
-    def for_search(self) -> CloudChecker:
-        """The same check with the robot's own collisions tested at the motion's samples
-        (not by its certified motion check, ten times dearer): for a tree search, whose path
-        the full check certifies after (:meth:`OMPLExpert.plan_checked`)."""
-        import copy
-
-        c = copy.copy(self)
-        c.sampled_self = True
-        return c
-
-    def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
-        """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
-        of ``trajs[:, :-1] -> trajs[:, 1:]``, each state checked against the points once. A
-        motion is valid only if both its ends are, so a plan's states need no check of
-        their own (:func:`violations_many`)."""
-        from cdmp.learned.cloud_kernels import cloud_paths_clear_nb, motion_samples
-
-        trajs = np.ascontiguousarray(np.asarray(trajs, dtype=np.float64))
-        m, h, _ = trajs.shape
-        qa, qb = trajs[:, :-1].reshape(-1, 7), trajs[:, 1:].reshape(-1, 7)
-        counts = motion_samples(qa, qb, self.resolution)
-        ok = (cloud_paths_clear_nb(trajs, counts.reshape(m, h - 1), *self._args).ravel()
-              if len(self.points) else np.ones(len(qa), bool))  # fmt: skip
-        return self._and_self(qa, qb, counts, ok).reshape(m, h - 1)
-
-    def _and_self(self, qa, qb, counts, ok) -> np.ndarray:
-        """``ok (N,)`` (motions clear of the points, sampled at ``counts``) and the robot's
-        own check of those motions (limits, self-collision)."""
-        idx = np.nonzero(ok)[0]
-        if not len(idx):
-            return ok
-        if not self.sampled_self:  # the robot's own motion check (between samples too)
-            ok[idx] = self.alone.motions_valid(qa[idx], qb[idx])
-            return ok
-        n = counts[idx]  # its state check at the same samples
-        rows = np.repeat(idx, n)
-        first = np.concatenate([[0], np.cumsum(n)[:-1]])
-        t = (np.arange(n.sum()) - np.repeat(first, n)) / np.repeat(n - 1, n)
-        q = (1.0 - t)[:, None] * qa[rows] + t[:, None] * qb[rows]
-        ok[idx] = np.logical_and.reduceat(self.alone.states_valid(q), first)
-        return ok
-
     SCREEN_COARSER = 3  # the screening check's motion samples: this times fewer
 
-    def for_screening(self) -> CloudChecker:
-        """The same check, coarser: motions sampled :attr:`SCREEN_COARSER` times less finely
-        and the robot's own collisions tested only at the samples (not by its certified
-        motion check, ten times dearer): for ranking many candidates, not for passing one."""
+    def for_search(self) -> CloudChecker:
+        """The same check with motions sampled at the robot's resolution, the robot's own
+        collisions tested at the samples (not certified: several times cheaper): for a tree
+        search, whose path the full check certifies after (:meth:`OMPLExpert.plan_checked`)."""
         import copy
 
         c = copy.copy(self)
-        c.sampled_self = True
+        c.sampled = True
+        return c
+
+    def for_screening(self) -> CloudChecker:
+        """:meth:`for_search`, sampled :attr:`SCREEN_COARSER` times less finely: for ranking
+        many candidates, not for passing one."""
+        c = self.for_search()
         c.resolution = self.resolution * self.SCREEN_COARSER
         return c
 
@@ -511,16 +534,25 @@ def check_points(obs: np.ndarray, problem: Problem | None, spacing: float) -> np
     return obstacle_points(obs)
 
 
+def check_cover(problem: Problem | None, spacing: float) -> GridCover | None:
+    """What :func:`check_points` of the same arguments promises a sphere check: the even
+    grid's :class:`GridCover`, else (the problem's own cloud, the network's input) None."""
+    if problem is None or problem.pointcloud is not None or spacing <= 0:
+        return None
+    return GridCover.of(problem.obstacles, spacing)
+
+
 def observed_checker(
     obs: np.ndarray, robot, cfg, margin: float, problem: Problem | None = None, image: int = 0,
-    points: np.ndarray | None = None,
+    points: np.ndarray | None = None, cover: GridCover | None = None,
 ):  # fmt: skip
     """A checker against what the robot sees (``obs`` from :func:`observe`), asking for
     ``margin`` of clearance. ``image`` > 0: a 2D check on its own rendering of the scene at
     ``image`` pixels a side (finer than the network's input: tighter, and conservative with
     a margin of two thirds of its pixel); a problem that brings its own point cloud is
     checked on the observation itself (a sparse cloud leaves gaps in a fine raster). A point
-    cloud model is checked on ``points`` when given (:func:`check_points`), else on ``obs``."""
+    cloud model is checked on ``points`` when given (:func:`check_points`, with what they
+    promise: ``cover``, :func:`check_cover`), else on ``obs``."""
     if cfg.obs == "image":
         radius = float(getattr(robot, "radius", 0.0))
         step = 0.0
@@ -531,4 +563,4 @@ def observed_checker(
             obs = observe_image(problem, robot.bounds, image)
         return ImageChecker.from_image(obs, robot.bounds, radius, margin, step)
     ends = None if problem is None else np.stack([problem.start, problem.goal])
-    return CloudChecker(obs if points is None else points, robot, margin, ends)
+    return CloudChecker(obs if points is None else points, robot, margin, ends, cover)
