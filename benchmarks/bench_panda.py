@@ -193,16 +193,20 @@ def cloud_check(n_motions: int, seed: int) -> None:
     g = np.random.default_rng(seed)
     panda = Panda()
     m = panda.model
-    t_kernel = t_tree = 0.0
+    t_kernel = t_tree = t_cert = 0.0
     agree = total = 0
     for i in range(10):
         p = make_domain("panda-mixed").sample(seed, i)
-        check = CloudChecker(observe_cloud(p, g, 1024, 512), panda, 0.01)
+        full = CloudChecker(observe_cloud(p, g, 1024, 512), panda, 0.01)
+        check = full.for_search()  # motions sampled at the robot's resolution
         qa = p.start + g.normal(0, 0.3, (n_motions // 10, 7))
         qb = qa + g.normal(0, 0.1, qa.shape)
         t = time.perf_counter()
         fast = check.motions_valid(qa, qb)
         t_kernel += time.perf_counter() - t
+        t = time.perf_counter()
+        full._certified(qa, qb)
+        t_cert += time.perf_counter() - t
         t = time.perf_counter()
         tree = cKDTree(check.points)  # the first implementation: per state, per sphere
         slow = []
@@ -215,18 +219,21 @@ def cloud_check(n_motions: int, seed: int) -> None:
         t_tree += time.perf_counter() - t
         agree += int((fast == np.array(slow)).sum())
         total += len(qa)
-    print(f"cloud check, {total} motions (|dq| ~ 0.1 rad a joint, 1,024 points): grid kernel "
-          f"{t_kernel / total * 1e6:.0f} us/motion, KD-tree {t_tree / total * 1e6:.0f} us/motion "
-          f"({t_tree / t_kernel:.1f}x); the same answer on {agree} of {total}")  # fmt: skip
+    print(f"cloud check, {total} motions (|dq| ~ 0.1 rad a joint, 1,024 points), sampled: grid "
+          f"kernel {t_kernel / total * 1e6:.0f} us/motion, KD-tree {t_tree / total * 1e6:.0f} "
+          f"us/motion ({t_tree / t_kernel:.1f}x), the same answer on {agree} of {total}; "
+          f"certified (advancement, points only) {t_cert / total * 1e6:.0f} us/motion")  # fmt: skip
 
 
 def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
     """The cloud check against the true obstacles, both ways, on states and short motions
-    near the problems' starts: on the network's own cloud (1,024 + 512 points, margin 0.01)
-    and on the check's own look at the scene (the bundled checkpoint's ``check_spacing`` and
-    ``check_margin``)."""
+    near the problems' starts: on the network's own cloud (1,024 + 512 points, margin 0.01,
+    motions sampled), on the check's own grid with one margin of 0.015 for every sphere and
+    motions sampled (the check before the grid's cover), and as the planners check (the
+    bundled checkpoint's ``check_spacing``, each sphere its cover's margin plus
+    ``check_margin``, motions certified)."""
     from cdmp.cascade.model import read_configs
-    from cdmp.learned.observe import CloudChecker, check_points, observe_cloud
+    from cdmp.learned.observe import CloudChecker, check_cover, check_points, observe_cloud
     from cdmp.planning import bundled_checkpoint
     from cdmp.robots.panda.robot import Panda
     from cdmp.scenes import make_domain
@@ -234,9 +241,10 @@ def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
     _, sp = read_configs(bundled_checkpoint("panda"))
     g = np.random.default_rng(seed)
     panda = Panda()
-    ways = {"network's cloud, 1024 points, margin 0.010": (0, 0.01),
-            f"check's grid, spacing {sp.check_spacing}, margin {sp.check_margin:.3f}":
-                (sp.check_spacing, sp.check_margin)}  # fmt: skip
+    ways = {"network's cloud, 1024 points, margin 0.010, sampled": (0, 0.01, False),
+            f"grid {sp.check_spacing}, one margin 0.015, sampled": (sp.check_spacing, 0.015, False),
+            f"grid {sp.check_spacing}, its cover + {sp.check_margin:.3f}, certified":
+                (sp.check_spacing, sp.check_margin, True)}  # fmt: skip
     c = {(w, k): np.zeros(4, dtype=np.int64) for w in ways for k in ("states", "motions")}
     for i in range(n_scenes):
         p = make_domain("panda-mixed").sample(seed, i)
@@ -245,8 +253,10 @@ def cloud_agreement(n_scenes: int, per_scene: int, seed: int) -> None:
         q = p.start + g.normal(0, 0.5, (per_scene, 7))
         qb = q + g.normal(0, 0.05, q.shape)
         want = {"states": truth.states_valid(q), "motions": truth.motions_valid(q, qb)}
-        for w, (n, margin) in ways.items():
-            check = CloudChecker(check_points(obs, p, n), panda, margin)
+        for w, (n, margin, covered) in ways.items():
+            check = CloudChecker(check_points(obs, p, n), panda, margin,
+                                 cover=check_cover(p, n) if covered else None)  # fmt: skip
+            check = check if covered else check.for_search()
             got = {"states": check.states_valid(q), "motions": check.motions_valid(q, qb)}
             for k in want:
                 ok, say = want[k], got[k]
@@ -262,7 +272,7 @@ def cloud_agreement_at_ends(n_problems: int, per_problem: int, seed: int) -> Non
     nearer a surface than the margin), with and without its relief there: ends refused, and
     states and short motions within about 0.04 rad of an end against the true obstacles."""
     from cdmp.cascade.model import read_configs
-    from cdmp.learned.observe import CloudChecker, check_points
+    from cdmp.learned.observe import CloudChecker, check_cover, check_points
     from cdmp.planning import bundled_checkpoint
     from cdmp.robots.panda.robot import Panda
     from cdmp.scenes import make_domain
@@ -280,7 +290,8 @@ def cloud_agreement_at_ends(n_problems: int, per_problem: int, seed: int) -> Non
         ok, okm = truth.states_valid(q), truth.motions_valid(q, qb)
         pts = check_points(None, p, sp.check_spacing)
         for k in c:
-            check = CloudChecker(pts, panda, sp.check_margin, ends if k == "with relief" else None)
+            check = CloudChecker(pts, panda, sp.check_margin, ends if k == "with relief" else None,
+                                 check_cover(p, sp.check_spacing))  # fmt: skip
             say, saym = check.states_valid(q), check.motions_valid(q, qb)
             c[k] += [(~check.states_valid(ends)).sum(), (~ok).sum(), (~ok & say).sum(), ok.sum(),
                      (ok & ~say).sum(), (~okm & saym).sum(), (okm & ~saym).sum()]  # fmt: skip
