@@ -535,15 +535,17 @@ def _learned_options(s) -> None:
         "--check-spacing",
         type=float,
         default=None,
-        help="point clouds: spacing (m) of the even grid of surface points the observation "
-        "check looks at the scene with (0: the network's input cloud; default: the "
-        "checkpoint's); it lets nothing through when --check-margin >= spacing / sqrt(2)",
+        help="point clouds: spacing (m) of the even grid of surface points (edges and corners "
+        "included) the observation check looks at the scene with (0: the network's input "
+        "cloud; default: the checkpoint's); it lets nothing through, each sphere asking for "
+        "what the grid needs on top of --check-margin, every motion certified",
     )
     g.add_argument(
         "--check-margin",
         type=float,
         default=None,
-        help="clearance the observation check asks for (default: the checkpoint's)",
+        help="clearance the observation check asks for; with the check's own grid "
+        "(--check-spacing > 0), the true clearance it keeps (default: the checkpoint's)",
     )
     g.add_argument(
         "--replan-rounds",

@@ -137,14 +137,18 @@ class SamplingConfig:
     guidance_clearance: float = 0.03
     # fresh draws while the plan still fails the observation check (planners with repair)
     attempts: int = 1
-    check_margin: float = 0.01  # clearance the observation check asks for
+    # clearance the observation check asks for; on the check's own grid of a point-cloud
+    # scene (check_spacing > 0), the true clearance kept: each sphere asks for what the
+    # grid's cover needs on top (GridCover.margins), and motions are certified
+    check_margin: float = 0.01
     # 2D: pixels a side of the scene image the observation check renders for itself (0: it
     # checks on the network's input image)
     check_image: int = 0
-    # point clouds: the spacing (m) of the even grid of surface points the check looks at the
-    # scene with (closer than the network's input; 0: it checks on the network's cloud); no
-    # collision gets through when check_margin >= check_spacing / sqrt(2). A problem that
-    # brings its own cloud is checked on all of its points.
+    # point clouds: the spacing (m) of the even grid of surface points (edges and corners
+    # included) the check looks at the scene with (closer than the network's input; 0: it
+    # checks on the network's cloud); no collision gets through, at any check_margin >= 0. A
+    # problem that brings its own cloud is checked on all of its points, check_margin the
+    # whole margin there.
     check_spacing: float = 0.0
 
     def __post_init__(self):
