@@ -24,8 +24,10 @@ from cdmp.types import Obstacle
 
 MOTION_RESOLUTION = 0.02  # rad, max joint step between checked states of a sampled motion
 # rad (largest joint): a certified motion whose clearance allows less than this advance is
-# called colliding (it passes within about a tenth of a millimetre of contact)
-CERTIFIED_MIN_STEP = 1e-4
+# called colliding (it passes within about a hundredth of a millimetre of contact; at 1e-4 a
+# motion into a problem's own goal 0.08 mm from an obstacle, clear when sampled at 2,001
+# states, could not be certified)
+CERTIFIED_MIN_STEP = 1e-5
 # m: where a sphere comes this close to something, the exact check's march bounds that pair
 # by the meshes' exact distance instead (FCL)
 EXACT_TAU = 0.01
