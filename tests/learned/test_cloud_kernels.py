@@ -17,6 +17,13 @@ def _reference_clear(model, pts, q, margin):
     return (d.reshape(len(q), -1) > model.s_local[moving, 3] + margin).all(axis=1)
 
 
+def _states(a, b, res):
+    """The motion ``a -> b`` at ``max(2, ceil(max|b - a| / res) + 1)`` evenly spaced states."""
+    n = max(2, int(np.ceil(np.abs(b - a).max() / res)) + 1)
+    s = np.linspace(0, 1, n)[:, None]
+    return (1 - s) * a + s * b
+
+
 def test_states_and_motions_equal_the_reference():
     g = np.random.default_rng(0)
     panda = Panda()
@@ -36,28 +43,19 @@ def test_states_and_motions_equal_the_reference():
         # clear there is refused (only a graze within a hair of the margin)
         qa = q[:200]
         qb = qa + g.normal(0, 0.15, qa.shape) * g.integers(1, 4, (len(qa), 1))
-        res = panda.resolution / 50
-        want = []
-        for a, b in zip(qa, qb):
-            n = max(2, int(np.ceil(np.abs(b - a).max() / res)) + 1)
-            s = np.linspace(0, 1, n)[:, None]
-            states = (1 - s) * a + s * b
-            want.append(bool(_reference_clear(m, pts, states, 0.01).all()
-                             and check.alone.motions_valid(a[None], b[None])[0]))  # fmt: skip
-        want = np.array(want)
+        fine = [_states(a, b, panda.resolution / 50) for a, b in zip(qa, qb)]
+        want = np.array([bool(_reference_clear(m, pts, q, 0.01).all()
+                              and check.alone.motions_valid(a[None], b[None])[0])
+                         for q, a, b in zip(fine, qa, qb)])  # fmt: skip
         got = check.motions_valid(qa, qb)
         assert not (got & ~want).any()
         assert (want & ~got).sum() <= 0.02 * want.sum()
         assert 0 < got.sum() < len(qa)
         # sampled (screening, search): each motion at its own count of samples
-        sampled, res = check.for_search(), panda.resolution
-        want = []
-        for a, b in zip(qa, qb):
-            n = max(2, int(np.ceil(np.abs(b - a).max() / res)) + 1)
-            s = np.linspace(0, 1, n)[:, None]
-            states = (1 - s) * a + s * b
-            want.append(bool(_reference_clear(m, pts, states, 0.01).all()
-                             and check.alone.states_valid(states).all()))  # fmt: skip
+        sampled = check.for_search()
+        at = [_states(a, b, panda.resolution) for a, b in zip(qa, qb)]
+        want = [bool(_reference_clear(m, pts, q, 0.01).all() and check.alone.states_valid(q).all())
+                for q in at]  # fmt: skip
         np.testing.assert_array_equal(sampled.motions_valid(qa, qb), np.array(want))
 
 

@@ -132,6 +132,26 @@ def _margins(q, margin, ends, relief, near, out):
                 out[s] = min(out[s], (1.0 - w) * relief[e, s] + w * margin[s])
 
 
+@nb.njit(cache=True, inline="always")
+def _placed(f, v):
+    """A link-frame point ``v[:3]`` placed by the link's frame ``f (3, 4)`` -> world x, y, z."""
+    x, y, z = v[0], v[1], v[2]
+    return (f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3],
+            f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3],
+            f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3])  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def _run(s_link, k, margins):
+    """The spheres of sphere ``k``'s link from ``k`` on (spheres sorted by link): one past
+    the last, and their largest margin."""
+    k1, m = k, 0.0
+    while k1 < s_link.shape[0] and s_link[k1] == s_link[k]:
+        m = max(m, margins[k1])
+        k1 += 1
+    return k1, m
+
+
 @nb.njit(cache=True)
 def _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames) -> bool:
     """Every sphere of ``q`` more than its radius + ``margins`` from the points; a link
@@ -144,20 +164,11 @@ def _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames) -> bool:
     while k < n:
         li = s_link[k]
         f = frames[li]
-        k1, m = k, 0.0
-        while k1 < n and s_link[k1] == li:
-            m = max(m, margins[k1])
-            k1 += 1
-        b = balls[li]
-        bx = f[0, 0] * b[0] + f[0, 1] * b[1] + f[0, 2] * b[2] + f[0, 3]
-        by = f[1, 0] * b[0] + f[1, 1] * b[1] + f[1, 2] * b[2] + f[1, 3]
-        bz = f[2, 0] * b[0] + f[2, 1] * b[1] + f[2, 2] * b[2] + f[2, 3]
-        if _bound(bx, by, bz, lo, dims, cell, clear) <= b[3] + m:
+        k1, m = _run(s_link, k, margins)
+        bx, by, bz = _placed(f, balls[li])
+        if _bound(bx, by, bz, lo, dims, cell, clear) <= balls[li, 3] + m:
             for s in range(k, k1):
-                x, y, z = s_local[s, 0], s_local[s, 1], s_local[s, 2]
-                cx = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
-                cy = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
-                cz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
+                cx, cy, cz = _placed(f, s_local[s])
                 if _touches(cx, cy, cz, s_local[s, 3] + margins[s], points, start, lo, dims,
                             cell, clear):  # fmt: skip
                     return False
@@ -326,23 +337,14 @@ def _advance(q, dq, speed, link_speed, kin, s_link, s_local, balls, margins, gri
     while k < n:
         li = s_link[k]
         f = frames[li]
-        k1, m = k, 0.0
-        while k1 < n and s_link[k1] == li:
-            m = max(m, margins[k1])
-            k1 += 1
-        b = balls[li]
-        bx = f[0, 0] * b[0] + f[0, 1] * b[1] + f[0, 2] * b[2] + f[0, 3]
-        by = f[1, 0] * b[0] + f[1, 1] * b[1] + f[1, 2] * b[2] + f[1, 3]
-        bz = f[2, 0] * b[0] + f[2, 1] * b[1] + f[2, 2] * b[2] + f[2, 3]
-        c = _bound(bx, by, bz, lo, dims, cell, clear) - b[3] - m
+        k1, m = _run(s_link, k, margins)
+        bx, by, bz = _placed(f, balls[li])
+        c = _bound(bx, by, bz, lo, dims, cell, clear) - balls[li, 3] - m
         if c > 0.0 and c >= ds * link_speed[li]:
             k = k1
             continue  # the whole link stays clear for the rest of the step
         for s in range(k, k1):
-            x, y, z = s_local[s, 0], s_local[s, 1], s_local[s, 2]
-            cx = f[0, 0] * x + f[0, 1] * y + f[0, 2] * z + f[0, 3]
-            cy = f[1, 0] * x + f[1, 1] * y + f[1, 2] * z + f[1, 3]
-            cz = f[2, 0] * x + f[2, 1] * y + f[2, 2] * z + f[2, 3]
+            cx, cy, cz = _placed(f, s_local[s])
             req = s_local[s, 3] + margins[s]
             c = _bound(cx, cy, cz, lo, dims, cell, clear) - req
             if c <= 0.0 or c < ds * speed[s]:  # the cell's bound is not enough: the points
