@@ -142,14 +142,16 @@ def _placed(f, v):
 
 
 @nb.njit(cache=True, inline="always")
-def _run(s_link, k, margins):
-    """The spheres of sphere ``k``'s link from ``k`` on (spheres sorted by link): one past
-    the last, and their largest margin."""
+def _link_gap(f, ball, s_link, k, margins, lo, dims, cell, clear):
+    """Sphere ``k``'s link (frame ``f``, bounding ball ``ball (4,)``; spheres sorted by link):
+    one past its last sphere, and a lower bound of every one of its spheres' clearance above
+    its radius + margin (the ball's, less the largest margin)."""
     k1, m = k, 0.0
     while k1 < s_link.shape[0] and s_link[k1] == s_link[k]:
         m = max(m, margins[k1])
         k1 += 1
-    return k1, m
+    bx, by, bz = _placed(f, ball)
+    return k1, _bound(bx, by, bz, lo, dims, cell, clear) - ball[3] - m
 
 
 @nb.njit(cache=True)
@@ -164,9 +166,8 @@ def _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames) -> bool:
     while k < n:
         li = s_link[k]
         f = frames[li]
-        k1, m = _run(s_link, k, margins)
-        bx, by, bz = _placed(f, balls[li])
-        if _bound(bx, by, bz, lo, dims, cell, clear) <= balls[li, 3] + m:
+        k1, c = _link_gap(f, balls[li], s_link, k, margins, lo, dims, cell, clear)
+        if c <= 0.0:
             for s in range(k, k1):
                 cx, cy, cz = _placed(f, s_local[s])
                 if _touches(cx, cy, cz, s_local[s, 3] + margins[s], points, start, lo, dims,
@@ -337,9 +338,7 @@ def _advance(q, dq, speed, link_speed, kin, s_link, s_local, balls, margins, gri
     while k < n:
         li = s_link[k]
         f = frames[li]
-        k1, m = _run(s_link, k, margins)
-        bx, by, bz = _placed(f, balls[li])
-        c = _bound(bx, by, bz, lo, dims, cell, clear) - balls[li, 3] - m
+        k1, c = _link_gap(f, balls[li], s_link, k, margins, lo, dims, cell, clear)
         if c > 0.0 and c >= ds * link_speed[li]:
             k = k1
             continue  # the whole link stays clear for the rest of the step
