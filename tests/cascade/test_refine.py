@@ -84,3 +84,31 @@ def test_cascade_opt_refines_every_candidate_and_keeps_none_worse():
     b = opt.plan([-0.7, 0.0], [0.7, 0.0], obstacles=wall)
     assert "refine" in b.record.stages and "refine" not in a.record.stages
     assert b.record.violations <= a.record.violations  # the same draw, refined or kept
+
+
+def test_the_fallback_refines_first_only_where_its_sampling_says_so():
+    """``fallback_refine``: with it (nav2d's default) cascade-fallback refines candidates
+    that all fail before falling back; without it (the bundled Panda checkpoint) it goes to
+    the fallback at once. A bad value is refused."""
+    import pytest
+
+    import cdmp
+    from cdmp.cascade.model import SamplingConfig
+
+    # a U open away from the start, one candidate: its plan fails the check
+    trap = [cdmp.Box2D((0.3, 0.0), (0.05, 0.8), 0.0), cdmp.Box2D((0.1, 0.4), (0.45, 0.05), 0.0),
+            cdmp.Box2D((0.1, -0.4), (0.45, 0.05), 0.0)]  # fmt: skip
+    stages = []
+    for flag in (True, False):
+        fb = cdmp.load_planner("cascade-fallback", robot="disk2d", seed=3,
+                               sampling={"repair_rounds": 0, "candidates": 1, "top_candidates": 1,
+                                         "fallback_refine": flag})  # fmt: skip
+        r = fb.plan([-0.7, 0.0], [0.7, 0.0], obstacles=trap)  # the same first draw
+        stages.append(set(r.record.stages))
+    assert "refine" in stages[0] and "refine" not in stages[1]
+    with pytest.raises(ValueError, match="fallback_refine"):
+        SamplingConfig().override({"fallback_refine": 1})
+    from cdmp.cascade.model import read_configs
+    from cdmp.planning import bundled_checkpoint
+
+    assert read_configs(bundled_checkpoint("panda"))[1].fallback_refine is False

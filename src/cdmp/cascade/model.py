@@ -150,6 +150,9 @@ class SamplingConfig:
     # problem that brings its own cloud is checked on all of its points, check_margin the
     # whole margin there.
     check_spacing: float = 0.0
+    # cascade-fallback: refine the candidates (when none passes) before falling back; off
+    # where the fallback does more with that time (the Panda's: measured on validation)
+    fallback_refine: bool = True
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -169,6 +172,9 @@ class SamplingConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ValueError(f"sampling {name} must be an integer >= {low}, got {v!r}")
+        if not isinstance(self.fallback_refine, bool):
+            raise ValueError(f"sampling fallback_refine must be true or false, got "
+                             f"{self.fallback_refine!r}")  # fmt: skip
         for name in ("observed_guidance", "guidance_clearance", "check_margin", "check_spacing"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"sampling {name} must be >= 0, got {getattr(self, name)!r}")

@@ -220,6 +220,7 @@ class CascadePlanner:
         cut = None
         # refinement, unless only wanted to pass and a candidate passes already
         wanted = field is not None and (self.variant.refine_valid or not (counts == 0).any())
+        wanted = wanted and (sp.fallback_refine or not self.variant.fallback)
         # with a fallback to leave time for, refinement is tried only when what is left can
         # hold the field (as long as it took last time) and some steps; each time it is not,
         # that estimate shrinks, so a slow first field (a cold start) is measured again
