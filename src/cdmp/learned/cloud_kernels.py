@@ -223,34 +223,11 @@ def motion_samples(qa, qb, resolution):
 
 
 @nb.njit(cache=True)
-def cloud_motions_clear_nb(qa, qb, counts, kin, s_link, s_local, balls, margin, grid, n_links,
-                           ends, relief, near):  # fmt: skip
-    """Motions ``qa[i] -> qb[i] (N, dof)``, each at ``counts[i]`` evenly spaced states (ends
-    included) -> ``(N,)``: every sample clear of the points."""
-    dof = qa.shape[1]
-    frames = np.empty((n_links, 3, 4))
-    margins = np.empty(s_link.shape[0])
-    q = np.empty(dof)
-    out = np.ones(qa.shape[0], dtype=np.bool_)
-    for i in range(qa.shape[0]):
-        n = counts[i]
-        for k in range(n):
-            t = k / (n - 1)
-            for j in range(dof):
-                q[j] = (1.0 - t) * qa[i, j] + t * qb[i, j]
-            _margins(q, margin, ends, relief, near, margins)
-            if not _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames):
-                out[i] = False
-                break
-    return out
-
-
-@nb.njit(cache=True)
 def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, balls, margin, grid, n_links,
                          ends, relief, near):  # fmt: skip
     """Plans ``trajs (M, H, dof)``, motion ``i`` of plan ``m`` sampled at ``counts[m, i]``
     evenly spaced states (ends included) -> ``(M, H - 1)``: every sample of the motion clear
-    of the points. The same answer as :func:`cloud_motions_clear_nb` on each plan's motions,
+    of the points. The same answer as checking each motion's samples apart,
     with each state checked once (it ends one motion and starts the next), and a motion's
     interior only when both its ends are clear."""
     m_, h, dof = trajs.shape
