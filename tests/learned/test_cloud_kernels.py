@@ -142,6 +142,30 @@ def test_a_problems_own_cloud_is_checked_whole():
     np.testing.assert_array_equal(check_points(obs, p, 0), obs[obs[:, 3] > 0.5, :3])
 
 
+def test_a_problems_own_cloud_asks_for_margins_at_its_gaps():
+    """A user's cloud promises nothing: each sphere asks for the cloud's estimated gaps (the
+    95th percentile of its points' nearest-neighbour distances) on top of check_margin, so a
+    sparse cloud is checked more strictly than a dense one, and both more than check_margin
+    alone; the even grid keeps its proven margin."""
+    from dataclasses import replace
+
+    from cdmp.geometry.sampling3d import GridCover, scene_points
+    from cdmp.learned.observe import check_cover, check_points
+
+    g = np.random.default_rng(5)
+    p = make_domain("panda-mixed").sample(77, 1)
+    margins = {}
+    for n in (5000, 40000):
+        own = replace(p, pointcloud=scene_points(p.obstacles, n, g))
+        cover = check_cover(own, 0.02)
+        assert cover.plain and cover.rho > 0.01
+        margins[n] = CloudChecker(check_points(None, own, 0.02), Panda(), 0.001,
+                                  cover=cover).margins  # fmt: skip
+    assert (margins[5000] > margins[40000]).all() and (margins[40000] > 0.011).all()
+    assert check_cover(p, 0.02) == GridCover.of(p.obstacles, 0.02)
+    assert check_cover(p, 0.0) is None
+
+
 def test_near_an_end_a_sphere_asks_only_for_half_the_clearance_it_has_there():
     """A grasp-like goal 5 mm from a point (the margin is 10 mm): refused without the ends,
     accepted with them; near it, each sphere asks for half its clearance at the end (room to

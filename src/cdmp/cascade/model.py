@@ -146,9 +146,9 @@ class SamplingConfig:
     check_image: int = 0
     # point clouds: the spacing (m) of the even grid of surface points (edges and corners
     # included) the check looks at the scene with (closer than the network's input; 0: it
-    # checks on the network's cloud); no collision gets through, at any check_margin >= 0. A
-    # problem that brings its own cloud is checked on all of its points, check_margin the
-    # whole margin there.
+    # checks on the network's cloud, check_margin the whole margin); no collision gets
+    # through, at any check_margin >= 0. A problem that brings its own cloud is checked on all
+    # of its points, each sphere asking for check_margin plus the cloud's estimated gaps.
     check_spacing: float = 0.0
     # cascade-fallback: refine the candidates (when none passes) before falling back; off
     # where the fallback does more with that time (the Panda's: measured on validation)

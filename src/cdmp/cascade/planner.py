@@ -147,7 +147,8 @@ class CascadePlanner:
             if self.check == "truth":
                 checker = TruthChecker(robot, problem)
             else:
-                cover = check_cover(problem, sp.check_spacing) if seen is not None else None
+                cover = (check_cover(problem, sp.check_spacing, seen) if seen is not None
+                         else None)  # fmt: skip
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin, problem,
                                            sp.check_image, seen, cover)  # fmt: skip
         field = None

@@ -138,6 +138,20 @@ class GridCover:
         plain = any(isinstance(o, Sphere) for o in obstacles)
         return GridCover(spacing / np.sqrt(2.0), float(sag), plain)
 
+    @staticmethod
+    def from_points(points: np.ndarray, quantile: float = 0.95) -> GridCover:
+        """For points that promise nothing (a sensor's cloud): the plain bound with ``rho``
+        estimated as the ``quantile`` of each point's distance to its nearest neighbour (a
+        grid's spacing, at least its cover radius; about the gaps of an even cloud). An
+        estimate: a hole in the cloud wider than that is not seen."""
+        from scipy.spatial import cKDTree
+
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) < 2:
+            return GridCover(0.0, 0.0, True)
+        d, _ = cKDTree(pts).query(pts, k=2)
+        return GridCover(float(np.quantile(d[:, 1], quantile)), 0.0, True)
+
     def margins(self, radii: np.ndarray, extra: float = 0.0) -> np.ndarray:
         """What each ball of ``radii (S,)`` must keep from the grid points to keep ``extra``
         (m) from the obstacles -> ``(S,)``: :meth:`margin` of the ball grown by ``extra``,

@@ -534,10 +534,20 @@ def check_points(obs: np.ndarray, problem: Problem | None, spacing: float) -> np
     return obstacle_points(obs)
 
 
-def check_cover(problem: Problem | None, spacing: float) -> GridCover | None:
-    """What :func:`check_points` of the same arguments promises a sphere check: the even
-    grid's :class:`GridCover`, else (the problem's own cloud, the network's input) None."""
-    if problem is None or problem.pointcloud is not None or spacing <= 0:
+def check_cover(
+    problem: Problem | None, spacing: float, points: np.ndarray | None = None
+) -> GridCover | None:
+    """What :func:`check_points` of the same arguments (``points``: what it returned)
+    promises a sphere check: the even grid's :class:`GridCover`; for a problem's own cloud,
+    the plain bound at its estimated gaps (:meth:`GridCover.from_points`: a sensor's cloud
+    promises nothing, and ``check_margin`` alone, a millimetre, would be no margin at all);
+    for the network's input (``spacing`` 0, a diagnostic) None: ``check_margin`` alone."""
+    if problem is None:
+        return None
+    if problem.pointcloud is not None:
+        pts = obstacle_points(problem.pointcloud) if points is None else points
+        return GridCover.from_points(pts)
+    if spacing <= 0:
         return None
     return GridCover.of(problem.obstacles, spacing)
 
