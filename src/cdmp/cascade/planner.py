@@ -219,9 +219,10 @@ class CascadePlanner:
             cands[:, 0], cands[:, -1] = problem.start, problem.goal
             counts = violations_many(checker, cands).sum(axis=1)
         cut = None
-        # refinement, unless only wanted to pass and a candidate passes already
-        wanted = field is not None and (self.variant.refine_valid or not (counts == 0).any())
-        wanted = wanted and (sp.fallback_refine or not self.variant.fallback)
+        # refinement, unless only wanted to pass and a candidate passes already, or the
+        # checkpoint says its fallback does more with the time
+        wanted = (field is not None and (self.variant.refine_valid or not (counts == 0).any())
+                  and (sp.fallback_refine or not self.variant.fallback))  # fmt: skip
         # with a fallback to leave time for, refinement is tried only when what is left can
         # hold the field (as long as it took last time) and some steps; each time it is not,
         # that estimate shrinks, so a slow first field (a cold start) is measured again

@@ -61,21 +61,21 @@ def reference_variants(
     chord = ref[-1] - ref[0]
     length = float(chord.norm())
     bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
+    fixed = None  # one direction for every bend: 2D, or no generator to draw with
+    if d == 2 and length > 1e-9:
+        fixed = torch.stack([-chord[1], chord[0]]) / length
+    elif d == 2 or gen is None:
+        fixed = torch.zeros(d, dtype=ref.dtype)
+        fixed[0] = 1.0
     k = 1
-    normal = torch.zeros(d, dtype=ref.dtype)
+    normal = fixed
     while len(out) < n:
-        if k % 2:  # a new direction for each pair of bends
-            if d == 2 and length > 1e-9:
-                normal = torch.stack([-chord[1], chord[0]]) / length
-            elif d == 2 or gen is None:
-                normal = torch.zeros(d, dtype=ref.dtype)
-                normal[0] = 1.0
-            else:
-                r = torch.randn(d, generator=gen, dtype=torch.float32).to(ref)
-                if length > 1e-9:
-                    u = chord / length
-                    r = r - (r @ u) * u
-                normal = r / r.norm().clamp(min=1e-12)
+        if k % 2 and fixed is None:  # a new direction for each pair of bends
+            r = torch.randn(d, generator=gen, dtype=torch.float32).to(ref)
+            if length > 1e-9:
+                u = chord / length
+                r = r - (r @ u) * u
+            normal = r / r.norm().clamp(min=1e-12)
         amp = scale * ((k + 1) // 2) / max(1, n // 2)
         sign = 1.0 if k % 2 else -1.0
         out.append(ref + sign * amp * bump * normal)

@@ -129,7 +129,7 @@ class GridCover:
 
     rho: float  # m, no surface point farther from a grid point
     sag: float  # m, the curved surfaces' sagitta (0 among boxes)
-    plain: bool  # a sphere obstacle: the margin is rho
+    plain: bool  # the margin is rho (a sphere obstacle's grid, or points that promise nothing)
 
     @staticmethod
     def of(obstacles: Sequence[Obstacle], spacing: float) -> GridCover:
@@ -154,8 +154,8 @@ class GridCover:
 
     def margins(self, radii: np.ndarray, extra: float = 0.0) -> np.ndarray:
         """What each ball of ``radii (S,)`` must keep from the grid points to keep ``extra``
-        (m) from the obstacles -> ``(S,)``: :meth:`margin` of the ball grown by ``extra``,
-        plus ``extra``."""
+        (m) from the obstacles -> ``(S,)``: the class's ``margin(r)`` of the ball grown by
+        ``extra``, plus ``extra``."""
         r = np.asarray(radii, dtype=np.float64) + extra
         if self.plain:
             return np.full(r.shape, extra + self.rho)

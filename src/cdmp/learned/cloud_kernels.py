@@ -210,6 +210,12 @@ def sphere_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
     return out
 
 
+@nb.njit(cache=True, inline="always")
+def _count(d, resolution) -> int:
+    """The samples of a motion ``d`` rad long (largest joint), ends included."""
+    return max(2, int(np.ceil(d / resolution)) + 1)
+
+
 @nb.njit(cache=True)
 def motion_samples(qa, qb, resolution):
     """Per motion, its sample count ``(N,)``: ``max(2, ceil(max|qb - qa| / resolution) + 1)``."""
@@ -218,7 +224,7 @@ def motion_samples(qa, qb, resolution):
         d = 0.0
         for j in range(qa.shape[1]):
             d = max(d, abs(qb[i, j] - qa[i, j]))
-        n[i] = max(2, int(np.ceil(d / resolution)) + 1)
+        n[i] = _count(d, resolution)
     return n
 
 
@@ -227,9 +233,9 @@ def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, balls, margin, gri
                          ends, relief, near):  # fmt: skip
     """Plans ``trajs (M, H, dof)``, motion ``i`` of plan ``m`` sampled at ``counts[m, i]``
     evenly spaced states (ends included) -> ``(M, H - 1)``: every sample of the motion clear
-    of the points. The same answer as checking each motion's samples apart,
-    with each state checked once (it ends one motion and starts the next), and a motion's
-    interior only when both its ends are clear."""
+    of the points. The same answer as checking each motion's samples apart, with each state
+    checked once (it ends one motion and starts the next), and a motion's interior only when
+    both its ends are clear."""
     m_, h, dof = trajs.shape
     frames = np.empty((n_links, 3, 4))
     margins = np.empty(s_link.shape[0])
@@ -276,7 +282,7 @@ def cloud_sampled_motions_nb(qa, qb, resolution, kin, s_link, s_local, balls, ma
         d = 0.0
         for j in range(dof):
             d = max(d, abs(qb[i, j] - qa[i, j]))
-        n = max(2, int(np.ceil(d / resolution)) + 1)
+        n = _count(d, resolution)
         for k in range(n):
             t = k / (n - 1)
             for j in range(dof):
@@ -370,7 +376,7 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
                 v += reach[s, j] * abs(dq[j])
             speed[s] = v
             link_speed[s_link[s]] = max(link_speed[s_link[s]], v)
-        n = max(2, int(np.ceil(d / resolution)) + 1)
+        n = _count(d, resolution)
         args = (margin, ends, relief, near, margins, kin, s_link, s_local, balls, grid, frames)
         hit = not (_clear_on(qa[i], dq, 0.0, q, args) and _clear_on(qa[i], dq, 1.0, q, args))
         step = 1  # then samples 1, 3, 5... of the coarsest power of two, then finer
