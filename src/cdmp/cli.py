@@ -162,6 +162,7 @@ def _int_pair(text: str) -> tuple[int, int]:
 SAMPLING_OPTIONS = (
     "candidates",
     "top_candidates",
+    "quick_top_candidates",
     "sample_steps",
     "lower_steps",
     "repair_rounds",
@@ -507,6 +508,14 @@ def _learned_options(s) -> None:
         type=int,
         default=None,
         help="top-level plans screened per problem before the best are refined",
+    )
+    g.add_argument(
+        "--quick-top-candidates",
+        type=int,
+        default=None,
+        help="a first, cheaper draw screening this many top-level plans; done when one of "
+        "its candidates passes the check, else the draws go on as set (0: none; default: the "
+        "checkpoint's)",
     )
     g.add_argument("--sample-steps", type=int, default=None, help="DDIM steps per level")
     g.add_argument(

@@ -19,8 +19,9 @@ from cdmp.planning import bundled_checkpoint
 GOLDEN = Path(__file__).parent / "golden" / "nav2d-demo-seed0.json"
 # the sampling the plans were recorded with, where the bundled checkpoint's differs now (its
 # lower level samples in one step since, and its check renders a finer image of its own; the
-# recording had every level at sample_steps and checked on the network's image)
-RECORDED = {"lower_steps": 0, "check_image": 0, "check_margin": 0.01}
+# recording had every level at sample_steps and checked on the network's image, with no
+# quick draw first)
+RECORDED = {"lower_steps": 0, "check_image": 0, "check_margin": 0.01, "quick_top_candidates": 0}
 
 
 def _demo():
@@ -59,7 +60,7 @@ def test_repair_rounds_zero_repairs_nothing():
     nothing is repaired, and the plan is ``cascade-norepair``'s to the bit."""
     ps = _demo()
     ps.problems = [ps.problems[-1]]  # its first draw collides under the planner's check
-    off = {"repair_rounds": 0, "replan_rounds": 0, "attempts": 1}
+    off = {"repair_rounds": 0, "replan_rounds": 0, "attempts": 1, "quick_top_candidates": 0}
     inf = math.inf  # no time budget: the test is about the counts, not the machine's speed
     _, none = run_planner(make_planner("cascade", PlannerOptions(inf, sampling=off)), ps)
     _, one_shot = run_planner(make_planner("cascade-norepair", PlannerOptions(inf)), ps)
@@ -99,10 +100,32 @@ def test_a_spent_time_budget_returns_the_best_plan_so_far_marked():
         _, cut = run_planner(make_planner(name, PlannerOptions(time_limit=1e-4)), ps)
         r = cut[0][1]
         assert r.trajectory is not None and r.record.attempts == 1, name
-        # the first step cut: refinement where the planner refines, else repair
-        assert r.record.out_of_time == ("refine" if name == "cascade-fallback" else "repair")
+        # the first step cut: refinement where the planner refines, else the draw after the
+        # quick one (which repairs nothing)
+        assert r.record.out_of_time == ("refine" if name == "cascade-fallback" else "attempts")
+        assert r.record.detail["quick_draw"] == "failed"
         assert not {"refine", "repair", "replan", "fallback"} & set(r.record.stages), name
         assert r.record.violations_after == r.record.violations > 0
+
+
+def test_the_quick_draw_settles_easy_problems_and_hands_hard_ones_on():
+    """The bundled checkpoint draws from 16 top-level plans first: a problem it solves takes
+    that one draw; the problem whose first draw collides goes on to the full draws (64
+    screened, repaired); without it the record says nothing of it."""
+    ps = _demo()
+    sampling = {"quick_top_candidates": 16, "top_candidates": 64}
+    _, plans = run_planner(make_planner("cascade", PlannerOptions(math.inf, sampling=sampling)),
+                           ps)  # fmt: skip
+    recs = {pid: r.record for pid, r in plans}
+    hard = recs[ps.problems[-1].id]
+    assert hard.detail["quick_draw"] == "failed" and hard.attempts >= 2
+    assert "repair" in hard.stages and hard.violations_after < hard.violations
+    easy = [r for r in recs.values() if r.detail["quick_draw"] == "passed"]
+    assert easy and all(r.attempts == 1 and r.violations_after == 0 for r in easy)
+    assert all("repair" not in r.stages for r in easy)
+    off = PlannerOptions(math.inf, sampling={"quick_top_candidates": 0})
+    _, plain = run_planner(make_planner("cascade", off), ps)
+    assert all("quick_draw" not in r.record.detail for _, r in plain)
 
 
 def test_a_spent_time_budget_stops_the_policy_rollout():

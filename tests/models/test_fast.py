@@ -59,3 +59,22 @@ def test_the_denoiser_samples_through_it_and_trains_through_the_module():
     torch.testing.assert_close(again, d.unet(x, torch.cat(
         [feat, d.cfg_encoder(q), d.time(t)], -1)).detach(), rtol=1e-4, atol=1e-5)  # fmt: skip
     assert not torch.allclose(again, fast)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 8, 9])
+def test_the_resampling_layers_equal_torchs(n):
+    """The U-Net's stride-2 convolution and its transposed convolution, as matrix products."""
+    from torch import nn
+
+    from cdmp.models.fast import _Conv, _Up
+
+    g = torch.Generator().manual_seed(n)
+    down, up = nn.Conv1d(5, 5, 3, stride=2, padding=1), nn.ConvTranspose1d(5, 5, 4, 2, 1)
+    for p in (*down.parameters(), *up.parameters()):
+        p.data.normal_(0, 0.5, generator=g)
+    x = torch.randn(3, 5, n, generator=g)
+    with torch.no_grad():
+        torch.testing.assert_close(_Conv(down)(x), down(x), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(_Up(up)(x), up(x), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="kernel 4"):
+        _Up(nn.ConvTranspose1d(5, 5, 3, 2, 1))

@@ -126,6 +126,10 @@ class SamplingConfig:
     lower_steps: int = 0
     candidates: int = 4  # dense plans per problem, in one batch (the best is kept)
     top_candidates: int = 64  # top-level plans screened (cheaply) before the best are refined
+    # a first, cheaper draw from this many top-level plans (0: none): when one of its
+    # candidates passes the check the plan is done; otherwise it is kept as the plan so far
+    # and the draws go on as set (most problems are easy: they pay for the small batch only)
+    quick_top_candidates: int = 0
     repair_rounds: int = 1
     repair_samples: int = 8  # lowest-level samples per repaired window
     # after repair: rounds of re-planning the invalid runs with the whole cascade, between
@@ -161,6 +165,7 @@ class SamplingConfig:
             "sample_steps": 1,
             "candidates": 1,
             "top_candidates": 0,
+            "quick_top_candidates": 0,
             "lower_steps": 0,
             "check_image": 0,
             "repair_rounds": 0,

@@ -175,19 +175,30 @@ class CascadePlanner:
         # a single full-horizon model has nothing cheap to screen
         top_n = sp.top_candidates if c.cfg.levels > 1 else None
         attempts = sp.attempts if self.variant.repair else 1
+        # a quick draw first (fewer top-level plans, nothing repaired): it settles the easy
+        # problems; the draws as set come after it only when none of its candidates passes
+        quick = sp.quick_top_candidates
+        quick = quick if self.variant.repair and top_n and 0 < quick < top_n else 0
         best_traj, best = None, None
-        for attempt in range(attempts):
+        rec.attempts = 0
+        for attempt in range(attempts + (quick > 0)):
             if attempt > 0 and learned.passed():
                 rec.out_of_time = rec.out_of_time or "attempts"
                 break
-            traj, draw = self._draw(c, feats, s, g, gen, guide, top_n, screen, checker, robot,
-                                    problem, rec, learned, field)  # fmt: skip
+            first = quick > 0 and attempt == 0
+            traj, draw = self._draw(c, feats, s, g, gen, guide, quick if first else top_n,
+                                    screen, checker, robot, problem, rec, learned, field,
+                                    mend=not first)  # fmt: skip
             if best is None or draw.violations_after < best.violations_after:
                 best_traj, best = traj, draw
             rec.out_of_time = rec.out_of_time or draw.out_of_time  # the first step cut
             rec.attempts = attempt + 1
             if best.violations_after == 0:
                 break
+        if quick:
+            rec.detail["quick_draw"] = (
+                "passed" if rec.attempts == 1 and best.violations_after == 0 else "failed"
+            )
         for k in ("violations", "violations_after", "repair_rounds", "repaired_windows",
                   "replanned_windows", "replaced_windows"):  # fmt: skip
             setattr(rec, k, getattr(best, k))
@@ -205,10 +216,11 @@ class CascadePlanner:
 
     def _draw(
         self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec, deadline,
-        field=None,
+        field=None, mend=True,
     ):  # fmt: skip
         """One batch of candidates (refined against ``field()`` when given), the best of them
-        repaired: ``(trajectory (H, D), what this draw did)``; its ``violations_after``
+        repaired (unless ``mend`` is false, or the planner's variant repairs nothing):
+        ``(trajectory (H, D), what this draw did)``; its ``violations_after``
         counts the violations left under the planner's check, its ``out_of_time`` the step
         the deadline cut. Stage times go to ``rec``."""
         sp = c.sampling
@@ -256,7 +268,7 @@ class CascadePlanner:
             draw.violations_after = int(violations(checker, t).sum())
             return t
 
-        if not (self.variant.repair and draw.violations > 0):
+        if not (mend and self.variant.repair and draw.violations > 0):
             return traj, draw
         if deadline.passed():
             draw.out_of_time = draw.out_of_time or "repair"

@@ -6,7 +6,9 @@ ratio):
 
 - a convolution of kernel ``k`` is one matrix product over the unfolded horizon
   (``(B*H, C*k) @ (C*k, O)``, weights packed once): oneDNN's 1-D convolution is slower at these
-  small horizons;
+  small horizons; so are the stride-2 down-sampling convolution (the same product over every
+  other window) and the transposed up-sampling one (one product of the window around each
+  state with both of its output taps packed side by side);
 - every block's FiLM projection is one product, computed once per distinct conditioning row
   (all candidates of a problem share one);
 - Mish as ``x * n / (n + 2)`` with ``n = e^x (e^x + 2)``, in place (the same function;
@@ -37,24 +39,64 @@ def mish(x: torch.Tensor) -> torch.Tensor:
 
 
 class _Conv:
-    """A stride-1 ``nn.Conv1d`` with ``k // 2`` padding as one matrix product."""
+    """An ``nn.Conv1d`` with ``k // 2`` padding (stride 1 or 2) as one matrix product."""
 
     def __init__(self, conv: nn.Conv1d):
         w = conv.weight.detach()
         self.out, self.cin, self.k = w.shape
+        self.stride = conv.stride[0]
+        if conv.padding[0] != self.k // 2 or conv.dilation[0] != 1 or conv.groups != 1:
+            raise ValueError("only k // 2 padding, no dilation, no groups")
         self.w = w.permute(1, 2, 0).reshape(self.cin * self.k, self.out).contiguous()
         self.b = conv.bias.detach().clone()
 
     def __call__(self, h: torch.Tensor) -> torch.Tensor:
-        """``(B, C, H) -> (B, O, H)`` (a channels-first view of a channels-last result)."""
-        b, c, n = h.shape
+        """``(B, C, H) -> (B, O, H')`` (a channels-first view of a channels-last result;
+        ``H' = H`` at stride 1, ``(H - 1) // 2 + 1`` at stride 2)."""
+        b, c, _ = h.shape
         k = self.k
-        if k > 1:
-            cols = F.pad(h, (k // 2, k // 2)).unfold(2, k, 1).permute(0, 2, 1, 3)
+        if k > 1 or self.stride > 1:
+            cols = F.pad(h, (k // 2, k // 2)).unfold(2, k, self.stride).permute(0, 2, 1, 3)
         else:
             cols = h.transpose(1, 2)
+        n = cols.shape[1]
         out = torch.addmm(self.b, cols.reshape(b * n, c * k), self.w)
         return out.view(b, n, self.out).transpose(1, 2)
+
+
+class _Up:
+    """``nn.ConvTranspose1d(C, O, 4, stride=2, padding=1)`` (it doubles the horizon) as one
+    matrix product: output ``2m`` is ``x[m] W_1 + x[m-1] W_3``, output ``2m+1`` is
+    ``x[m] W_2 + x[m+1] W_0``, so both come from the window ``x[m-1], x[m], x[m+1]``
+    times one packed ``(3 C, 2 O)`` matrix (zeros where a tap does not reach)."""
+
+    def __init__(self, conv: nn.ConvTranspose1d):
+        w = conv.weight.detach()  # (C, O, 4)
+        shape = (conv.kernel_size[0], conv.stride[0], conv.padding[0], conv.output_padding[0])
+        if shape != (4, 2, 1, 0) or conv.dilation[0] != 1 or conv.groups != 1:
+            raise ValueError("only kernel 4, stride 2, padding 1")
+        self.cin, self.out = w.shape[:2]
+        big = w.new_zeros(self.cin, 3, 2, self.out)
+        big[:, 0, 0], big[:, 1, 0] = w[:, :, 3], w[:, :, 1]
+        big[:, 1, 1], big[:, 2, 1] = w[:, :, 2], w[:, :, 0]
+        self.w = big.reshape(self.cin * 3, 2 * self.out)
+        self.b = conv.bias.detach().repeat(2)
+
+    def __call__(self, h: torch.Tensor) -> torch.Tensor:
+        """``(B, C, H) -> (B, O, 2 H)``."""
+        b, c, n = h.shape
+        cols = F.pad(h, (1, 1)).unfold(2, 3, 1).permute(0, 2, 1, 3).reshape(b * n, c * 3)
+        out = torch.addmm(self.b, cols, self.w)
+        return out.view(b, 2 * n, self.out).transpose(1, 2)
+
+
+def _resample(m: nn.Module):
+    """The U-Net's down- or up-sampling module in its fast form (identity stays itself)."""
+    if isinstance(m, nn.Conv1d):
+        return _Conv(m)
+    if isinstance(m, nn.ConvTranspose1d):
+        return _Up(m)
+    return m
 
 
 class _Block:
@@ -92,9 +134,9 @@ class FastUnet:
 
     def __init__(self, unet: nn.Module):
         self.unet = unet
-        self.downs = [(_Residual(a), _Residual(b), d) for a, b, d in unet.downs]
+        self.downs = [(_Residual(a), _Residual(b), _resample(d)) for a, b, d in unet.downs]
         self.mid = (_Residual(unet.mid1), _Residual(unet.mid2))
-        self.ups = [(_Residual(a), _Residual(b), u) for a, b, u in unet.ups]
+        self.ups = [(_Residual(a), _Residual(b), _resample(u)) for a, b, u in unet.ups]
         self.final = (_Block(unet.final[0]), _Conv(unet.final[1]))
         blocks = [r for a, b, _ in self.downs for r in (a, b)] + list(self.mid)
         blocks += [r for a, b, _ in self.ups for r in (a, b)]
