@@ -38,7 +38,8 @@ def main() -> None:
     robot = Disk2D(0.03)
     opts = PlannerOptions(checkpoint=a.checkpoint)
     rows = {}
-    for name in ("cascade", "cascade-norepair", "rrt-connect"):
+    names = ("cascade", "cascade-fallback", "cascade-norepair", "rrt-connect")
+    for name in names:
         planner = make_planner(name, opts)
         rng = np.random.default_rng(0)
         planner.plan(ps.problems[0], robot, rng)  # warm-up (loading, first call)
@@ -52,8 +53,9 @@ def main() -> None:
             f"{name:18s} latency p50 {1000 * np.median(times):7.1f} ms   "
             f"p95 {1000 * np.percentile(times, 95):7.1f} ms"
         )
-    r = np.median(rows["cascade"]) / np.median(rows["rrt-connect"])
-    print(f"cascade / rrt-connect median latency ratio: {r:.1f}x")
+    for name in names[:-1]:
+        r = np.median(rows[name]) / np.median(rows["rrt-connect"])
+        print(f"{name} / rrt-connect median latency ratio: {r:.1f}x")
 
     # batched: many problems' top level, lower level and candidates in one sampler call each
     c = Cascade.load(a.checkpoint or bundled_checkpoint("disk2d"))
