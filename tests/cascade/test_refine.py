@@ -1,6 +1,8 @@
 """Refinement (``cascade-opt``): the distance fields against exact distances, and the
 optimiser against the true geometry on plans that graze."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -100,7 +102,8 @@ def test_the_fallback_refines_first_only_where_its_sampling_says_so():
             cdmp.Box2D((0.1, -0.4), (0.45, 0.05), 0.0)]  # fmt: skip
     stages = []
     for flag in (True, False):
-        fb = cdmp.load_planner("cascade-fallback", robot="disk2d", seed=3,
+        # no time budget: on a busy machine a 1 s budget may cut refinement short
+        fb = cdmp.load_planner("cascade-fallback", robot="disk2d", seed=3, time_limit=math.inf,
                                sampling={"repair_rounds": 0, "candidates": 1, "top_candidates": 1,
                                          "fallback_refine": flag})  # fmt: skip
         r = fb.plan([-0.7, 0.0], [0.7, 0.0], obstacles=trap)  # the same first draw

@@ -236,3 +236,27 @@ def test_plans_checked_state_by_state_once_equal_states_and_motions_apart():
         np.testing.assert_array_equal(got, want)
         assert 0 < got.any(axis=1).sum() < m  # some plans pass, some do not
         np.testing.assert_array_equal(violations(check, trajs[7]), want[7])
+
+
+def test_the_point_grid_equals_its_numpy_and_scipy_reference():
+    """Bucketing, counting sort and the exact distance transform in numba: the same arrays,
+    bit for bit, as numpy's stable argsort and scipy's ``distance_transform_edt``, on random
+    clouds, flat ones, a single point and a scene's surface grid."""
+    from cdmp.geometry.sampling3d import surface_grid
+    from cdmp.learned.cloud_kernels import PointGrid
+
+    g = np.random.default_rng(3)
+    clouds = [
+        g.uniform(-1, 1, (3000, 3)),
+        g.normal(0, 0.3, (2000, 3)),
+        np.array([[0.1, -0.2, 0.3]]),
+        g.uniform(0, 1, (50, 3)) * np.array([1.0, 0.0, 1.0]),  # one plane of cells
+        surface_grid(make_domain("panda-mixed").sample(1, 7).obstacles, 0.03),
+    ]
+    for pts in clouds:
+        for cell in (0.04, 0.13):
+            got, want = PointGrid.build(pts, cell), PointGrid.build_reference(pts, cell)
+            for a, b in zip(got.arrays(), want.arrays()):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    empty = PointGrid.build(np.zeros((0, 3)))
+    assert len(empty.points) == 0 and np.isinf(empty.clear).all()

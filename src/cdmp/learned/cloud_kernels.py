@@ -45,10 +45,23 @@ class PointGrid:
 
     @staticmethod
     def build(points: np.ndarray, cell: float = 0.04) -> PointGrid:
+        """The grid of ``points (M, 3)`` (one pass to bucket them, a counting sort, an exact
+        distance transform of the occupied cells; in numba: :meth:`build_reference` is the
+        same in numpy and scipy)."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if not len(pts):
-            return PointGrid(pts, np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64), cell,
-                             np.full(1, np.inf))  # fmt: skip
+            return PointGrid._empty(pts, cell)
+        out, start, lo, dims, clear = _grid_build_nb(pts, float(cell))
+        return PointGrid(out, start, lo, dims, float(cell), clear)
+
+    @staticmethod
+    def build_reference(points: np.ndarray, cell: float = 0.04) -> PointGrid:
+        """:meth:`build` in numpy and scipy (the slow reference the tests hold it to)."""
+        from scipy.ndimage import distance_transform_edt
+
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if not len(pts):
+            return PointGrid._empty(pts, cell)
         lo = pts.min(axis=0)
         dims = np.maximum(1, np.ceil((pts.max(axis=0) - lo) / cell).astype(np.int64) + 1)
         ijk = np.minimum(((pts - lo) / cell).astype(np.int64), dims - 1)
@@ -57,14 +70,114 @@ class PointGrid:
         counts = np.bincount(flat, minlength=int(dims.prod()))
         start = np.zeros(len(counts) + 1, np.int64)
         np.cumsum(counts, out=start[1:])
-        from scipy.ndimage import distance_transform_edt
-
         edt = distance_transform_edt(counts.reshape(tuple(dims)) == 0) * cell
         clear = (edt - cell * np.sqrt(3.0)).ravel()
         return PointGrid(pts[order], start, lo, dims, float(cell), clear)
 
+    @staticmethod
+    def _empty(pts: np.ndarray, cell: float) -> PointGrid:
+        return PointGrid(pts, np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64), cell,
+                         np.full(1, np.inf))  # fmt: skip
+
     def arrays(self) -> tuple:
         return self.points, self.start, self.lo, self.dims, self.cell, self.clear
+
+
+_FAR = 1e30  # a squared distance no cell has (no occupied cell on the line yet)
+
+
+@nb.njit(cache=True)
+def _grid_build_nb(pts, cell):
+    """:meth:`PointGrid.build`'s arrays ``(points sorted by cell, start, lo, dims, clear)``."""
+    n = pts.shape[0]
+    lo = pts[0].copy()
+    hi = pts[0].copy()
+    for i in range(n):
+        for a in range(3):
+            lo[a] = min(lo[a], pts[i, a])
+            hi[a] = max(hi[a], pts[i, a])
+    dims = np.empty(3, np.int64)
+    for a in range(3):
+        dims[a] = max(1, int(np.ceil((hi[a] - lo[a]) / cell)) + 1)
+    cells = dims[0] * dims[1] * dims[2]
+    flat = np.empty(n, np.int64)
+    start = np.zeros(cells + 1, np.int64)
+    for i in range(n):
+        c = 0
+        for a in range(3):
+            c = c * dims[a] + min(int((pts[i, a] - lo[a]) / cell), dims[a] - 1)
+        flat[i] = c
+        start[c + 1] += 1
+    for c in range(cells):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    out = np.empty_like(pts)
+    for i in range(n):  # a stable counting sort
+        c = flat[i]
+        out[fill[c]] = pts[i]
+        fill[c] += 1
+    # squared distance (in cells) from each cell to the nearest occupied one, one axis at a
+    # time (Felzenszwalb and Huttenlocher's lower envelope of parabolas)
+    d2 = np.empty(cells)
+    for c in range(cells):
+        d2[c] = 0.0 if start[c + 1] > start[c] else _FAR
+    longest = max(dims[0], max(dims[1], dims[2]))
+    f = np.empty(longest)
+    g = np.empty(longest)
+    v = np.empty(longest, np.int64)
+    z = np.empty(longest + 1)
+    n0, n1, n2 = dims[0], dims[1], dims[2]
+    for i in range(n0):  # along the last axis (contiguous)
+        for j in range(n1):
+            base = (i * n1 + j) * n2
+            _line(d2, base, 1, n2, f, g, v, z)
+    for i in range(n0):  # along the middle axis
+        for k in range(n2):
+            _line(d2, i * n1 * n2 + k, n2, n1, f, g, v, z)
+    for j in range(n1):  # along the first axis
+        for k in range(n2):
+            _line(d2, j * n2 + k, n1 * n2, n0, f, g, v, z)
+    clear = np.empty(cells)
+    diag = cell * np.sqrt(3.0)
+    for c in range(cells):
+        clear[c] = np.sqrt(d2[c]) * cell - diag
+    return out, start, lo, dims, clear
+
+
+@nb.njit(cache=True, inline="always")
+def _line(d2, base, step, m, f, g, v, z):
+    """The distance transform of one line of ``d2``: ``m`` cells ``step`` apart from ``base``."""
+    for q in range(m):
+        f[q] = d2[base + q * step]
+    _envelope(f, m, g, v, z)
+    for q in range(m):
+        d2[base + q * step] = g[q]
+
+
+@nb.njit(cache=True, inline="always")
+def _envelope(f, m, g, v, z):
+    """``g[q] = min_p (q - p)^2 + f[p]`` over ``p < m`` (f finite, _FAR where unset)."""
+    k = 0
+    v[0] = 0
+    z[0] = -np.inf
+    z[1] = np.inf
+    for q in range(1, m):
+        p = v[k]
+        s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+        while s <= z[k]:  # never at k = 0: z[0] is -inf and s finite
+            k -= 1
+            p = v[k]
+            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = np.inf
+    k = 0
+    for q in range(m):
+        while z[k + 1] < q:
+            k += 1
+        p = v[k]
+        g[q] = (q - p) * (q - p) + f[p]
 
 
 @nb.njit(cache=True, inline="always")
