@@ -214,6 +214,25 @@ class CascadePlanner:
             best_traj = plan_back(frame, best_traj, original)
         return PlanResult(best_traj, record=rec)
 
+    @staticmethod
+    def _certify(checker, cands: np.ndarray, scores: list) -> tuple[int, list]:
+        """The best of ``cands (n, H, D)`` under ``checker`` itself, given ``scores`` (their
+        (violations, length) under its sampled form): certified in the sampled ranking's
+        order until one passes, or until no candidate left can beat the best so far (a motion
+        that passes certification passes sampling, so the sampled count is a lower bound).
+        -> ``(index, scores with the certified counts of those certified)``."""
+        scores = list(scores)
+        best = None
+        for i in sorted(range(len(cands)), key=lambda i: scores[i]):
+            if best is not None and scores[i][0] >= scores[best][0]:
+                break
+            scores[i] = (int(violations(checker, cands[i]).sum()), scores[i][1])
+            if best is None or scores[i] < scores[best]:
+                best = i
+            if scores[best][0] == 0:
+                break
+        return best, scores
+
     def _draw(
         self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec, deadline,
         field=None, mend=True,
@@ -226,10 +245,14 @@ class CascadePlanner:
         sp = c.sampling
         n = sp.candidates
         x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen, record=rec)
+        # a check that certifies motions ranks the candidates by its sampled form (several
+        # times cheaper) and certifies only those it picks (below)
+        certifies = hasattr(checker, "for_search") and not checker.sampled
+        rank = checker.for_search() if certifies else checker
         with rec.stage("check"):
             cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
             cands[:, 0], cands[:, -1] = problem.start, problem.goal
-            counts = violations_many(checker, cands).sum(axis=1)
+            counts = violations_many(rank, cands).sum(axis=1)
         cut = None
         # refinement, unless only wanted to pass and a candidate passes already, or the
         # checkpoint says its fallback does more with the time
@@ -251,12 +274,14 @@ class CascadePlanner:
             if deadline.passed():
                 cut = "refine"
             with rec.stage("check"):  # a refined candidate replaces its seed unless worse
-                after = violations_many(checker, better).sum(axis=1)
+                after = violations_many(rank, better).sum(axis=1)
                 keep = after <= counts
                 cands[keep], counts[keep] = better[keep], after[keep]
         with rec.stage("check"):
             scores = [(int(v), path_length(t)) for v, t in zip(counts, cands)]
-        best = min(range(n), key=lambda i: scores[i])
+            best = min(range(n), key=lambda i: scores[i])
+            if certifies:
+                best, scores = self._certify(checker, cands, scores)
         traj = cands[best]
         draw = PlanRecord(candidates=n, violations=scores[best][0], out_of_time=cut)
         draw.violations_after = draw.violations
