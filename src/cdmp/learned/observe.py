@@ -364,6 +364,9 @@ class CloudChecker:
         self.alone = robot.bind([])
         self.margin = margin
         self.sampled = False  # motions certified (False) or sampled at resolution (True)
+        # sampled: the robot's own check (limits, self-collision) at every sample (True) or at
+        # the plan's states alone (False: the screening's, for ranking)
+        self.own_checked = True
         self.resolution = robot.resolution  # rad, between a sampled motion's states
         grid = self.grid.arrays()
         ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64)
@@ -396,6 +399,8 @@ class CloudChecker:
 
         qa = np.ascontiguousarray(np.asarray(qa, dtype=np.float64).reshape(-1, 7))
         qb = np.ascontiguousarray(np.asarray(qb, dtype=np.float64).reshape(-1, 7))
+        if self.sampled and not self.own_checked:  # as a plan of one motion
+            return self.paths_valid(np.stack([qa, qb], axis=1))[:, 0]
         if self.sampled:  # both checks at each sample, in one kernel
             return cloud_sampled_motions_nb(qa, qb, self.resolution, *self._args, self._own())
         # a planner asks again about the motions it keeps (repair re-counts a whole plan
@@ -439,6 +444,9 @@ class CloudChecker:
         counts = motion_samples(qa, qb, self.resolution)
         ok = (cloud_paths_clear_nb(trajs, counts.reshape(m, h - 1), *self._args).ravel()
               if len(self.points) else np.ones(len(qa), bool))  # fmt: skip
+        if not self.own_checked:  # the robot's own check at the plan's states alone
+            own = self.alone.states_valid(trajs.reshape(-1, 7)).reshape(m, h)
+            return ok.reshape(m, h - 1) & own[:, :-1] & own[:, 1:]
         idx = np.nonzero(ok)[0]  # the robot's own state check at the same samples
         if len(idx):
             n = counts[idx]
@@ -491,7 +499,7 @@ class CloudChecker:
 
         return fn
 
-    SCREEN_COARSER = 3  # the screening check's motion samples: this times fewer
+    SCREEN_COARSER = 6  # the screening check's motion samples: this times fewer
 
     def for_search(self) -> CloudChecker:
         """The same check with motions sampled at the robot's resolution, the robot's own
@@ -504,10 +512,12 @@ class CloudChecker:
         return c
 
     def for_screening(self) -> CloudChecker:
-        """:meth:`for_search`, sampled :attr:`SCREEN_COARSER` times less finely: for ranking
-        many candidates, not for passing one."""
+        """:meth:`for_search`, sampled :attr:`SCREEN_COARSER` times less finely, the robot's
+        own collisions tested at the plan's states only: for ranking many candidates, not
+        for passing one."""
         c = self.for_search()
         c.resolution = self.resolution * self.SCREEN_COARSER
+        c.own_checked = False
         return c
 
 
