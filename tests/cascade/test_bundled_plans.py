@@ -171,3 +171,25 @@ def test_a_disk_too_large_for_the_checkpoint_is_refused_before_planning():
     planner = make_planner("cascade", PlannerOptions())
     with pytest.raises(InputError, match="robot_params.radius"):
         planner.prepare(make_robot("disk2d", {"radius": 0.1}))
+
+
+def test_the_warm_up_problem_is_valid_for_every_robot_and_leaves_the_planner_as_it_was():
+    """``prepare`` plans a made-up problem (a U open towards the start for a disk, in any
+    workspace; a reach over a table for the Panda), valid for the robot, and the planner
+    keeps its own options and sampling."""
+    from cdmp.cascade.planner import warm_up_problem
+    from cdmp.robots import Disk2D, make_robot
+
+    for robot in (Disk2D(0.03), Disk2D(0.15, bounds=np.array([[-5.0, -3.0], [5.0, 3.0]])),
+                  make_robot("panda")):  # fmt: skip
+        p = warm_up_problem(robot)
+        assert p is not None and len(p.obstacles) >= 1
+        ends = np.stack([p.start, p.goal])
+        assert robot.bind(p.obstacles).states_valid(ends).all()
+        assert not robot.bind(p.obstacles).motions_valid(p.start[None], p.goal[None])[0] or (
+            robot.name == "panda"
+        )  # the disk's straight line is blocked
+    planner = make_planner("cascade-fallback", PlannerOptions(time_limit=0.5))
+    planner.prepare(Disk2D(0.03))
+    assert planner.options.time_limit == 0.5
+    assert planner.cascade_for("disk2d").sampling.candidates == 4

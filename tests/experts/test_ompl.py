@@ -124,3 +124,29 @@ def test_a_searched_motion_the_certificate_rejects_is_mended_locally():
         assert mended is not None and info["mended"] == 1 and len(mended) > 2
         np.testing.assert_array_equal(mended[[0, -1]], path)
         assert path_valid(checker, mended)
+
+
+def test_a_search_that_ends_early_is_made_again_while_time_is_left(monkeypatch):
+    """Under a time budget a search whose path is rejected (or cannot be resampled) is
+    retried with the time left; under an iteration budget (expert data, no clock) it is
+    not, so a shard's plans never hang on the clock."""
+    robot = Disk2D(0.03)
+    p = make_problem_set(1, seed=11).problems[0]
+    real = OMPLExpert._plan_once
+    calls = {"n": 0}
+
+    def flaky(self, *args):
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            args[-1]["error"] = "no valid resampling to n_states"
+            return None
+        return real(self, *args)
+
+    monkeypatch.setattr(OMPLExpert, "_plan_once", flaky)
+    traj, info = OMPLExpert(robot, ExpertConfig(time_limit=5.0)).plan(p.obstacles, p.start, p.goal)
+    assert traj is not None and info["retries"] == 2 and "error" not in info
+    assert path_valid(robot.bind(p.obstacles), traj)
+    calls["n"] = 0
+    counted = ExpertConfig(time_limit=5.0, iterations=2000)
+    traj, info = OMPLExpert(robot, counted).plan(p.obstacles, p.start, p.goal)
+    assert traj is None and calls["n"] == 1 and info["error"].startswith("no valid")

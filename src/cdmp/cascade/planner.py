@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ from cdmp.learned.observe import (
     violations_many,
 )
 from cdmp.planning import Deadline, PlannerOptions, checkpoint_path
-from cdmp.types import PlanRecord, PlanResult, path_length
+from cdmp.types import PlanRecord, PlanResult, Problem, path_length
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,27 @@ class CascadePlanner:
         src = checkpoint_path(self.options, robot.name, v.family, self.name, v.family)
         check_model(c.cfg.robot_params.get("model"), robot, src, "checkpoint")
         self._frame(c, robot)  # a workspace it cannot map is refused here
+        self._warm_up(robot)
+
+    def _warm_up(self, robot) -> None:
+        """One plan of a made-up problem (:func:`warm_up_problem`), with no time budget, by a
+        sibling planner that samples a single candidate (so that its draws fail and every
+        step runs: refinement, repair, re-planning, the fallback), thrown away: what a
+        process's first plan compiles or loads (numba's kernels, torch's first calls, the
+        refinement's field) is paid here, once, not out of the first real problem's budget
+        (measured: 2.7-3.3 s for the first 2D plan of a process, 0.07 s for the next)."""
+        import dataclasses
+
+        problem = warm_up_problem(robot)
+        if problem is None:
+            return
+        few = {"candidates": 1, "top_candidates": 1, "quick_top_candidates": 0, "attempts": 1}
+        options = dataclasses.replace(
+            self.options, time_limit=math.inf, sampling={**self.options.sampling, **few}
+        )
+        CascadePlanner(self.name, self.variant, options).plan(
+            problem, robot, np.random.default_rng(0)
+        )
 
     @staticmethod
     def _frame(c: Cascade, robot):
@@ -321,6 +343,41 @@ class CascadePlanner:
                     draw.replanned_windows += pinfo["replanned"]
                     draw.replaced_windows += pinfo["replaced"]
         return traj, draw
+
+
+def warm_up_problem(robot) -> Problem | None:
+    """A small problem that takes a learned planner through its steps: for a disk, a U in
+    the middle of its workspace open towards the start (its first draws fail: refinement,
+    repair, re-planning and the fallback run); for the Panda, a reach over a low table. None
+    when the robot is neither, or the problem is not valid for it."""
+    from cdmp.types import Box2D, Cuboid
+
+    lo, hi = np.asarray(robot.lower, dtype=np.float64), np.asarray(robot.upper, dtype=np.float64)
+    if robot.name == "disk2d":  # a U open towards the start: the way in is a dead end
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+        def box(cx: float, cy: float, sx: float, sy: float) -> Box2D:
+            return Box2D((float(mid[0] + cx * half[0]), float(mid[1] + cy * half[1])),
+                         (float(sx * half[0]), float(sy * half[1])))  # fmt: skip
+
+        trap = [box(0.3, 0.0, 0.05, 0.8), box(0.1, 0.4, 0.45, 0.05), box(0.1, -0.4, 0.45, 0.05)]
+        start, goal = mid + half * np.array([-0.7, 0.0]), mid + half * np.array([0.7, 0.0])
+        problem = Problem("warm-up", trap, start, goal)
+    elif robot.name == "panda":
+        from cdmp.robots.panda.kinematics import NEUTRAL
+
+        table = Cuboid((0.6, 0.0, -0.06), (0.6, 1.0, 0.1))
+        goal = np.clip(NEUTRAL + np.array([1.2, 0.4, 0.0, 0.6, 0.0, -0.3, 0.0]), lo, hi)
+        problem = Problem("warm-up", [table], NEUTRAL.copy(), goal)
+    else:
+        return None
+    if (
+        not robot.bind(problem.obstacles)
+        .states_valid(np.stack([problem.start, problem.goal]))
+        .all()
+    ):
+        return None
+    return problem
 
 
 # with a fallback, refinement is tried when the time left is at least this times the last

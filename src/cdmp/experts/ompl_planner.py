@@ -361,11 +361,30 @@ class OMPLExpert:
         # certified), when it has one; the motions of its path that the true check rejects
         # are planned again locally with the true check
         search = planning.for_search() if hasattr(planning, "for_search") else planning
+        # under a time budget a search that ends early without a plan (its path rejected by
+        # the true check, or no resampling of it valid: a narrow passage) is made again while
+        # time is left; an iteration budget (expert data: no clock) gets one
+        while True:
+            best = self._plan_once(truth, planning, search, start, goal, cfg, t0, info)
+            if best is not None or cfg.iterations is not None:
+                break
+            if time.perf_counter() - t0 >= cfg.time_limit:
+                break
+            info["retries"] = info.get("retries", 0) + 1
+        if best is None:
+            return None, info
+        info.pop("error", None)
+        info["total_time_s"] = time.perf_counter() - t0
+        return best, info
+
+    def _plan_once(self, truth, planning, search, start, goal, cfg, t0: float, info: dict):
+        """One search and its post-processing (:meth:`plan_checked`) -> states or None
+        (``info["error"]`` says why)."""
         d = self.robot.dof
         found = self._find(truth, planning, search, start, goal, cfg, t0, info)
         info["plan_time_s"] = time.perf_counter() - t0
         if found is None:
-            return None, info
+            return None
         ss, si, path, best = found
         _, og, _ = _ompl()
         ps = og.PathSimplifier(si)
@@ -394,7 +413,7 @@ class OMPLExpert:
                     break
             if out is None:
                 info["error"] = "no valid resampling to n_states"
-                return None, info
+                return None
             best = out
             if cfg.spline:
                 best, info["spline_lam"] = smooth_spline(best, truth)
@@ -405,6 +424,5 @@ class OMPLExpert:
         # ends are checked again only where setting them changed the plan)
         if not np.array_equal(best, checked) and not path_valid(truth, best):
             info["error"] = "post-processed path invalid"
-            return None, info
-        info["total_time_s"] = time.perf_counter() - t0
-        return best, info
+            return None
+        return best
