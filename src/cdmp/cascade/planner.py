@@ -301,9 +301,10 @@ class CascadePlanner:
                 cands[keep], counts[keep] = better[keep], after[keep]
         with rec.stage("check"):
             scores = [(int(v), path_length(t)) for v, t in zip(counts, cands)]
-            best = min(range(n), key=lambda i: scores[i])
             if certifies:
                 best, scores = self._certify(checker, cands, scores)
+            else:
+                best = min(range(n), key=lambda i: scores[i])
         traj = cands[best]
         draw = PlanRecord(candidates=n, violations=scores[best][0], out_of_time=cut)
         draw.violations_after = draw.violations
