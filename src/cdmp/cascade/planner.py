@@ -108,9 +108,13 @@ class CascadePlanner:
         options = dataclasses.replace(
             self.options, time_limit=math.inf, sampling={**self.options.sampling, **few}
         )
-        CascadePlanner(self.name, self.variant, options).plan(
-            problem, robot, np.random.default_rng(0)
-        )
+        sibling = CascadePlanner(self.name, self.variant, options)
+        # the loaded levels shared, not read again: this planner's sampling, and the few
+        v = self.variant
+        path = checkpoint_path(self.options, robot.name, v.family, self.name, v.family)
+        c = self._cascades[path]
+        sibling._cascades[path] = c.with_sampling(c.sampling.override(few))
+        sibling.plan(problem, robot, np.random.default_rng(0))
 
     @staticmethod
     def _frame(c: Cascade, robot):

@@ -38,6 +38,19 @@ def mish(x: torch.Tensor) -> torch.Tensor:
     return n.div_(n + 2.0).mul_(x)
 
 
+def _columns(h: torch.Tensor, k: int, stride: int = 1) -> tuple[torch.Tensor, int]:
+    """``h (B, C, H)`` padded by ``k // 2`` each side, every ``stride``-th window of ``k``
+    states -> ``(B * n, C * k)`` rows (a window's channels, each over its ``k`` states) and
+    ``n``, the windows per row of the batch."""
+    b, c, _ = h.shape
+    if k == 1 and stride == 1:
+        cols = h.transpose(1, 2)
+    else:
+        cols = F.pad(h, (k // 2, k // 2)).unfold(2, k, stride).permute(0, 2, 1, 3)
+    n = cols.shape[1]
+    return cols.reshape(b * n, c * k), n
+
+
 class _Conv:
     """An ``nn.Conv1d`` with ``k // 2`` padding (stride 1 or 2) as one matrix product."""
 
@@ -53,15 +66,9 @@ class _Conv:
     def __call__(self, h: torch.Tensor) -> torch.Tensor:
         """``(B, C, H) -> (B, O, H')`` (a channels-first view of a channels-last result;
         ``H' = H`` at stride 1, ``(H - 1) // 2 + 1`` at stride 2)."""
-        b, c, _ = h.shape
-        k = self.k
-        if k > 1 or self.stride > 1:
-            cols = F.pad(h, (k // 2, k // 2)).unfold(2, k, self.stride).permute(0, 2, 1, 3)
-        else:
-            cols = h.transpose(1, 2)
-        n = cols.shape[1]
-        out = torch.addmm(self.b, cols.reshape(b * n, c * k), self.w)
-        return out.view(b, n, self.out).transpose(1, 2)
+        cols, n = _columns(h, self.k, self.stride)
+        out = torch.addmm(self.b, cols, self.w)
+        return out.view(h.shape[0], n, self.out).transpose(1, 2)
 
 
 class _Up:
@@ -84,10 +91,9 @@ class _Up:
 
     def __call__(self, h: torch.Tensor) -> torch.Tensor:
         """``(B, C, H) -> (B, O, 2 H)``."""
-        b, c, n = h.shape
-        cols = F.pad(h, (1, 1)).unfold(2, 3, 1).permute(0, 2, 1, 3).reshape(b * n, c * 3)
+        cols, n = _columns(h, 3)
         out = torch.addmm(self.b, cols, self.w)
-        return out.view(b, 2 * n, self.out).transpose(1, 2)
+        return out.view(h.shape[0], 2 * n, self.out).transpose(1, 2)
 
 
 def _resample(m: nn.Module):
