@@ -334,6 +334,13 @@ def _train(a) -> int:
     from cdmp.cascade.train import train_cascade, train_config_from_args
     from cdmp.training.loop import maybe_init_distributed
 
+    if a.init is not None and not Path(a.init).is_dir():
+        bundled = _bundled("checkpoints") / a.init
+        if not bundled.is_dir():
+            names = sorted(p.name for p in _bundled("checkpoints").iterdir() if p.is_dir())
+            raise InputError(a.init, f"no such checkpoint: a run folder or one of "
+                             f"{', '.join(names)}", field="--init")  # fmt: skip
+        a.init = str(bundled)
     if a.method != "cascade":
         from cdmp.baselines.train import train_baseline
 
@@ -708,6 +715,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="hdiffuser: start from this cascade run's trained top level (the two "
         "are trained the same way, independently of the lower level)",
+    )
+    s.add_argument(
+        "--init",
+        default=None,
+        metavar="CHECKPOINT",
+        help="start from this checkpoint's weights (fine-tuning on new data: the same "
+        "architecture): a run folder or a bundled name (panda-cascade, panda-mpinets, ...)",
     )
     s.add_argument("--levels", type=int, default=2, choices=(2, 3))
     s.add_argument("--steps", type=int, default=3000, help="training steps per level")

@@ -10,7 +10,7 @@ from cdmp.robots.panda.bullet import random_primitives
 from cdmp.robots.panda.kinematics import description
 from cdmp.robots.panda.robot import Panda
 from cdmp.robots.panda.spheres import surface_grid
-from cdmp.types import Cuboid, Sphere
+from cdmp.types import Cuboid, Cylinder, Sphere
 
 
 @pytest.fixture(scope="module")
@@ -106,10 +106,30 @@ def test_motion_checks_agree_with_dense_exact_states(panda):
     assert 0 < got.sum() < len(got)
 
 
+def test_a_free_motion_whose_march_lands_where_a_distance_table_runs_out_is_certified(panda):
+    """Found on a held-out problem (panda-mixed, seed 1224, problem 235: a cascade plan's last
+    motion): with this cylinder in the scene the certified march landed where the link 5 /
+    wrist table's certificate ends, to a rounding, and a step of 3e-17 made the free motion
+    "colliding". There the pair is now left to the spheres and the exact distance."""
+    qa = np.array([-0.29195523262023926, 1.3375309705734253, 2.361239194869995,
+                   -1.5441062450408936, -1.6569889783859253, 0.6207940578460693,
+                   -1.1301677227020264])  # fmt: skip
+    qb = np.array([-0.5141019122406391, 1.7185204259493891, 2.629748925017452,
+                   -1.558144276740196, -1.69679384313624, 0.49078605047557833,
+                   -1.0331447442728021])  # fmt: skip
+    cyl = Cylinder((0.6720284794897677, 0.42779172879921623, 0.21230307953545027),
+                   0.05292339478308351, 0.34165079592136716)  # fmt: skip
+    truth = MeshCollision(panda.model.description, [cyl])
+    s = np.linspace(0, 1, 401)[:, None]
+    assert not any(truth.collides(q) for q in (1 - s) * qa + s * qb)
+    for obstacles in ([], [cyl]):
+        assert panda.bind(obstacles).motions_valid(qa[None], qb[None])[0]
+
+
 def test_a_checkpoint_or_dataset_of_another_robot_model_is_refused(tmp_path, panda_tiny_data):
-    """The bundled Panda checkpoints were made with the legacy model: planning MoveIt-model
-    problems with them is an input error naming both models, not a silent mismatch; so is
-    training on a dataset whose recorded model is not its robot's."""
+    """The bundled Panda checkpoints were made with MoveIt's model: planning problems of the
+    legacy model with them is an input error naming both models, not a silent mismatch; so
+    is training on a dataset whose recorded model is not its robot's."""
     import json
     import shutil
 
@@ -121,13 +141,13 @@ def test_a_checkpoint_or_dataset_of_another_robot_model_is_refused(tmp_path, pan
 
     f = tmp_path / "p.json"
     q = NEUTRAL.copy()
-    save_problems(f, ProblemSet("panda", {"description": "moveit"}, [Problem("a", [], q, q)]))
+    save_problems(f, ProblemSet("panda", {"description": "legacy"}, [Problem("a", [], q, q)]))
     assert main(["bench", "--problems", str(f), "--planner", "cascade"]) == 2
     d = tmp_path / "data"
     shutil.copytree(panda_tiny_data, d)
     ExpertDataset(d).check_robot_model()  # as made
     man = json.loads((d / "manifest.json").read_text())
-    man["robot_model"] = Panda(description="moveit").model_id
+    man["robot_model"] = Panda(description="legacy").model_id
     (d / "manifest.json").write_text(json.dumps(man))
     with pytest.raises(InputError, match="robot model"):
         ExpertDataset(d).check_robot_model()

@@ -53,3 +53,29 @@ def test_killed_run_resumes_at_its_step_and_matches_an_unbroken_run(tmp_path):
     steps = [int(r["step"]) for r in csv.DictReader(open(tmp_path / "run" / "log.csv"))]
     assert steps == sorted(set(steps)) and steps[-1] == 40
     assert np.all(np.diff(steps) == 5)
+
+
+def test_init_starts_from_given_weights_and_refuses_another_architecture(tmp_path):
+    import pytest
+
+    from cdmp.io import InputError
+    from cdmp.training.loop import load_init
+
+    cfg = TrainConfig(steps=100, batch_size=32, lr=1e-2, warmup=10, log_every=10)
+    first = train(_model(), Line(), cfg, tmp_path / "a", {}, progress=False)
+    fresh = _model()
+    init = load_init(tmp_path / "a" / "final", fresh)
+    # one step at a tiny learning rate from the given weights stays next to them
+    tiny = TrainConfig(steps=1, batch_size=32, lr=1e-9, warmup=1, log_every=1)
+    tuned = train(fresh, Line(), tiny, tmp_path / "b", {}, progress=False, init=init)
+    for a, b in zip(tuned.state_dict().values(), first.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+    # a resumed run keeps its own checkpoint, not the init
+    again = train(_model(), Line(), tiny, tmp_path / "b", {}, progress=False, init=None)
+    for a, b in zip(again.state_dict().values(), tuned.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    wider = nn.Sequential(nn.Linear(1, 32), nn.Tanh(), nn.Linear(32, 1))
+    with pytest.raises(InputError, match="do not fit"):
+        load_init(tmp_path / "a" / "final", wider)
+    with pytest.raises(InputError, match="no weights"):
+        load_init(tmp_path / "nothing", wider)

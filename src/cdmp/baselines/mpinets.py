@@ -237,9 +237,11 @@ def train_mpinets(
     progress: bool = True,
     points: tuple[int, int] = (4096, 2048),
     pointnet: tuple[int, int, int] = POINTNET_DEFAULT,
+    init: str | None = None,
 ) -> MPiNetsPolicy:
+    """``init``: an mpinets checkpoint (``policy/model.safetensors``) to start from."""
     from cdmp.data.dataset import ExpertDataset
-    from cdmp.training.loop import TrainConfig, pick_device, train
+    from cdmp.training.loop import TrainConfig, load_init, pick_device, train
 
     ds = ExpertDataset(data_dir)
     ds.check_robot_model()
@@ -271,6 +273,7 @@ def train_mpinets(
         cfg.to_dict(),
         pick_device(device),
         progress=progress,
+        init=None if init is None else load_init(Path(init) / "policy", model),
     )
     from cdmp.training.loop import _dist
 

@@ -50,6 +50,7 @@ def train_baseline(a) -> int:
             a.snapshot_every,
             points=getattr(a, "points", None) or (4096, 2048),
             pointnet=getattr(a, "pointnet", None) or encoders.POINTNET_DEFAULT,
+            init=getattr(a, "init", None),
         )
     else:
         raise InputError(

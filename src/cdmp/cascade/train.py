@@ -17,7 +17,7 @@ from cdmp.io import atomic_path
 from cdmp.learned.data import TrainingData
 from cdmp.models.denoiser import Denoiser
 from cdmp.models.encoders import POINTNET_DEFAULT
-from cdmp.training.loop import TrainConfig, _dist, load_state, pick_device, train
+from cdmp.training.loop import TrainConfig, _dist, load_init, load_state, pick_device, train
 
 
 @dataclass
@@ -42,6 +42,9 @@ class CascadeTrainConfig:
     scene_points: int = 4096
     robot_points: int = 2048
     pointnet: tuple[int, int, int] = POINTNET_DEFAULT  # PointNet++ centres (two layers), k
+    # a cascade checkpoint (``level-k/model.safetensors``) whose weights each level starts
+    # from: fine-tuning on new data (another robot model, more scenes); None: from scratch
+    init: str | None = None
 
     def steps(self, T: int = 64) -> tuple[int, ...]:
         """Sub-sampling steps n_k per level: the first that fits ``T`` (each n_k divides it,
@@ -64,6 +67,7 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
         limit=a.limit,
         snapshot_every=a.snapshot_every,
         top_steps=getattr(a, "top_steps", None),
+        init=getattr(a, "init", None),
     )
     if getattr(a, "points", None):
         kw["scene_points"], kw["robot_points"] = a.points
@@ -205,6 +209,9 @@ def train_cascade(
                 snapshot_every=tcfg.snapshot_every,
                 checkpoint_every=tcfg.checkpoint_every,
             )
+            init = None
+            if tcfg.init is not None:
+                init = load_init(Path(tcfg.init) / f"level-{k}", model)
             model = train(
                 model,
                 obj,
@@ -214,6 +221,7 @@ def train_cascade(
                 dev,
                 extra={"level": k},
                 progress=progress,
+                init=init,
             )
         models[k] = model
         if k == cfg.levels and cfg.levels > 1 and cfg.lower_mode == "reference":

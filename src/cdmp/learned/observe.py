@@ -399,8 +399,8 @@ class CloudChecker:
 
         qa = np.ascontiguousarray(np.asarray(qa, dtype=np.float64).reshape(-1, 7))
         qb = np.ascontiguousarray(np.asarray(qb, dtype=np.float64).reshape(-1, 7))
-        if self.sampled and not self.own_checked:  # as a plan of one motion
-            return self.paths_valid(np.stack([qa, qb], axis=1))[:, 0]
+        if self.sampled and not (self.own_checked and self._own_in_kernel):
+            return self.paths_valid(np.stack([qa, qb], axis=1))[:, 0]  # as a one-motion plan
         if self.sampled:  # both checks at each sample, in one kernel
             return cloud_sampled_motions_nb(qa, qb, self.resolution, *self._args, self._own())
         # a planner asks again about the motions it keeps (repair re-counts a whole plan
@@ -457,6 +457,14 @@ class CloudChecker:
             ok[idx] = np.logical_and.reduceat(self.alone.states_valid(q), first)
         return ok.reshape(m, h - 1)
 
+    @property
+    def _own_in_kernel(self) -> bool:
+        """Whether the robot's own state check can run inside the cloud kernel: a robot
+        checked by its spheres alone (the legacy Panda). One whose spheres are confirmed
+        exactly (MoveIt's: its fitted spheres overlap at some joints in every
+        configuration) is asked at the same samples through its own check instead."""
+        return hasattr(self.alone, "_args")
+
     def _own(self) -> tuple:
         """The robot's own state check's arguments (an empty scene)."""
         return self.alone._args()
@@ -480,7 +488,11 @@ class CloudChecker:
         from cdmp.learned.cloud_kernels import cloud_sampled_motions_nb
 
         qa, qb = np.empty((1, 7)), np.empty((1, 7))
-        if self.sampled:
+        if self.sampled and not self._own_in_kernel:
+
+            def check() -> bool:
+                return bool(self.motions_valid(qa, qb)[0])
+        elif self.sampled:
             args, res, own = self._args, self.resolution, self._own()
 
             def check() -> bool:

@@ -213,6 +213,25 @@ def load_state(path: str | os.PathLike, file: str = "model.safetensors") -> dict
     return load_file(str(Path(path) / file))
 
 
+def load_init(path: str | os.PathLike, model: nn.Module, file: str = "model.safetensors") -> dict:
+    """The weights at ``path/file`` to start ``model``'s training from (``cdmp train --init``),
+    refused with the file named when they do not fit ``model`` (another architecture)."""
+    from cdmp.io import InputError
+
+    f = Path(path) / file
+    if not f.exists():
+        raise InputError(f, "no weights to start from", field="--init")
+    state = load_state(path, file)
+    probe = copy.deepcopy(model)
+    try:
+        probe.load_state_dict(state)
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[-1].strip()
+        raise InputError(f, f"these weights do not fit the model trained here ({first})",
+                         field="--init") from None  # fmt: skip
+    return state
+
+
 def _average_gradients(model: nn.Module, world: int) -> None:
     """Data parallelism: each rank's gradients replaced by the mean over ranks (one
     all-reduce of one flat buffer), what DDP does; done after the backward pass rather than
@@ -290,10 +309,13 @@ def train(
     on_snapshot: Callable[[int, nn.Module], None] | None = None,
     progress: bool = True,
     stop_after: int | None = None,
+    init: dict[str, torch.Tensor] | None = None,
 ) -> nn.Module:
     """Train ``model`` on ``objective``; returns the EMA model. Resumes from ``out/checkpoint``
-    when one exists. Writes ``out/log.csv``, ``out/checkpoint/`` and, at the end,
-    ``out/final/`` (the EMA weights as ``config.json`` + ``model.safetensors``).
+    when one exists; otherwise starts from ``init`` (weights, :func:`load_init`) when given
+    (fine-tuning), else from the model as it is. Writes ``out/log.csv``, ``out/checkpoint/``
+    and, at the end, ``out/final/`` (the EMA weights as ``config.json`` +
+    ``model.safetensors``).
 
     ``stop_after``: stop (as if killed) after this many steps in this call; for tests.
     """
@@ -321,6 +343,9 @@ def train(
         gens = load_state(ck, "rng.safetensors")
         gen.set_state(gens.get(f"torch_rng_{rank}", gens["torch_rng"]))
         step = int(meta["step"])
+    elif init is not None:
+        model.load_state_dict(init)
+        ema.model.load_state_dict(init)
     if world > 1:  # every rank starts from rank 0's weights (as DDP does)
         for t in [*model.parameters(), *model.buffers()]:
             torch.distributed.broadcast(t.data, 0)

@@ -281,6 +281,11 @@ def motions_valid_nb(
     return out
 
 
+# m: a distance table's certificate smaller than this is not used (the spheres, and the exact
+# check after them, decide the pair there)
+TABLE_SLACK = 1e-5
+
+
 @nb.njit(cache=True)
 def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, prs, prs_start,
                     scene, margin, tabs, frames, w, lb, cap, tau, env_flag, self_flag):  # fmt: skip
@@ -355,7 +360,10 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
                 moved += tab_float[t, 4] * abs(x1 - i1) * step
                 v += tab_float[t, 4] * abs(dq[j1])
             c = tab_dist[off + i0 * n1 + i1] - moved
-            if c > 0.0:
+            # a certificate that has all but run out (the march lands where it ends, to a
+            # rounding: a step of 1e-17 would follow) leaves the pair to the spheres, and
+            # through them to the exact distance
+            if c > TABLE_SLACK:
                 if c < ds * v:
                     ds = c / v
                 continue  # else the spheres decide

@@ -28,7 +28,7 @@ ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 DESCRIPTIONS = ("moveit", "legacy")  # the Panda descriptions cdmp ships or finds
 # what `panda` means when a problem names no description: the model the bundled Panda
 # checkpoints and datasets were made with, until they are remade with MoveIt's
-DEFAULT_DESCRIPTION = "legacy"
+DEFAULT_DESCRIPTION = "moveit"
 
 
 def asset_dir() -> Path:
