@@ -103,7 +103,8 @@ def test_a_searched_motion_the_certificate_rejects_is_mended_locally():
     from cdmp.robots import make_robot
     from cdmp.types import Sphere
 
-    robot = make_robot("panda")
+    # the legacy Panda, whose spheres are its geometry: a ball that grazes a sphere collides
+    robot = make_robot("panda", {"description": "legacy"})
     m = robot.model
     qa = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.6, 0.785])
     qb = qa.copy()

@@ -8,6 +8,12 @@ from cdmp.robots.panda.robot import Panda
 from cdmp.scenes import make_domain
 
 
+def LEGACY():  # noqa: N802
+    """The Panda whose spheres are its geometry: the kernels against exact sphere references
+    (MoveIt's, whose spheres an exact check confirms, where it differs)."""
+    return Panda(description="legacy")
+
+
 def _reference_clear(model, pts, q, margin):
     """Every sphere of a moving link (not the base, link 0) more than radius + margin from
     every point (a KD-tree, numpy FK)."""
@@ -26,7 +32,7 @@ def _states(a, b, res):
 
 def test_states_and_motions_equal_the_reference():
     g = np.random.default_rng(0)
-    panda = Panda()
+    panda = LEGACY()
     m = panda.model
     d = make_domain("panda-mixed")
     for i in range(3):
@@ -57,10 +63,12 @@ def test_states_and_motions_equal_the_reference():
         want = [bool(_reference_clear(m, pts, q, 0.01).all() and check.alone.states_valid(q).all())
                 for q in at]  # fmt: skip
         np.testing.assert_array_equal(sampled.motions_valid(qa, qb), np.array(want))
+        fn = sampled.motion_fn()  # a tree search's one-motion test: the same answers
+        np.testing.assert_array_equal([fn(a, b) for a, b in zip(qa, qb)], want)
 
 
 def test_an_empty_cloud_leaves_the_robots_own_check():
-    panda = Panda()
+    panda = LEGACY()
     check = CloudChecker(np.zeros((0, 4)), panda, 0.01)
     q = np.random.default_rng(1).uniform(panda.lower, panda.upper, (200, 7))
     np.testing.assert_array_equal(check.states_valid(q), check.alone.states_valid(q))
@@ -71,7 +79,7 @@ def test_an_empty_cloud_leaves_the_robots_own_check():
 def test_the_base_is_not_checked_against_the_cloud():
     """Points where only the base (link 0, no joint moves it) reaches: every state stays
     valid; the same points at the hand make the start collide."""
-    panda = Panda()
+    panda = LEGACY()
     m = panda.model
     q = np.array([[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]])  # "ready"
     assert panda.bind([]).states_valid(q).all()
@@ -94,7 +102,7 @@ def test_the_checks_own_dense_look_lets_no_collision_through():
     from cdmp.learned.observe import check_cover, check_points
 
     g = np.random.default_rng(11)
-    panda = Panda()
+    panda = LEGACY()
     d = make_domain("panda-mixed")
     sparse_missed = dense_missed = free = dense_free = 0
     moves_missed = moves_free = moves_dense_free = 0
@@ -159,7 +167,7 @@ def test_a_problems_own_cloud_asks_for_margins_at_its_gaps():
         own = replace(p, pointcloud=scene_points(p.obstacles, n, g))
         cover = check_cover(own, 0.02)
         assert cover.plain and cover.rho > 0.01
-        margins[n] = CloudChecker(check_points(None, own, 0.02), Panda(), 0.001,
+        margins[n] = CloudChecker(check_points(None, own, 0.02), LEGACY(), 0.001,
                                   cover=cover).margins  # fmt: skip
     assert (margins[5000] > margins[40000]).all() and (margins[40000] > 0.011).all()
     assert check_cover(p, 0.02) == GridCover.of(p.obstacles, 0.02)
@@ -171,7 +179,7 @@ def test_near_an_end_a_sphere_asks_only_for_half_the_clearance_it_has_there():
     accepted with them; near it, each sphere asks for half its clearance at the end (room to
     leave it certified), tapering to the whole margin at ``NEAR``: states inside that are
     refused, those outside accepted; a motion out of the end is certified."""
-    panda = Panda()
+    panda = LEGACY()
     m = panda.model
     q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
     moving = m.s_link > 0
@@ -200,8 +208,40 @@ def test_near_an_end_a_sphere_asks_only_for_half_the_clearance_it_has_there():
     assert (gaps(away[None]) > 0.02).all() and check.motions_valid(q0[None], away[None])[0]
 
 
-def test_points_out_of_the_arms_reach_are_dropped_and_could_never_be_touched():
+def test_a_sphere_already_in_the_points_at_an_end_may_reach_no_deeper_near_it():
+    """MoveIt's spheres cover its meshes with a few millimetres to spare, so at a grasp the
+    mesh is free and a sphere may reach into the observed points: the end is still accepted
+    (free by contract), and near it a state where that sphere reaches in deeper is refused,
+    one where it reaches in less accepted."""
     panda = Panda()
+    m = panda.model
+    q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    moving = m.s_link > 0
+    w = m.centres_np(q0[None])[0]
+    s = int(np.argmax(np.where(moving, w[:, 2], -np.inf)))  # a high sphere
+    pt = (w[s] + (m.s_local[s, 3] - 0.002) * np.array([1.0, 0.0, 0.0]))[None]  # 2 mm in
+    check = CloudChecker(pt, panda, 0.01, ends=q0[None])
+    assert check.states_valid(q0[None])[0]
+    k = int(np.nonzero(moving)[0].tolist().index(s))
+    assert check.relief[0, k] < -0.002
+
+    def depth(q):  # how far sphere s reaches into the point
+        return m.s_local[s, 3] - np.linalg.norm(m.centres_np(q)[:, s] - pt[0], axis=-1)
+
+    g = np.random.default_rng(0)
+    q = q0 + g.normal(0, 0.003, (400, 7))
+    ok = check.states_valid(q)
+    deeper = depth(q) > 0.002 + 2 * check.END_SLACK
+    assert deeper.any() and not ok[deeper].any()
+    gaps = np.linalg.norm(m.centres_np(q)[:, moving] - pt[None], axis=-1) - m.s_local[moving, 3]
+    t = np.minimum(1.0, np.abs(q - q0).max(1) / check.NEAR)[:, None]
+    slack = (gaps - ((1 - t) * check.relief[0] + t * check.margins)).min(1)
+    outside = (slack > 1e-4) & panda.bind([]).states_valid(q)
+    assert outside.any() and ok[outside].all() and not ok[slack < -1e-4].any()
+
+
+def test_points_out_of_the_arms_reach_are_dropped_and_could_never_be_touched():
+    panda = LEGACY()
     m = panda.model
     q = np.random.default_rng(4).uniform(panda.lower, panda.upper, (20000, 7))
     far = (np.linalg.norm(m.centres_np(q), axis=-1) + m.s_local[:, 3]).max()
@@ -217,8 +257,13 @@ def test_plans_checked_state_by_state_once_equal_states_and_motions_apart():
     from cdmp.learned.observe import violations, violations_many
 
     g = np.random.default_rng(3)
-    panda = Panda()
-    p = make_domain("panda-mixed").sample(4, 7)
+    panda = LEGACY()
+    d = make_domain("panda-mixed")  # a problem whose ends the legacy spheres call free
+    p = next(
+        p
+        for p in (d.sample(4, k) for k in range(7, 60))
+        if panda.bind(p.obstacles).states_valid(np.stack([p.start, p.goal])).all()
+    )
     ends = np.stack([p.start, p.goal])
     full = CloudChecker(observe_cloud(p, g, 4096, 128), panda, 0.015, ends)
     for check in (full, full.for_screening()):
@@ -260,3 +305,21 @@ def test_the_point_grid_equals_its_numpy_and_scipy_reference():
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     empty = PointGrid.build(np.zeros((0, 3)))
     assert len(empty.points) == 0 and np.isinf(empty.clear).all()
+
+
+def test_with_moveits_panda_a_sampled_motion_asks_the_robots_own_check_at_its_samples():
+    """MoveIt's Panda is confirmed exactly (its covering spheres overlap at the wrist in every
+    configuration), so its own check cannot run in the cloud kernel: a sampled motion is the
+    cloud at each sample and the robot's own state check there, the same through
+    ``motions_valid``, ``motion_fn`` and ``paths_valid``."""
+    g = np.random.default_rng(2)
+    panda = Panda()
+    p = make_domain("panda-mixed").sample(5, 0)
+    check = CloudChecker(observe_cloud(p, g, 1024, 128), panda, 0.01).for_search()
+    qa = p.start + g.normal(0, 0.3, (60, 7))
+    qb = qa + g.normal(0, 0.1, qa.shape)
+    want = [bool(check.states_valid(_states(a, b, panda.resolution)).all()) for a, b in zip(qa, qb)]
+    np.testing.assert_array_equal(check.motions_valid(qa, qb), want)
+    fn = check.motion_fn()
+    np.testing.assert_array_equal([fn(a, b) for a, b in zip(qa, qb)], want)
+    assert 0 < sum(want) < len(want)

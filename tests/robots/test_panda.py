@@ -15,7 +15,9 @@ from cdmp.robots.panda.kinematics import LINKS, LOWER, NEUTRAL, UPPER, TorchFK, 
 
 @pytest.fixture(scope="module")
 def panda():
-    return make_robot("panda")
+    """The sphere layer's kernels, tested on the Panda whose geometry they are (the legacy
+    one); MoveIt's exact layers on top of them: tests/robots/test_meshes.py."""
+    return make_robot("panda", {"description": "legacy"})
 
 
 def test_fk_matches_pybullet():

@@ -328,6 +328,7 @@ class CloudChecker:
 
     CELL = 0.04  # m, the grid's cells: about a sphere's radius plus the margin
     NEAR = 0.1  # rad (max joint distance): how near an end its spheres' relief holds
+    END_SLACK = 1e-4  # m: how much deeper than at an end a sphere in the points may be there
     KEEP = 100_000  # certified motions remembered (then forgotten at once)
 
     def __init__(
@@ -374,9 +375,13 @@ class CloudChecker:
         cap = float(self.margins.max(initial=0.0))
         relief = np.array([sphere_clearances_nb(e, kin, s_link, s_local, cap, grid,
                                                 len(m.origin)) for e in self.ends])  # fmt: skip
-        # half the clearance there: the end stays clear, with room to leave it certified
-        relief = 0.5 * relief.reshape(len(self.ends), len(s_link))
-        self.relief = np.clip(relief, 0.0, self.margins)
+        # half the clearance there: the end stays clear, with room to leave it certified. A
+        # sphere that already reaches into the points at an end (a robot whose spheres cover
+        # meshes: MoveIt's Panda at a grasp, its mesh free, its sphere not) may reach in no
+        # deeper near that end than it does there
+        clear = relief.reshape(len(self.ends), len(s_link))
+        relief = np.where(clear >= 0.0, 0.5 * clear, clear - self.END_SLACK)
+        self.relief = np.clip(relief, -0.9 * radii, self.margins)
         self._args = (kin, s_link, s_local, m.link_ball, self.margins, grid, len(m.origin),
                       self.ends, self.relief, self.NEAR)  # fmt: skip
         self._reach = np.ascontiguousarray(m.reach[moving])
