@@ -139,3 +139,14 @@ def test_timed_plans_and_their_animation(tmp_path):
     frames = Image.open(gif).n_frames
     assert abs(frames - (longest * 20 + 11)) <= 2
     assert main(args + ["--timed", "--speed-scale", "2"]) == 2  # refused before planning
+
+
+def test_train_init_names_a_checkpoint_or_is_refused(tmp_path, capsys):
+    """``cdmp train --init`` takes a run folder or a bundled name; anything else is an input
+    error that lists the bundled ones."""
+    from cdmp.cli import main
+
+    rc = main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--init", "nope"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--init" in err and "panda-cascade" in err
