@@ -90,9 +90,9 @@ class CascadePlanner:
         src = checkpoint_path(self.options, robot.name, v.family, self.name, v.family)
         check_model(c.cfg.robot_params.get("model"), robot, src, "checkpoint")
         self._frame(c, robot)  # a workspace it cannot map is refused here
-        self._warm_up(robot)
+        self._warm_up(robot, src)
 
-    def _warm_up(self, robot) -> None:
+    def _warm_up(self, robot, path) -> None:
         """One plan of a made-up problem (:func:`warm_up_problem`), with no time budget, by a
         sibling planner that samples a single candidate (so that its draws fail and every
         step runs: refinement, repair, re-planning, the fallback), thrown away: what a
@@ -109,9 +109,8 @@ class CascadePlanner:
             self.options, time_limit=math.inf, sampling={**self.options.sampling, **few}
         )
         sibling = CascadePlanner(self.name, self.variant, options)
-        # the loaded levels shared, not read again: this planner's sampling, and the few
-        v = self.variant
-        path = checkpoint_path(self.options, robot.name, v.family, self.name, v.family)
+        # the loaded levels (at ``path``) shared, not read again: this planner's sampling,
+        # and the few
         c = self._cascades[path]
         sibling._cascades[path] = c.with_sampling(c.sampling.override(few))
         sibling.plan(problem, robot, np.random.default_rng(0))

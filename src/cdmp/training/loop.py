@@ -222,13 +222,14 @@ def load_init(path: str | os.PathLike, model: nn.Module, file: str = "model.safe
     if not f.exists():
         raise InputError(f, "no weights to start from", field="--init")
     state = load_state(path, file)
-    probe = copy.deepcopy(model)
-    try:
-        probe.load_state_dict(state)
-    except RuntimeError as e:
-        first = str(e).strip().splitlines()[-1].strip()
-        raise InputError(f, f"these weights do not fit the model trained here ({first})",
-                         field="--init") from None  # fmt: skip
+    want = model.state_dict()
+    misfit = sorted(set(want) ^ set(state)) or [
+        k for k in want if tuple(want[k].shape) != tuple(state[k].shape)
+    ]
+    if misfit:
+        raise InputError(f, f"these weights do not fit the model trained here ({misfit[0]}: "
+                         f"{len(misfit)} tensors missing, extra or of another shape)",
+                         field="--init")  # fmt: skip
     return state
 
 
