@@ -62,7 +62,7 @@ def cmd_problems(a) -> int:
     from cdmp.io import save_problems
     from cdmp.scenes import make_domain
 
-    domain = make_domain(a.domain)
+    domain = make_domain(a.domain, _arm_files(a))
     solvable = None
     if not a.no_verify:
         seed_ompl(a.seed)
@@ -91,8 +91,11 @@ def cmd_generate(a) -> int:
     from cdmp.data.generate import GenerateConfig, generate
     from cdmp.scenes import make_domain
 
+    files = _arm_files(a)
+    if files is not None and a.ray is not None:
+        raise InputError(None, "Ray workers do not take --robot-urdf yet", field="--ray")
     try:
-        expert = make_domain(a.domain).expert_config()
+        expert = make_domain(a.domain, files).expert_config()
     except KeyError as e:
         raise InputError(None, str(e.args[0]), field="--domain") from None
     try:
@@ -122,11 +125,50 @@ def cmd_generate(a) -> int:
     return 0
 
 
-def _load_checked(path, strict: bool):
+def _arm_files(a):
+    """``--robot-urdf``, ``--robot-srdf``, ``--robot-spheres`` -> :class:`ArmFiles` (None
+    when no URDF is named)."""
+    if not getattr(a, "robot_urdf", None):
+        for key in ("robot_srdf", "robot_spheres"):
+            if getattr(a, key, None):
+                raise InputError(None, "needs --robot-urdf", field="--" + key.replace("_", "-"))
+        return None
+    from cdmp.robots.arm import ArmFiles
+
+    return ArmFiles.from_params(
+        {"urdf": a.robot_urdf, "srdf": a.robot_srdf, "spheres": a.robot_spheres},
+        Path.cwd(),
+        None,
+        "--robot-",
+    )
+
+
+def _with_arm(ps, files, path):
+    """The problem set planned for the arm of ``files`` instead of its own robot: every
+    start and goal must have the arm's number of joints."""
+    from dataclasses import replace
+
+    from cdmp.robots.urdf import load_arm
+
+    dof = load_arm(files.urdf, files.srdf).dof
+    for p in ps.problems:
+        for key in ("start", "goal"):
+            n = len(getattr(p, key))
+            if n != dof:
+                raise InputError(path, f"has {n} joint values; the arm of --robot-urdf "
+                                 f"({Path(files.urdf).name}) has {dof}", problem_id=p.id,
+                                 field=key)  # fmt: skip
+    return replace(ps, robot="arm", robot_params=files.params(), bounds=None)
+
+
+def _load_checked(path, strict: bool, a=None):
     from cdmp.io import invalid_endpoints, load_problems
     from cdmp.robots import make_robot
 
     ps = load_problems(path)
+    files = _arm_files(a) if a is not None else None
+    if files is not None:
+        ps = _with_arm(ps, files, path)
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
     bad = invalid_endpoints(ps, robot)
     if bad and strict:
@@ -231,8 +273,12 @@ def cmd_bench(a) -> int:
     from cdmp.experts.ompl_planner import seed_ompl
     from cdmp.io import save_plans, save_results
 
-    ps, _robot, _bad = _load_checked(a.problems, a.strict)
+    ps, _robot, _bad = _load_checked(a.problems, a.strict, a)
     planners = _planners(a.planner, a)
+    if a.ray is not None and a.robot_urdf:
+        raise InputError(None, "Ray workers read the problem file: name the arm there "
+                         "(robot \"arm\", robot_params.urdf; see cdmp problems --domain arm)",
+                         field="--robot-urdf")  # fmt: skip
     if a.ray is not None:
         from cdmp.evaluation.bench import bench_ray
 
@@ -271,7 +317,7 @@ def cmd_plan(a) -> int:
     from cdmp.experts.ompl_planner import seed_ompl
     from cdmp.io import save_plans
 
-    ps, _robot, bad = _load_checked(a.problems, strict=not a.allow_invalid)
+    ps, _robot, bad = _load_checked(a.problems, not a.allow_invalid, a)
     timing = _timing(_robot, a) if a.timed else None  # bad values refused before planning
     planner = next(iter(_planners(a.planner, a).values()))
     seed_ompl(a.seed)
@@ -417,7 +463,7 @@ def cmd_show(a) -> int:
     ps = load_problems(a.problems)
     plans = {}
     for p in a.plans or []:
-        name, pl = load_plans(p)
+        name, pl = load_plans(p, len(ps.problems[0].start))
         plans[name] = pl
     if str(a.out).endswith(".html"):
         if ps.robot != "panda":
@@ -441,7 +487,7 @@ def cmd_show(a) -> int:
 
 
 def cmd_check(a) -> int:
-    ps, _robot, bad = _load_checked(a.problems, a.strict)
+    ps, _robot, bad = _load_checked(a.problems, a.strict, a)
     print(
         f"{a.problems}: {len(ps)} {ps.robot} problems, well formed; "
         f"{len(bad)} with an invalid start or goal"
@@ -601,6 +647,24 @@ def _learned_options(s) -> None:
     )
 
 
+def _arm_options(s) -> None:
+    s.add_argument("--robot-urdf", default=None, metavar="FILE",
+                   help="plan for this arm (a URDF; its meshes beside it) instead of the "
+                   "problems' robot")  # fmt: skip
+    s.add_argument(
+        "--robot-srdf",
+        default=None,
+        metavar="FILE",
+        help="the arm's SRDF: link pairs never checked for self-collision",
+    )
+    s.add_argument(
+        "--robot-spheres",
+        default=None,
+        metavar="FILE",
+        help="the arm's spherized URDF (default: spheres fitted to its meshes)",
+    )
+
+
 def _ray_option(s, what: str) -> None:
     s.add_argument(
         "--ray",
@@ -645,6 +709,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--verify-time", type=float, default=0.5, help="(unused with --verify-iterations > 0)"
     )
+    _arm_options(s)
     s.set_defaults(func=cmd_problems)
 
     s = common(sub.add_parser("generate", help="expert dataset (sharded, resumable)"))
@@ -679,6 +744,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="smooth labels: a smoothing spline per joint after resampling (lower jerk)",
     )
+    _arm_options(s)
     s.set_defaults(func=cmd_generate)
 
     s = common(sub.add_parser("bench", help="run planners side by side, write cdmp.results/v1"))
@@ -702,6 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
     _ray_option(s, "split the problems over Ray workers and merge one results file")
     s.add_argument("--workers", type=int, default=None, help="with --ray: local CPUs")
     _learned_options(s)
+    _arm_options(s)
     s.set_defaults(func=cmd_bench)
 
     s = common(sub.add_parser("train", help="train a cascade (or --method a learned baseline)"))
@@ -785,6 +852,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip problems with an invalid start/goal instead of failing",
     )
     _learned_options(s)
+    _arm_options(s)
     s.set_defaults(func=cmd_plan)
 
     s = common(
@@ -828,6 +896,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = common(sub.add_parser("check", help="validate a problems file"))
     s.add_argument("problems")
     s.add_argument("--strict", action="store_true")
+    _arm_options(s)
     s.set_defaults(func=cmd_check)
 
     s = common(sub.add_parser("import", help="read another tool's problems into cdmp.problems/v1"))

@@ -38,7 +38,7 @@ PROBLEMS_FORMAT = "cdmp.problems/v1"
 PLANS_FORMAT = "cdmp.plans/v1"
 RESULTS_FORMAT = "cdmp.results/v1"
 
-ROBOT_DOF = {"disk2d": 2, "panda": 7}
+ROBOT_DOF = {"disk2d": 2, "panda": 7, "arm": None}  # an arm's from its URDF
 
 
 class InputError(Exception):
@@ -333,6 +333,14 @@ def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemS
     params = data.get("robot_params", {})
     if not isinstance(params, dict):
         raise ctx.err("robot_params", f"expected an object, got {_short(params)}")
+    if robot == "arm":  # its files, relative to the problem file; its joints from the URDF
+        from cdmp.robots.arm import ArmFiles
+        from cdmp.robots.urdf import load_arm
+
+        base = Path(path).parent if path is not None else None
+        files = ArmFiles.from_params(params, base, path, "robot_params.")
+        params = {**params, **files.params()}
+        dof = load_arm(files.urdf, files.srdf).dof
     if robot == "panda":
         for key, allowed in (("description", PANDA_DESCRIPTIONS), ("spheres", PANDA_SPHERES)):
             if key in params and params[key] not in allowed:
@@ -368,7 +376,7 @@ def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemS
         raise ctx.err("problems", "is empty")
     seen: set[str] = set()
     problems = []
-    dim = 2 if dof == 2 else 3
+    dim = 2 if robot == "disk2d" else 3
     for k, p in enumerate(probs):
         if not isinstance(p, dict):
             raise ctx.err(f"problems[{k}]", f"expected an object, got {_short(p)}")

@@ -66,7 +66,7 @@ def show_problems(
     title: str | None = None,
 ) -> None:
     """A grid of up to ``max_problems`` problems, each with every planner's path."""
-    if ps.robot == "panda":
+    if ps.robot in ("panda", "arm"):
         from cdmp.evaluation.plots3d import show_panda
 
         return show_panda(ps, out, plans, min(max_problems, 4), title)

@@ -44,8 +44,32 @@ def _draw_obstacle(ax, o) -> None:
     ax.plot_surface(w[..., 0], w[..., 1], w[..., 2], color="0.6", alpha=0.3, linewidth=0)
 
 
-def draw_problem_3d(ax, p: Problem, plans: dict[str, PlanResult | None], n_poses: int = 5) -> None:
-    from cdmp.robots.panda.ik import arm_skeleton, grasp_pose
+def _arm_drawing(robot):
+    """``(skeleton(q (dof,)) -> (K, 3), tip(q (N, dof)) -> (N, 3), half-width of the view)``
+    for the Panda (its grasp point) or another arm (its last link's origin)."""
+    if robot is None or robot.name == "panda":
+        from cdmp.robots.panda.ik import arm_skeleton, grasp_pose
+
+        return arm_skeleton, lambda q: grasp_pose(np.asarray(q))[:, :3, 3], None
+    from cdmp.robots.urdf import fk
+
+    ch = robot.model.chain
+
+    def skeleton(q):
+        return fk(ch, np.asarray(q)[None])[0, :, :3, 3]
+
+    def tip(q):
+        return fk(ch, np.asarray(q))[:, -1, :3, 3]
+
+    return skeleton, tip, robot.model.max_extent
+
+
+def draw_problem_3d(
+    ax, p: Problem, plans: dict[str, PlanResult | None], n_poses: int = 5, robot=None
+) -> None:
+    """One problem: its obstacles, the arm at ``n_poses`` states of the first plan (or at its
+    start and goal), every plan's tip path; ``robot``: the Panda (default) or another arm."""
+    arm_skeleton, tip, extent = _arm_drawing(robot)
 
     for o in p.obstacles:
         if not (isinstance(o, Cuboid) and o.size[0] > 2.5):  # the floor only clutters
@@ -64,21 +88,33 @@ def draw_problem_3d(ax, p: Problem, plans: dict[str, PlanResult | None], n_poses
     for k, (name, r) in enumerate(plans.items()):
         if r is None or r.trajectory is None:
             continue
-        ee = grasp_pose(np.asarray(r.trajectory))[:, :3, 3]
+        ee = tip(np.asarray(r.trajectory))
         ax.plot(*ee.T, color=COLOURS[k % len(COLOURS)], lw=1.2, label=name)
     for q, m, c in ((p.start, "o", "green"), (p.goal, "*", "red")):
-        g = grasp_pose(q[None])[0, :3, 3]
+        g = tip(q[None])[0]
         ax.scatter(*g, marker=m, color=c, s=30)
-    ax.set_xlim(-0.4, 1.2)
-    ax.set_ylim(-0.8, 0.8)
-    ax.set_zlim(-0.1, 1.2)
-    ax.set_box_aspect((1.6, 1.6, 1.3))
+    if extent is None:  # the Panda's procedural scenes lie in front of it
+        ax.set_xlim(-0.4, 1.2)
+        ax.set_ylim(-0.8, 0.8)
+        ax.set_zlim(-0.1, 1.2)
+        ax.set_box_aspect((1.6, 1.6, 1.3))
+    else:
+        ax.set_xlim(-extent, extent)
+        ax.set_ylim(-extent, extent)
+        ax.set_zlim(-0.1 * extent, extent)
+        ax.set_box_aspect((2, 2, 1.1))
     ax.set_title(p.id, fontsize=7)
     ax.tick_params(labelsize=5)
 
 
 def show_panda(ps, out, plans=None, max_problems: int = 4, title: str | None = None) -> None:
+    """Up to ``max_problems`` 3D problems (the Panda's or another arm's) with their plans."""
     plt = pyplot()
+    robot = None
+    if ps.robot == "arm":
+        from cdmp.robots import make_robot
+
+        robot = make_robot(ps.robot, ps.robot_params)
     probs = ps.problems[:max_problems]
     cols = min(2, len(probs))
     rows = math.ceil(len(probs) / cols)
@@ -86,7 +122,7 @@ def show_panda(ps, out, plans=None, max_problems: int = 4, title: str | None = N
     for i, p in enumerate(probs):
         ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
         per = {name: pl.get(p.id) for name, pl in (plans or {}).items()}
-        draw_problem_3d(ax, p, per)
+        draw_problem_3d(ax, p, per, robot=robot)
         ax.view_init(elev=25, azim=-60)
     if plans:
         h, lab = fig.axes[0].get_legend_handles_labels()

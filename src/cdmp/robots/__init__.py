@@ -9,7 +9,7 @@ import numpy as np
 from cdmp.robots.base import Robot, SceneChecker, path_valid
 from cdmp.robots.disk2d import Disk2D
 
-ROBOTS = ("disk2d", "panda")
+ROBOTS = ("disk2d", "panda", "arm")
 
 
 def make_robot(
@@ -32,6 +32,10 @@ def make_robot(
             description=params.get("description", DEFAULT_DESCRIPTION),
             spheres=params.get("spheres", "fitted"),
         )
+    if name == "arm":
+        from cdmp.robots.arm import Arm, ArmFiles
+
+        return Arm(ArmFiles.from_params(params, prefix="robot_params."))
     raise ValueError(f"unknown robot {name!r}; known: {', '.join(ROBOTS)}")
 
 

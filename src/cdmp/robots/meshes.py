@@ -42,6 +42,47 @@ def read_mesh(path: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(v, float), np.array(f, np.int64)
 
 
+def geometry_triangles(g: Geometry, segments: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """One collision element as triangles in its own frame (``g.origin`` not applied):
+    ``(vertices (V, 3), triangles (F, 3))``. A mesh as its file holds it (scaled); a box
+    exactly; a cylinder and a sphere as polyhedra that hold them (their faces at least the
+    radius from the axis or centre), so a check of the triangles is conservative for the
+    primitive."""
+    if g.kind == "mesh":
+        v, f = read_mesh(g.filename)
+        return v * np.asarray(g.scale), f
+    if g.kind == "box":
+        h = np.asarray(g.size, float) / 2
+        v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+        f = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+             [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]  # fmt: skip
+        return v, np.array(f, np.int64)
+    if g.kind == "cylinder":
+        n = segments
+        a = 2 * np.pi * np.arange(n) / n
+        r = g.radius / np.cos(np.pi / n)  # the polygon's edges touch the circle
+        ring = np.stack([r * np.cos(a), r * np.sin(a)], 1)
+        z = g.length / 2
+        v = np.concatenate([np.c_[ring, np.full(n, -z)], np.c_[ring, np.full(n, z)],
+                            [[0, 0, -z], [0, 0, z]]])  # fmt: skip
+        f = []
+        for i in range(n):
+            j = (i + 1) % n
+            f += [[i, j, n + j], [i, n + j, n + i], [2 * n, j, i], [2 * n + 1, n + i, n + j]]
+        return v, np.array(f, np.int64)
+    if g.kind == "sphere":
+        from scipy.spatial import ConvexHull
+
+        # a Fibonacci sphere's hull, grown until its nearest face is the radius away
+        k = np.arange(4 * segments * segments // 4 + 2) + 0.5
+        phi, th = np.arccos(1 - 2 * k / len(k)), np.pi * (1 + 5**0.5) * k
+        u = np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], 1)
+        hull = ConvexHull(u)
+        inner = float(-hull.equations[:, 3].max())  # the nearest face plane's distance
+        return u * (g.radius / inner), np.asarray(hull.simplices, np.int64)
+    raise ValueError(f"no triangles for {g.kind!r}")
+
+
 def _fcl_geometry(g: Geometry):
     import fcl
 
@@ -107,9 +148,8 @@ class MeshCollision:
         per = [[] for _ in desc.links]
         for li, geoms in enumerate(desc.geometry):
             for g in geoms:
-                if g.kind == "mesh":
-                    v = read_mesh(g.filename)[0] * np.asarray(g.scale)
-                    per[li].append(v @ g.origin[:3, :3].T + g.origin[:3, 3])
+                v = geometry_triangles(g)[0]
+                per[li].append(v @ g.origin[:3, :3].T + g.origin[:3, 3])
         counts = [sum(len(v) for v in vs) for vs in per]
         self.vstart = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self.verts = np.concatenate([v for vs in per for v in vs] or [np.zeros((0, 3))])

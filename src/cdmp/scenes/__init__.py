@@ -165,6 +165,40 @@ class PandaDomain:
         return obs
 
 
+@dataclass
+class ArmDomain(PandaDomain):
+    """Random primitive scenes for any arm (:mod:`cdmp.scenes.arm`): ``arm`` with the arm's
+    files (:class:`cdmp.robots.arm.ArmFiles`)."""
+
+    files: object = None
+    scene: object = None
+    name: str = "arm"
+
+    def robot(self):
+        from cdmp.robots.arm import Arm
+
+        if self.files is None:
+            from cdmp.io import InputError
+
+            raise InputError(None, "the arm domain needs the arm's URDF", field="--robot-urdf")
+        return Arm(self.files)
+
+    def sample(self, seed: int, index: int, solvable=None, rng=None) -> Problem:
+        from cdmp.scenes.arm import ArmSceneConfig, sample_problem
+
+        rng = rng if rng is not None else problem_rng(seed, index)
+        return sample_problem(self.robot(), self.scene or ArmSceneConfig(), rng,
+                              f"{self.name}-{seed}-{index:06d}", solvable)  # fmt: skip
+
+    def problem_set(self, problems: list[Problem]) -> ProblemSet:
+        return ProblemSet("arm", self.files.params(), problems, None)
+
+    def config_dict(self) -> dict:
+        from cdmp.scenes.arm import ArmSceneConfig
+
+        return asdict(self.scene or ArmSceneConfig()) | {"robot_model": self.robot().model_id}
+
+
 def _panda(family: str):
     return lambda: PandaDomain(PandaSceneConfig(family), name=f"panda-{family}")
 
@@ -177,10 +211,20 @@ DOMAINS = {
     "nav2d": Nav2DDomain,
     **{f"nav2d-{k}": _nav2d(k) for k in LAYOUTS if k != "clutter"},
     **{f"panda-{f}": _panda(f) for f in ("tabletop", "cubby", "merged-cubby", "dresser", "mixed")},
+    "arm": ArmDomain,
 }
 
 
-def make_domain(name: str):
+def make_domain(name: str, arm=None):
+    """The domain ``name``; ``arm``: the files of the arm (:class:`cdmp.robots.arm.ArmFiles`)
+    that the ``arm`` domain plans for."""
+    if name == "arm":
+        return ArmDomain(files=arm)
+    if arm is not None:
+        from cdmp.io import InputError
+
+        raise InputError(None, f"the {name} domain has its own robot; --robot-urdf is for "
+                         "--domain arm", field="--robot-urdf")  # fmt: skip
     if name not in DOMAINS:
         raise KeyError(f"unknown domain {name!r}; known: {', '.join(DOMAINS)}")
     return DOMAINS[name]()

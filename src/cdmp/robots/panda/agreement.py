@@ -17,17 +17,23 @@ KEYS = ("configs", "env_hits", "env_missed", "env_extra", "self_hits", "self_mis
         "self_extra")  # fmt: skip
 
 
-def sample_configs(robot, mc: MeshChecker, rng, n: int, near: float) -> np.ndarray:
+def sample_configs(robot, mc, rng, n: int, near: float) -> np.ndarray:
     """``n`` configurations uniform in the limits, or with ``near > 0`` only those whose
-    meshes (pybullet's hulls: an independent judge of closeness) come within ``near`` of an
-    obstacle, either side of its surface (rejection sampling)."""
+    meshes come within ``near`` of an obstacle, either side of its surface (rejection
+    sampling). ``mc``: pybullet's hulls (:class:`MeshChecker`, an independent judge of
+    closeness) for the Panda, the exact meshes (:class:`~cdmp.robots.meshes.MeshCollision`,
+    ``env_distance(q)``) for another arm."""
+    exact = not isinstance(mc, MeshChecker)
     out: list[np.ndarray] = []
     while len(out) < n:
         q = rng.uniform(robot.lower, robot.upper, (max(n, 64), robot.dof))
         if near <= 0:
             out += list(q)
             continue
-        out += [x for x in q if abs(mc.env_distance(x, near)) <= near]
+        if exact:
+            out += [x for x in q if mc.env_distance(x) <= near]
+        else:
+            out += [x for x in q if abs(mc.env_distance(x, near)) <= near]
     return np.array(out[:n])
 
 
@@ -50,16 +56,23 @@ def compare(
     model's time per configuration (batched, this thread)."""
     rng = np.random.default_rng(seed)
     single = checkers is None
-    checkers = checkers or {"model": Panda(description=which)}
+    arm = not isinstance(which, str)  # another arm (cdmp.robots.arm.ArmFiles)
+    if checkers is None:
+        if arm:
+            from cdmp.robots.arm import Arm
+
+            checkers = {"model": Arm(which)}
+        else:
+            checkers = {"model": Panda(description=which)}
     first = next(iter(checkers.values()))
     checked = set(first.model.description.self_pairs)
     out = {k: dict.fromkeys(KEYS, 0) | {"seconds": 0.0} for k in checkers}
-    mc = MeshChecker(which=which)
     exact = None
     if which != "legacy":
         from cdmp.robots.meshes import MeshCollision
 
         exact = MeshCollision(first.model.description)
+    mc = exact if arm else MeshChecker(which=which)  # judges what is near contact
     per = max(1, n_configs // n_scenes)
     for _ in range(n_scenes):
         obs = random_primitives(rng)
@@ -88,7 +101,8 @@ def compare(
             c["self_extra"] += int((~truth_self & ~self_free).sum())
         if progress:
             progress(per)
-    mc.close()
+    if not arm:
+        mc.close()
     for c in out.values():
         c["us_per_config"] = 1e6 * c.pop("seconds") / max(1, c["configs"])
     return out["model"] if single else out

@@ -756,7 +756,12 @@ def sphere_set(
     with their calibrated pairs. ``moveit``: ``source="fitted"``, cdmp's fitter run on its
     collision meshes (each hull covered: conservative); ``"urdf"``: the 59 spheres of the
     spherized URDF that VAMP ships (tight, not conservative); self pairs: every sphere pair
-    of the link pairs the SRDF leaves checked."""
+    of the link pairs the SRDF leaves checked. Another arm (:class:`cdmp.robots.arm.
+    ArmFiles`): :func:`cdmp.robots.arm.sphere_set`."""
+    if not isinstance(which, str):
+        from cdmp.robots.arm import sphere_set as arm_spheres
+
+        return arm_spheres(which)
     if which == "legacy":
         link, xyzr = spheres()
         return link, xyzr, pairs(), "fitted to pybullet's Panda hulls (panda-spheres.json)"
@@ -784,7 +789,9 @@ class PandaModel:
     """The sphere model's constant arrays (shared by every checker): a description's chain
     (:mod:`cdmp.robots.urdf`), its spheres and self-collision sphere pairs."""
 
-    def __init__(self, which: str = DEFAULT_DESCRIPTION, spheres: str = "fitted"):
+    def __init__(self, which=DEFAULT_DESCRIPTION, spheres: str = "fitted"):
+        """``which``: a Panda description's name, or another arm's files
+        (:class:`cdmp.robots.arm.ArmFiles`)."""
         self.which = which
         self.description = description(which)
         self.chain = ch = chain(which)
@@ -821,7 +828,11 @@ class PandaModel:
         """``{(a, b): PairTable}``: distance certificates for the self pairs that two joints
         move against each other (:func:`cdmp.robots.meshes.pair_tables`), shipped for the
         MoveIt description (``pair-tables.npz``, checked against its fingerprint)."""
-        if self.which == "legacy":
+        if not isinstance(self.which, str):  # another arm: made for it once, cached
+            from cdmp.robots.arm import pair_tables
+
+            return pair_tables(self)
+        if self.which != "moveit":
             return {}
         from cdmp.robots.meshes import PairTable
 
@@ -845,15 +856,13 @@ class PandaModel:
         is listed under every sphere of ``l`` that meets the triangle's bounding ball (the
         spheres cover the surface, so a triangle's part inside an obstacle lies in a listed
         sphere that touches the obstacle)."""
-        from cdmp.robots.meshes import read_mesh
+        from cdmp.robots.meshes import geometry_triangles
 
         tris, owner = [], []
         for li, geoms in enumerate(self.description.geometry):
-            for g in geoms:
-                if g.kind != "mesh":
-                    continue
-                v, f = read_mesh(g.filename)
-                v = (v * np.asarray(g.scale)) @ g.origin[:3, :3].T + g.origin[:3, 3]
+            for g in geoms:  # a primitive as a polyhedron that holds it
+                v, f = geometry_triangles(g)
+                v = v @ g.origin[:3, :3].T + g.origin[:3, 3]
                 tris.append(v[f])
                 owner.append(np.full(len(f), li))
         if not tris:

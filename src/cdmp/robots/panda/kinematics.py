@@ -46,8 +46,13 @@ def urdf_path(which: str = DEFAULT_DESCRIPTION) -> Path:
 
 
 @functools.cache
-def description(which: str = DEFAULT_DESCRIPTION) -> ArmDescription:
-    """A Panda description by name (:data:`DESCRIPTIONS`), parsed once."""
+def description(which=DEFAULT_DESCRIPTION) -> ArmDescription:
+    """A Panda description by name (:data:`DESCRIPTIONS`), or another arm's
+    (:class:`cdmp.robots.arm.ArmFiles`), parsed once."""
+    if not isinstance(which, str):
+        from cdmp.robots.arm import arm_description
+
+        return arm_description(which)
     if which == "moveit":
         return load_arm(urdf_path("moveit"), asset_dir() / "panda.srdf", name="panda")
     if which == "legacy":
@@ -104,7 +109,7 @@ def chain_of(d: ArmDescription) -> Chain:
 
 
 @functools.cache
-def chain(which: str = DEFAULT_DESCRIPTION) -> Chain:
+def chain(which=DEFAULT_DESCRIPTION) -> Chain:
     return chain_of(description(which))
 
 

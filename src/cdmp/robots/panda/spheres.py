@@ -129,30 +129,44 @@ def winding_numbers(points, tri):
 
 
 def fit_mesh(
-    h: float = 0.003, seed: int = 0, which: str = "moveit", counts=COUNTS, surface: float = 0.002
+    h: float = 0.003,
+    seed: int = 0,
+    which="moveit",
+    counts=COUNTS,
+    surface: float = 0.002,
+    interior: float | None = None,
+    desc=None,
 ) -> list[list[list[float]]]:
     """Per link ``[[x, y, z, r], ...]`` (link frame): ``counts[l]`` balls covering link
-    ``l``'s collision meshes, tighter than covering their hulls where a mesh is concave.
-    Each cluster of points (the mesh surface on a ``surface`` grid, vertices, and a grid of
-    spacing ``h`` inside the mesh by winding number) gets the smallest ball about its mean
-    holding it, grown by ``h``: every surface point lies within ``surface < h`` of a
-    sample, so the balls cover the whole surface."""
+    ``l``'s collision meshes (primitives as polyhedra that hold them), tighter than covering
+    their hulls where a mesh is concave. Each cluster of points (the mesh surface on a
+    ``surface`` grid, vertices, and a grid of spacing ``interior`` (default ``h``) inside the
+    mesh by winding number) gets the smallest ball about its mean holding it, grown by
+    ``h``: every surface point lies within ``surface < h`` of a sample, so the balls cover
+    the whole surface. ``desc``: an :class:`~cdmp.robots.urdf.ArmDescription` instead of
+    the Panda description ``which``."""
     from scipy.cluster.vq import kmeans2
 
-    from cdmp.robots.meshes import read_mesh
+    from cdmp.robots.meshes import geometry_triangles
     from cdmp.robots.panda.kinematics import description
 
     if surface >= h:
         raise ValueError(f"the surface grid ({surface}) must be finer than the growth ({h})")
+    step = interior or h
     rng = np.random.default_rng(seed)
     out = []
-    for geoms, k in zip(description(which).geometry, counts):
+    for geoms, k in zip((desc or description(which)).geometry, counts):
+        if not geoms or k < 1:
+            out.append([])
+            continue
         pts = []
         for g in geoms:
-            v, f = read_mesh(g.filename)
-            v = (v * np.asarray(g.scale)) @ g.origin[:3, :3].T + g.origin[:3, 3]
+            v, f = geometry_triangles(g)
+            v = v @ g.origin[:3, :3].T + g.origin[:3, 3]
             lo, hi = v.min(0), v.max(0)
-            grid = np.stack(np.meshgrid(*[np.arange(a, b + h, h) for a, b in zip(lo, hi)]), -1)
+            grid = np.stack(
+                np.meshgrid(*[np.arange(a, b + step, step) for a, b in zip(lo, hi)]), -1
+            )
             grid = grid.reshape(-1, 3)
             inside = winding_numbers(grid, np.ascontiguousarray(v[f])) > 0.5
             pts += [surface_grid(v, f, surface), grid[inside]]
