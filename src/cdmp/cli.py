@@ -133,7 +133,7 @@ def _arm_files(a):
             if getattr(a, key, None):
                 raise InputError(None, "needs --robot-urdf", field="--" + key.replace("_", "-"))
         return None
-    from cdmp.robots.arm import ArmFiles
+    from cdmp.robots.description import ArmFiles
 
     return ArmFiles.from_params(
         {"urdf": a.robot_urdf, "srdf": a.robot_srdf, "spheres": a.robot_spheres},
@@ -170,7 +170,7 @@ def _load_checked(path, strict: bool, a=None):
     if files is not None:
         ps = _with_arm(ps, files, path)
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
-    bad = invalid_endpoints(ps, robot)
+    bad = invalid_endpoints(ps, robot, path)
     if bad and strict:
         pid, why = next(iter(bad.items()))
         field, msg = why.split(": ", 1)

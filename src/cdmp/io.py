@@ -320,6 +320,34 @@ PANDA_DESCRIPTIONS = ("moveit", "legacy")
 PANDA_SPHERES = ("fitted", "urdf")
 
 
+ARM_FILES = ("urdf", "srdf", "spheres")  # robot_params of an arm that name files
+
+
+def arm_files(
+    params: dict, base: str | os.PathLike | None, source=None, prefix: str = ""
+) -> dict[str, str]:
+    """An arm's description files from ``params`` (``urdf`` required; ``srdf``, ``spheres``
+    optional, ``spheres: "fitted"`` meaning none), relative paths taken from ``base``, each
+    checked to exist -> ``{key: absolute path}``; errors name ``source`` and the field
+    (``prefix + key``)."""
+    out = {}
+    for key in ARM_FILES:
+        v = params.get(key)
+        if v is None or (key == "spheres" and v == "fitted"):
+            if key == "urdf":
+                raise InputError(source, "an arm needs its URDF", field=f"{prefix}urdf")
+            continue
+        if not isinstance(v, str) or not v:
+            raise InputError(source, f"expected a file name, got {v!r}", field=f"{prefix}{key}")
+        p = Path(v).expanduser()
+        if not p.is_absolute() and base is not None:
+            p = Path(base) / p
+        if not p.is_file():
+            raise InputError(source, f"no such file: {str(p)!r}", field=f"{prefix}{key}")
+        out[key] = str(p.resolve())
+    return out
+
+
 def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemSet:
     """Validate a decoded ``cdmp.problems/v1`` object into a :class:`ProblemSet`."""
     _check_format(path, data, PROBLEMS_FORMAT)
@@ -333,14 +361,10 @@ def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemS
     params = data.get("robot_params", {})
     if not isinstance(params, dict):
         raise ctx.err("robot_params", f"expected an object, got {_short(params)}")
-    if robot == "arm":  # its files, relative to the problem file; its joints from the URDF
-        from cdmp.robots.arm import ArmFiles
-        from cdmp.robots.urdf import load_arm
-
+    if robot == "arm":  # its files, relative to the problem file; its joints' number is the
+        # URDF's, checked where the robot is built (invalid_endpoints)
         base = Path(path).parent if path is not None else None
-        files = ArmFiles.from_params(params, base, path, "robot_params.")
-        params = {**params, **files.params()}
-        dof = load_arm(files.urdf, files.srdf).dof
+        params = {**params, **arm_files(params, base, path, "robot_params.")}
     if robot == "panda":
         for key, allowed in (("description", PANDA_DESCRIPTIONS), ("spheres", PANDA_SPHERES)):
             if key in params and params[key] not in allowed:
@@ -377,6 +401,9 @@ def parse_problems(data: Any, path: str | os.PathLike | None = None) -> ProblemS
     seen: set[str] = set()
     problems = []
     dim = 2 if robot == "disk2d" else 3
+    if dof is None:  # an arm: as many joints as the first start has, in every problem
+        first = probs[0].get("start") if isinstance(probs[0], dict) else None
+        dof = len(first) if isinstance(first, list) and first else 1
     for k, p in enumerate(probs):
         if not isinstance(p, dict):
             raise ctx.err(f"problems[{k}]", f"expected an object, got {_short(p)}")
@@ -437,12 +464,20 @@ def save_problems(path: str | os.PathLike, ps: ProblemSet) -> None:
     write_json(path, problems_to_json(ps))
 
 
-def invalid_endpoints(ps: ProblemSet, robot) -> dict[str, str]:
-    """Problems whose start or goal is itself invalid under ``robot``: ``{id: reason}``.
+def invalid_endpoints(ps: ProblemSet, robot, path=None) -> dict[str, str]:
+    """Problems whose start or goal is itself invalid under ``robot``: ``{id: reason}``. A
+    start or goal with another number of joints than the robot's is an input error (in
+    ``path``).
 
     SPEC.md: these are not planning failures; the benchmark reports them apart.
     """
     bad: dict[str, str] = {}
+    for p in ps.problems:
+        for name in ("start", "goal"):  # an arm's joints are known once its URDF is read
+            n = len(getattr(p, name))
+            if n != robot.dof:
+                raise InputError(path, f"has {n} joint values; the {ps.robot} has {robot.dof}",
+                                 problem_id=p.id, field=name)  # fmt: skip
     for p in ps.problems:
         checker = robot.bind(p.obstacles)
         for name, q in (("start", p.start), ("goal", p.goal)):

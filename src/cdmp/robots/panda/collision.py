@@ -759,7 +759,7 @@ def sphere_set(
     of the link pairs the SRDF leaves checked. Another arm (:class:`cdmp.robots.arm.
     ArmFiles`): :func:`cdmp.robots.arm.sphere_set`."""
     if not isinstance(which, str):
-        from cdmp.robots.arm import sphere_set as arm_spheres
+        from cdmp.robots.description import sphere_set as arm_spheres
 
         return arm_spheres(which)
     if which == "legacy":
@@ -829,7 +829,7 @@ class PandaModel:
         move against each other (:func:`cdmp.robots.meshes.pair_tables`), shipped for the
         MoveIt description (``pair-tables.npz``, checked against its fingerprint)."""
         if not isinstance(self.which, str):  # another arm: made for it once, cached
-            from cdmp.robots.arm import pair_tables
+            from cdmp.robots.description import pair_tables
 
             return pair_tables(self)
         if self.which != "moveit":

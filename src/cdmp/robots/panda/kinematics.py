@@ -50,7 +50,7 @@ def description(which=DEFAULT_DESCRIPTION) -> ArmDescription:
     """A Panda description by name (:data:`DESCRIPTIONS`), or another arm's
     (:class:`cdmp.robots.arm.ArmFiles`), parsed once."""
     if not isinstance(which, str):
-        from cdmp.robots.arm import arm_description
+        from cdmp.robots.description import arm_description
 
         return arm_description(which)
     if which == "moveit":
