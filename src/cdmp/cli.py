@@ -91,11 +91,8 @@ def cmd_generate(a) -> int:
     from cdmp.data.generate import GenerateConfig, generate
     from cdmp.scenes import make_domain
 
-    files = _arm_files(a)
-    if files is not None and a.ray is not None:
-        raise InputError(None, "Ray workers do not take --robot-urdf yet", field="--ray")
     try:
-        expert = make_domain(a.domain, files).expert_config()
+        expert = make_domain(a.domain).expert_config()
     except KeyError as e:
         raise InputError(None, str(e.args[0]), field="--domain") from None
     try:
@@ -744,7 +741,6 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="smooth labels: a smoothing spline per joint after resampling (lower jerk)",
     )
-    _arm_options(s)
     s.set_defaults(func=cmd_generate)
 
     s = common(sub.add_parser("bench", help="run planners side by side, write cdmp.results/v1"))

@@ -80,6 +80,14 @@ def test_chomp_lowers_its_cost_and_clears_a_known_obstacle():
     assert r.trajectory.shape == (65, 2)
 
 
+def test_chomp_says_it_plans_for_the_disk_only():
+    from cdmp.robots.panda.robot import Panda
+
+    p = Problem("c", [], np.zeros(7), np.full(7, 0.1))
+    with pytest.raises(ValueError, match=r"disk2d\) only, not 'panda'"):
+        CHOMPPlanner().plan(p, Panda(), None)
+
+
 def test_guided_sampling_moves_samples_away_from_an_obstacle():
     torch.manual_seed(0)
     c = Cascade(

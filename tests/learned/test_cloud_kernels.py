@@ -322,4 +322,5 @@ def test_with_moveits_panda_a_sampled_motion_asks_the_robots_own_check_at_its_sa
     np.testing.assert_array_equal(check.motions_valid(qa, qb), want)
     fn = check.motion_fn()
     np.testing.assert_array_equal([fn(a, b) for a, b in zip(qa, qb)], want)
+    np.testing.assert_array_equal(check.paths_valid(np.stack([qa, qb], axis=1))[:, 0], want)
     assert 0 < sum(want) < len(want)

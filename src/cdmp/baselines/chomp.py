@@ -87,6 +87,8 @@ class CHOMPPlanner:
         return traj, history
 
     def plan(self, problem, robot, rng):
+        if robot.name != "disk2d":
+            raise ValueError(f"chomp plans for the 2D disk (disk2d) only, not {robot.name!r}")
         rec = PlanRecord(steps=self.cfg.iterations)
         with rec.stage("optimise"):
             traj, hist = self.optimize(

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from cdmp.robots.panda.collision import _sphere_centres, _valid_one
+from cdmp.robots.panda.collision import _sphere_centres, _valid_one, resolve_nb
 from cdmp.robots.panda.kinematics import link_frames_nb
 
 
@@ -406,6 +406,44 @@ def cloud_sampled_motions_nb(qa, qb, resolution, kin, s_link, s_local, balls, ma
                 out[i] = False
                 break
     return out
+
+
+@nb.njit(cache=True)
+def cloud_motion_resolve_nb(qa, qb, resolution, first, kin, s_link, s_local, balls, margin,
+                            grid, n_links, ends, relief, near, own, res, q):  # fmt: skip
+    """One motion ``qa -> qb (dof,)`` as :func:`cloud_sampled_motions_nb` samples it, for a
+    robot whose spheres are confirmed exactly (MoveIt's Panda), from sample ``first`` on:
+    each sample clear of the points, then the spheres' own check (``own``), and where they
+    flag, the distance tables and triangles (:func:`~cdmp.robots.panda.collision.resolve_nb`,
+    ``res``: its arguments less the state). -> ``(0, -1)`` valid, ``(1, k)`` invalid at
+    sample ``k``, ``(2, k)``: sample ``k`` (left in ``q`` and ``res``'s buffers) needs the
+    exact check; call again with ``first = k + 1`` when it is free."""
+    dof = qa.shape[0]
+    frames = np.empty((n_links, 3, 4))
+    w = np.empty((own[7].shape[0], 3))
+    lb = np.empty((n_links, 3))
+    margins = np.empty(s_link.shape[0])
+    lo, hi = own[16], own[17]
+    d = 0.0
+    for j in range(dof):
+        d = max(d, abs(qb[j] - qa[j]))
+    n = _count(d, resolution)
+    for k in range(first, n):
+        t = k / (n - 1)
+        for j in range(dof):
+            q[j] = (1.0 - t) * qa[j] + t * qb[j]
+        _margins(q, margin, ends, relief, near, margins)
+        if not _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames):
+            return 1, k
+        if _valid_one(q, *own, frames, w, lb):
+            continue
+        for j in range(dof):
+            if q[j] < lo[j] or q[j] > hi[j]:
+                return 1, k
+        code = resolve_nb(q, *res)
+        if code != 0:
+            return code, k
+    return 0, -1
 
 
 @nb.njit(cache=True, inline="always")

@@ -404,6 +404,8 @@ class CloudChecker:
 
         qa = np.ascontiguousarray(np.asarray(qa, dtype=np.float64).reshape(-1, 7))
         qb = np.ascontiguousarray(np.asarray(qb, dtype=np.float64).reshape(-1, 7))
+        if self.sampled and self.own_checked and self._own_confirmed:
+            return self._sampled_confirmed(qa, qb)
         if self.sampled and not (self.own_checked and self._own_in_kernel):
             return self.paths_valid(np.stack([qa, qb], axis=1))[:, 0]  # as a one-motion plan
         if self.sampled:  # both checks at each sample, in one kernel
@@ -468,11 +470,47 @@ class CloudChecker:
         checked by its spheres alone (the legacy Panda). One whose spheres are confirmed
         exactly (MoveIt's: its fitted spheres overlap at some joints in every
         configuration) is asked at the same samples through its own check instead."""
-        return hasattr(self.alone, "_args")
+        from cdmp.robots.panda.robot import PandaChecker
+
+        return isinstance(self.alone, PandaChecker)
 
     def _own(self) -> tuple:
         """The robot's own state check's arguments (an empty scene)."""
         return self.alone._args()
+
+    @property
+    def _own_confirmed(self) -> bool:
+        """A robot whose own check is spheres confirmed exactly (MoveIt's Panda): its sampled
+        motions run in :func:`~cdmp.learned.cloud_kernels.cloud_motion_resolve_nb`, which
+        settles what the spheres flag by the distance tables and leaves only the rest to
+        FCL."""
+        from cdmp.robots.panda.robot import ConfirmedChecker
+
+        return isinstance(self.alone, ConfirmedChecker)
+
+    def _sampled_confirmed(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        """Sampled motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)`` for a confirmed robot: the
+        verdicts of :meth:`paths_valid` on each as a one-motion plan, one kernel call per
+        motion (and per sample the kernel leaves to the exact check)."""
+        from cdmp.learned.cloud_kernels import cloud_motion_resolve_nb
+
+        alone = self.alone
+        own, res = alone.spheres._args(), alone._resolve_args()
+        out = np.empty(len(qa), dtype=bool)
+        q = np.empty(qa.shape[1])
+        for i in range(len(qa)):
+            first = 0
+            while True:
+                code, k = cloud_motion_resolve_nb(qa[i], qb[i], self.resolution, first,
+                                                  *self._args, own, res, q)  # fmt: skip
+                if code != 2:
+                    out[i] = code == 0
+                    break
+                if alone._exact():  # what the tables and triangles leave: FCL
+                    out[i] = False
+                    break
+                first = k + 1
+        return out
 
     def state_fn(self):
         """``fn(q) -> bool`` for one state (any indexable ``q``): a planner's inner loop."""

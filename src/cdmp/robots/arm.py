@@ -9,8 +9,8 @@ spheres, or spheres fitted to the URDF's collision geometry; without an SRDF, th
 MoveIt's setup assistant would leave checked; made once and cached).
 
 The learned planners are trained for one robot model (the checkpoint records it) and refuse
-an arm they were not trained on; the classical planners (``rrt-connect`` and the other OMPL
-planners, ``chomp``) plan for any arm.
+an arm they were not trained on; the OMPL planners (``rrt-connect``, ``prm``, ...) plan for
+any arm.
 """
 
 from __future__ import annotations
