@@ -219,30 +219,16 @@ def pair_tables(model) -> dict:
     """Distance certificates (:func:`cdmp.robots.meshes.pair_tables`) for an arm's
     :func:`table_pairs`, made once (FCL on a 0.03 rad grid: about 10 s a pair) and cached
     -> ``{(a, b): PairTable}``."""
-    from cdmp.io import atomic_path
-    from cdmp.robots.meshes import PairTable
+    from cdmp.robots.meshes import load_pair_tables, save_pair_tables
     from cdmp.robots.meshes import pair_tables as make_tables
 
     d = model.description
-    f = cache_dir() / f"pair-tables-{_geometry_key(d)}-{model.fingerprint()}.npz"
+    f = cache_dir() / f"pair-tables-v2-{_geometry_key(d)}-{model.fingerprint()}.npz"
     if not f.is_file():
         pairs = table_pairs(model)
         tabs = make_tables(replace(d, self_pairs=tuple(pairs)), TABLE_STEP) if pairs else []
-        arrays = {"n": np.array(len(tabs)), "step": np.array(TABLE_STEP)}
-        for k, t in enumerate(tabs):
-            arrays |= {f"pair{k}": np.array([t.a, t.b]), f"joints{k}": np.array(t.joints),
-                       f"lo{k}": t.lo, f"dist{k}": t.dist.astype(np.float32),
-                       f"reach{k}": t.reach}  # fmt: skip
         try:
-            f.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_path(f) as tmp:
-                np.savez_compressed(tmp, **arrays)
+            save_pair_tables(f, tabs, TABLE_STEP, d.fingerprint())
         except OSError:  # a read-only home: used now, made again next time
             return {(t.a, t.b): t for t in tabs}
-    z = np.load(f)
-    out = {}
-    for k in range(int(z["n"])):
-        a, b = (int(v) for v in z[f"pair{k}"])
-        out[(a, b)] = PairTable(a, b, tuple(int(v) for v in z[f"joints{k}"]), z[f"lo{k}"],
-                                float(z["step"]), z[f"dist{k}"], z[f"reach{k}"])  # fmt: skip
-    return out
+    return load_pair_tables(f, d.fingerprint())

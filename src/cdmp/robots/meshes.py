@@ -299,6 +299,36 @@ class PairTable:
         return float(self.dist[tuple(i)]) > moved
 
 
+def save_pair_tables(path, tables: list[PairTable], step: float, fingerprint: str = "") -> None:
+    """Write distance tables to ``path`` (``.npz``, atomically), with the description's
+    ``fingerprint`` they were made for."""
+    from cdmp.io import atomic_path
+
+    arrays = {"fingerprint": np.array(fingerprint), "n": np.array(len(tables)),
+              "step": np.array(step)}  # fmt: skip
+    for k, t in enumerate(tables):
+        arrays |= {f"pair{k}": np.array([t.a, t.b]), f"joints{k}": np.array(t.joints),
+                   f"lo{k}": t.lo, f"dist{k}": t.dist.astype(np.float32),
+                   f"reach{k}": t.reach}  # fmt: skip
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, **arrays)
+
+
+def load_pair_tables(path, fingerprint: str | None = None) -> dict:
+    """The tables of :func:`save_pair_tables` -> ``{(a, b): PairTable}``; none when they
+    were made for another description than ``fingerprint`` (when given)."""
+    z = np.load(path)
+    made_for = str(z["fingerprint"]) if "fingerprint" in z.files else None
+    if fingerprint is not None and made_for != fingerprint:
+        return {}  # made for another description: no certificates, only exact checks
+    out = {}
+    for k in range(int(z["n"])):
+        a, b = (int(v) for v in z[f"pair{k}"])
+        out[(a, b)] = PairTable(a, b, tuple(int(v) for v in z[f"joints{k}"]), z[f"lo{k}"],
+                                float(z["step"]), z[f"dist{k}"], z[f"reach{k}"])  # fmt: skip
+    return out
+
+
 def _path_joints(desc: ArmDescription, a: int, b: int) -> list[int] | None:
     """The planned joints that move ``b`` relative to ``a`` when ``a`` is an ancestor of ``b``
     (else None)."""

@@ -834,20 +834,10 @@ class PandaModel:
             return pair_tables(self)
         if self.which != "moveit":
             return {}
-        from cdmp.robots.meshes import PairTable
+        from cdmp.robots.meshes import load_pair_tables
 
         f = asset_dir() / "pair-tables.npz"
-        if not f.exists():
-            return {}
-        z = np.load(f)
-        if str(z["fingerprint"]) != self.description.fingerprint():
-            return {}  # made for another description: no certificates, only exact checks
-        out = {}
-        for k in range(int(z["n"])):
-            a, b = (int(v) for v in z[f"pair{k}"])
-            out[(a, b)] = PairTable(a, b, tuple(int(v) for v in z[f"joints{k}"]), z[f"lo{k}"],
-                                    float(z["step"]), z[f"dist{k}"], z[f"reach{k}"])  # fmt: skip
-        return out
+        return load_pair_tables(f, self.description.fingerprint()) if f.exists() else {}
 
     @functools.cached_property
     def sphere_triangles(self) -> tuple:

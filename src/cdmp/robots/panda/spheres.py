@@ -189,21 +189,13 @@ def write_fitted(which: str = "moveit", h: float = 0.003, seed: int = 0) -> str:
 
 def write_pair_tables(step: float = 0.03) -> str:
     """The MoveIt description's self-pair distance certificates (``pair-tables.npz``)."""
-    from cdmp.io import atomic_path
-    from cdmp.robots.meshes import pair_tables
+    from cdmp.robots.meshes import pair_tables, save_pair_tables
     from cdmp.robots.panda.kinematics import asset_dir, description
 
     d = description("moveit")
     tabs = pair_tables(d, step)
-    arrays = {"fingerprint": np.array(d.fingerprint()), "n": np.array(len(tabs)),
-              "step": np.array(step)}  # fmt: skip
-    for k, t in enumerate(tabs):
-        arrays |= {f"pair{k}": np.array([t.a, t.b]), f"joints{k}": np.array(t.joints),
-                   f"lo{k}": t.lo, f"dist{k}": t.dist.astype(np.float32),
-                   f"reach{k}": t.reach}  # fmt: skip
     path = asset_dir() / "pair-tables.npz"
-    with atomic_path(path) as tmp:
-        np.savez_compressed(tmp, **arrays)
+    save_pair_tables(path, tabs, step, d.fingerprint())
     return f"wrote {len(tabs)} pair tables (step {step} rad) to {path}"
 
 
