@@ -180,7 +180,9 @@ class ArmDomain(PandaDomain):
         if self.files is None:
             from cdmp.io import InputError
 
-            raise InputError(None, "the arm domain needs the arm's URDF", field="--robot-urdf")
+            raise InputError(None, "the arm domain needs the arm's URDF (cdmp problems "
+                             "--domain arm --robot-urdf FILE); cdmp generate does not make "
+                             "expert data for other arms yet", field="--domain")  # fmt: skip
         return Arm(self.files)
 
     def sample(self, seed: int, index: int, solvable=None, rng=None) -> Problem:
