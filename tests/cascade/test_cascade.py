@@ -175,6 +175,27 @@ def test_seeded_fallback_replans_only_the_invalid_run():
     assert score_trajectory(robot, p, out).success  # against the true obstacles
 
 
+def test_seeded_fallback_grows_its_trees_with_the_robots_own_range(monkeypatch):
+    """The fallback's RRT-Connect takes the robot's longest edge, as the rrt-connect
+    baseline does (the Panda's 0.5 rad; OMPL's default made 2.7x fewer plans a second)."""
+    import cdmp.experts.ompl_planner as op
+    from cdmp.cascade.planner import seeded_fallback
+
+    seen = []
+    real = op.OMPLExpert.__init__
+
+    def spy(self, robot, cfg=None):
+        seen.append(cfg.range)
+        real(self, robot, cfg)
+
+    monkeypatch.setattr(op.OMPLExpert, "__init__", spy)
+    robot = Disk2D(0.03)
+    robot.planner_range = 0.25
+    p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    seeded_fallback(np.linspace(p.start, p.goal, 65), TruthChecker(robot, p), robot, 1.0)
+    assert seen and set(seen) == {0.25}
+
+
 def test_seeded_fallback_reports_failure_when_the_goal_is_walled_in():
     from cdmp.cascade.planner import seeded_fallback
     from cdmp.types import Box2D

@@ -409,12 +409,16 @@ def seeded_fallback(
 
     t_end = time.perf_counter() + min(time_limit, FALLBACK_CAP_S)
     time_limit = min(time_limit, FALLBACK_CAP_S)
+    # the robot's own longest edge, as the rrt-connect baseline grows (the Panda: 0.5 rad,
+    # 2.7x the plans/s of OMPL's default range)
+    reach = getattr(robot, "planner_range", None)
     out = traj.copy()
     ok = True
     for a, b in repair_windows(violations(checker, traj), min_len=2):
         # a local problem may have no solution (an anchor in a dead end): spend little on it
         left = min(t_end - time.perf_counter(), 0.1 * time_limit)
-        expert = OMPLExpert(robot, ExpertConfig("rrt-connect", max(left, 1e-3), n_states=b - a + 1))
+        cfg = ExpertConfig("rrt-connect", max(left, 1e-3), n_states=b - a + 1, range=reach)
+        expert = OMPLExpert(robot, cfg)
         seg, _ = expert.plan_checked(checker, out[a], out[b]) if left > 0 else (None, {})
         if seg is None:
             ok = False
@@ -424,7 +428,8 @@ def seeded_fallback(
         return out, "segments"
     left = t_end - time.perf_counter()
     if left > 0:
-        expert = OMPLExpert(robot, ExpertConfig("rrt-connect", left, n_states=len(traj)))
+        expert = OMPLExpert(robot, ExpertConfig("rrt-connect", left, n_states=len(traj),
+                                                range=reach))  # fmt: skip
         whole, _ = expert.plan_checked(checker, traj[0], traj[-1])
         if whole is not None:
             return whole, "whole"
