@@ -201,3 +201,12 @@ def test_xarm6_from_pybullet_data_matches_pybullet():
                     np.testing.assert_allclose(ref[n, li, :3, 3], st[4], atol=1e-6)
     finally:
         pb.disconnect(cid)
+
+
+def test_an_arm_with_no_free_problem_to_offer_is_told_so(tri):
+    """Scenes that bury the arm: the generator gives up after its scenes, saying why."""
+    from cdmp.scenes.arm import ArmSceneConfig, sample_problem
+
+    cfg = ArmSceneConfig(obstacles=3, size=(3.0, 4.0), tries=2, scenes=3)
+    with pytest.raises(ValueError, match="no solvable problem"):
+        sample_problem(Arm(ArmFiles(str(tri))), cfg, np.random.default_rng(0), "p")

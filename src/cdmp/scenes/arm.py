@@ -27,6 +27,7 @@ class ArmSceneConfig:
     base_share: float = 0.25
     size: tuple[float, float] = (0.05, 0.3)
     tries: int = 200  # draws of a start or goal before the scene is drawn again
+    scenes: int = 200  # scenes drawn before the arm is said to have no problem to offer
 
 
 def arm_scene(rng: np.random.Generator, reach: float, cfg: ArmSceneConfig) -> list[Obstacle]:
@@ -55,9 +56,10 @@ def sample_problem(robot, cfg: ArmSceneConfig, rng: np.random.Generator, pid: st
     """One problem for ``robot`` (an :class:`~cdmp.robots.arm.Arm`): a scene, then a start
     and a goal drawn uniformly in the joint limits until the exact check calls both free and
     the straight motion between them collides; ``solvable(problem)`` (optional) may reject
-    it, and the scene is drawn again."""
+    it, and the scene is drawn again (at most ``cfg.scenes`` times: then a ``ValueError``
+    that says why)."""
     reach = robot.model.max_extent
-    while True:
+    for _ in range(cfg.scenes):
         obs = arm_scene(rng, reach, cfg)
         chk = robot.bind(obs)
         ends = []
@@ -74,3 +76,8 @@ def sample_problem(robot, cfg: ArmSceneConfig, rng: np.random.Generator, pid: st
         p = Problem(pid, obs, start, goal, None, ["arm"])
         if solvable is None or solvable(p):
             return p
+    raise ValueError(
+        f"{pid}: no solvable problem with a free start and goal in {cfg.scenes} scenes; is "
+        "the arm in self-collision in most of its limits (an SRDF names the pairs never to "
+        "check)?"
+    )
