@@ -260,3 +260,28 @@ def test_seven_dimensional_references_bend_square_to_their_chord_both_ways():
     torch.testing.assert_close(off[0::2].norm(dim=1), torch.tensor([0.1, 0.2, 0.3]))
     dirs = off[0::2] / off[0::2].norm(dim=1, keepdim=True)
     assert (dirs @ dirs.T - torch.eye(3)).abs().max() < 0.99  # three different directions
+
+
+def test_the_truth_check_searches_with_the_robots_own_search_check():
+    """``--collision-check truth`` plans as the rrt-connect baseline does: a tree search with
+    the robot's sampled motions (the Panda certifies them, several times dearer), the path
+    certified after; its scalar functions are the robot's own."""
+    from cdmp.robots.panda.robot import Panda
+    from cdmp.scenes import make_domain
+
+    robot = Panda()
+    p = make_domain("panda-tabletop").sample(3, 0)
+    truth = TruthChecker(robot, p)
+    search = truth.for_search()
+    assert not truth.sampled and search.sampled
+    g = np.random.default_rng(0)
+    qa = np.clip(p.start + g.normal(0, 0.3, (40, 7)), robot.lower, robot.upper)
+    qb = np.clip(qa + g.normal(0, 0.2, qa.shape), robot.lower, robot.upper)
+    own = robot.bind(p.obstacles)
+    np.testing.assert_array_equal(search.motions_valid(qa, qb),
+                                  own.for_search().motions_valid(qa, qb))  # fmt: skip
+    np.testing.assert_array_equal(truth.motions_valid(qa, qb), own.motions_valid(qa, qb))
+    fn = search.motion_fn()
+    assert [fn(a, b) for a, b in zip(qa, qb)] == list(search.motions_valid(qa, qb))
+    disk = TruthChecker(Disk2D(0.03), Problem("d", [], np.zeros(2), np.ones(2) * 0.5))
+    assert disk.for_search().motions_valid(np.zeros((1, 2)), np.full((1, 2), 0.5))[0]

@@ -152,6 +152,8 @@ def image_clear_nb(
 class TruthChecker:
     """Ground truth, when the user asks for it (``--collision-check truth``)."""
 
+    sampled = False  # motions as the robot's check has them (certified for the Panda)
+
     def __init__(self, robot, problem: Problem):
         self.c = robot.bind(problem.obstacles)
 
@@ -160,6 +162,23 @@ class TruthChecker:
 
     def motions_valid(self, qa, qb):
         return self.c.motions_valid(qa, qb)
+
+    def _wrap(self, c) -> TruthChecker:
+        out = object.__new__(TruthChecker)
+        out.c, out.sampled = c, True
+        return out
+
+    def for_search(self) -> TruthChecker:
+        """The robot's own cheaper check for a tree search (sampled motions, where the true
+        one certifies them), as a planner against the truth would search: the path is
+        certified after."""
+        return self._wrap(self.c.for_search()) if hasattr(self.c, "for_search") else self
+
+    def state_fn(self):
+        return self.c.state_fn()
+
+    def motion_fn(self):
+        return self.c.motion_fn()
 
 
 def sampled_motions_valid(states_valid, qa, qb, step: float, dim: int, metric: str) -> np.ndarray:
