@@ -140,32 +140,16 @@ def _arm_files(a):
     )
 
 
-def _with_arm(ps, files, path):
-    """The problem set planned for the arm of ``files`` instead of its own robot: every
-    start and goal must have the arm's number of joints."""
-    from dataclasses import replace
-
-    from cdmp.robots.urdf import load_arm
-
-    dof = load_arm(files.urdf, files.srdf).dof
-    for p in ps.problems:
-        for key in ("start", "goal"):
-            n = len(getattr(p, key))
-            if n != dof:
-                raise InputError(path, f"has {n} joint values; the arm of --robot-urdf "
-                                 f"({Path(files.urdf).name}) has {dof}", problem_id=p.id,
-                                 field=key)  # fmt: skip
-    return replace(ps, robot="arm", robot_params=files.params(), bounds=None)
-
-
 def _load_checked(path, strict: bool, a=None):
     from cdmp.io import invalid_endpoints, load_problems
     from cdmp.robots import make_robot
 
     ps = load_problems(path)
     files = _arm_files(a) if a is not None else None
-    if files is not None:
-        ps = _with_arm(ps, files, path)
+    if files is not None:  # planned for that arm instead; its joints' number is checked below
+        from dataclasses import replace
+
+        ps = replace(ps, robot="arm", robot_params=files.params(), bounds=None)
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
     bad = invalid_endpoints(ps, robot, path)
     if bad and strict:

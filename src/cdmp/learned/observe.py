@@ -163,16 +163,17 @@ class TruthChecker:
     def motions_valid(self, qa, qb):
         return self.c.motions_valid(qa, qb)
 
-    def _wrap(self, c) -> TruthChecker:
-        out = object.__new__(TruthChecker)
-        out.c, out.sampled = c, True
-        return out
-
     def for_search(self) -> TruthChecker:
         """The robot's own cheaper check for a tree search (sampled motions, where the true
         one certifies them), as a planner against the truth would search: the path is
         certified after."""
-        return self._wrap(self.c.for_search()) if hasattr(self.c, "for_search") else self
+        if not hasattr(self.c, "for_search"):
+            return self
+        import copy
+
+        out = copy.copy(self)
+        out.c, out.sampled = self.c.for_search(), True
+        return out
 
     def state_fn(self):
         return self.c.state_fn()
@@ -511,25 +512,29 @@ class CloudChecker:
         """Sampled motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)`` for a confirmed robot: the
         verdicts of :meth:`paths_valid` on each as a one-motion plan, one kernel call per
         motion (and per sample the kernel leaves to the exact check)."""
+        one = self._confirmed_fn()
+        return np.array([one(a, b) for a, b in zip(qa, qb)], dtype=bool)
+
+    def _confirmed_fn(self):
+        """``fn(a (7,), b (7,)) -> bool``: one sampled motion of a confirmed robot, its
+        argument tuples made once."""
         from cdmp.learned.cloud_kernels import cloud_motion_resolve_nb
 
-        alone = self.alone
+        alone, args, res_step = self.alone, self._args, self.resolution
         own, res = alone.spheres._args(), alone._resolve_args()
-        out = np.empty(len(qa), dtype=bool)
-        q = np.empty(qa.shape[1])
-        for i in range(len(qa)):
+        q = np.empty(self.alone.model.dof)
+
+        def fn(a, b) -> bool:
             first = 0
             while True:
-                code, k = cloud_motion_resolve_nb(qa[i], qb[i], self.resolution, first,
-                                                  *self._args, own, res, q)  # fmt: skip
+                code, k = cloud_motion_resolve_nb(a, b, res_step, first, *args, own, res, q)
                 if code != 2:
-                    out[i] = code == 0
-                    break
+                    return code == 0
                 if alone._exact():  # what the tables and triangles leave: FCL
-                    out[i] = False
-                    break
+                    return False
                 first = k + 1
-        return out
+
+        return fn
 
     def state_fn(self):
         """``fn(q) -> bool`` for one state (any indexable ``q``): a planner's inner loop."""
@@ -550,7 +555,12 @@ class CloudChecker:
         from cdmp.learned.cloud_kernels import cloud_sampled_motions_nb
 
         qa, qb = np.empty((1, 7)), np.empty((1, 7))
-        if self.sampled and not self._own_in_kernel:
+        if self.sampled and self.own_checked and self._own_confirmed:
+            one = self._confirmed_fn()
+
+            def check() -> bool:
+                return one(qa[0], qb[0])
+        elif self.sampled and not self._own_in_kernel:
 
             def check() -> bool:
                 return bool(self.motions_valid(qa, qb)[0])

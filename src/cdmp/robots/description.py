@@ -132,20 +132,23 @@ def arm_description(files: ArmFiles) -> ArmDescription:
     return d
 
 
-def sphere_counts(desc: ArmDescription) -> list[int]:
-    """Spheres per link: one per :data:`SPHERE_SIZE` of the link's longest extent, 2 .. 12
-    (0 for a link without geometry)."""
+def _link_vertices(desc: ArmDescription) -> list[np.ndarray | None]:
+    """Per link, its collision elements' vertices in the link frame ``(V, 3)`` (primitives
+    as their holding polyhedra), None for a link without geometry."""
     from cdmp.robots.meshes import geometry_triangles
 
-    out = []
-    for geoms in desc.geometry:
-        if not geoms:
-            out.append(0)
-            continue
-        v = np.concatenate([geometry_triangles(g)[0] @ g.origin[:3, :3].T + g.origin[:3, 3]
-                            for g in geoms])  # fmt: skip
-        out.append(int(np.clip(np.ceil((v.max(0) - v.min(0)).max() / SPHERE_SIZE), 2, 12)))
-    return out
+    return [np.concatenate([geometry_triangles(g)[0] @ g.origin[:3, :3].T + g.origin[:3, 3]
+                            for g in geoms]) if geoms else None
+            for geoms in desc.geometry]  # fmt: skip
+
+
+def sphere_counts(desc: ArmDescription, verts=None) -> list[int]:
+    """Spheres per link: one per :data:`SPHERE_SIZE` of the link's longest extent, 2 .. 12
+    (0 for a link without geometry); ``verts``: :func:`_link_vertices`, when at hand."""
+    verts = _link_vertices(desc) if verts is None else verts
+    return [0 if v is None else
+            int(np.clip(np.ceil((v.max(0) - v.min(0)).max() / SPHERE_SIZE), 2, 12))
+            for v in verts]  # fmt: skip
 
 
 def fitted_spheres(desc: ArmDescription) -> tuple[np.ndarray, np.ndarray]:
@@ -154,11 +157,11 @@ def fitted_spheres(desc: ArmDescription) -> tuple[np.ndarray, np.ndarray]:
     from cdmp.robots.fitting import fit_mesh
 
     def make():
-        counts = sphere_counts(desc)
+        verts = _link_vertices(desc)
         # the interior grid only shapes the clusters (the surface samples decide coverage)
-        ext = max((b - a for a, b in _extents(desc)), default=0.1)
+        ext = max((float(v.max() - v.min()) for v in verts if v is not None), default=0.1)
         inner = float(np.clip(ext / 40, FIT_GROWTH, 0.02))
-        return fit_mesh(desc, counts, FIT_GROWTH, 0, FIT_SURFACE, inner)
+        return fit_mesh(desc, sphere_counts(desc, verts), FIT_GROWTH, 0, FIT_SURFACE, inner)
 
     per = _cached("spheres", _geometry_key(desc), make)
     link = np.array([li for li, s in enumerate(per) for _ in s], dtype=np.int64)
@@ -166,15 +169,12 @@ def fitted_spheres(desc: ArmDescription) -> tuple[np.ndarray, np.ndarray]:
     return link, xyzr
 
 
-def _extents(desc: ArmDescription):
-    """Per link with geometry, (smallest, largest) coordinate over its elements' vertices."""
-    from cdmp.robots.meshes import geometry_triangles
-
-    for geoms in desc.geometry:
-        if geoms:
-            v = np.concatenate([geometry_triangles(g)[0] @ g.origin[:3, :3].T + g.origin[:3, 3]
-                                for g in geoms])  # fmt: skip
-            yield float(v.min()), float(v.max())
+def sphere_pairs(link: np.ndarray, link_pairs) -> np.ndarray:
+    """Every sphere pair ``(P, 2)`` of the checked link pairs ``link_pairs``; ``link (S,)``:
+    each sphere's link."""
+    prs = [(a, b) for la, lb in link_pairs
+           for a in np.nonzero(link == la)[0] for b in np.nonzero(link == lb)[0]]  # fmt: skip
+    return np.array(prs, dtype=np.int64).reshape(-1, 2)
 
 
 def sphere_set(files: ArmFiles) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
@@ -189,9 +189,7 @@ def sphere_set(files: ArmFiles) -> tuple[np.ndarray, np.ndarray, np.ndarray, str
     else:
         link, xyzr = fitted_spheres(d)
         src = f"fitted to {Path(files.urdf).name}'s collision geometry (cdmp's fitter)"
-    prs = [(a, b) for la, lb in d.self_pairs
-           for a in np.nonzero(link == la)[0] for b in np.nonzero(link == lb)[0]]  # fmt: skip
-    return link, xyzr, np.array(prs, dtype=np.int64).reshape(-1, 2), src
+    return link, xyzr, sphere_pairs(link, d.self_pairs), src
 
 
 def table_pairs(model, n: int = 500, seed: int = 0) -> list[tuple[int, int]]:

@@ -56,7 +56,7 @@ def compare(
     model's time per configuration (batched, this thread)."""
     rng = np.random.default_rng(seed)
     single = checkers is None
-    arm = not isinstance(which, str)  # another arm (cdmp.robots.arm.ArmFiles)
+    arm = not isinstance(which, str)  # another arm (cdmp.robots.description.ArmFiles)
     if checkers is None:
         if arm:
             from cdmp.robots.arm import Arm

@@ -756,8 +756,8 @@ def sphere_set(
     with their calibrated pairs. ``moveit``: ``source="fitted"``, cdmp's fitter run on its
     collision meshes (each hull covered: conservative); ``"urdf"``: the 59 spheres of the
     spherized URDF that VAMP ships (tight, not conservative); self pairs: every sphere pair
-    of the link pairs the SRDF leaves checked. Another arm (:class:`cdmp.robots.arm.
-    ArmFiles`): :func:`cdmp.robots.arm.sphere_set`."""
+    of the link pairs the SRDF leaves checked. Another arm (:class:`cdmp.robots.description.
+    ArmFiles`): :func:`cdmp.robots.description.sphere_set`."""
     if not isinstance(which, str):
         from cdmp.robots.description import sphere_set as arm_spheres
 
@@ -780,9 +780,9 @@ def sphere_set(
         link = np.array([li for li, n in enumerate(d.links) for _ in data["links"].get(n, [])])
         xyzr = np.array([s for n in d.links for s in data["links"].get(n, [])], dtype=np.float64)
         src = f"{f.name} (cdmp's fitter)"
-    prs = [(a, b) for la, lb in d.self_pairs
-           for a in np.nonzero(link == la)[0] for b in np.nonzero(link == lb)[0]]  # fmt: skip
-    return link, xyzr, np.array(prs, dtype=np.int64).reshape(-1, 2), src
+    from cdmp.robots.description import sphere_pairs
+
+    return link, xyzr, sphere_pairs(link, d.self_pairs), src
 
 
 class PandaModel:
@@ -791,7 +791,7 @@ class PandaModel:
 
     def __init__(self, which=DEFAULT_DESCRIPTION, spheres: str = "fitted"):
         """``which``: a Panda description's name, or another arm's files
-        (:class:`cdmp.robots.arm.ArmFiles`)."""
+        (:class:`cdmp.robots.description.ArmFiles`)."""
         self.which = which
         self.description = description(which)
         self.chain = ch = chain(which)

@@ -48,7 +48,7 @@ def urdf_path(which: str = DEFAULT_DESCRIPTION) -> Path:
 @functools.cache
 def description(which=DEFAULT_DESCRIPTION) -> ArmDescription:
     """A Panda description by name (:data:`DESCRIPTIONS`), or another arm's
-    (:class:`cdmp.robots.arm.ArmFiles`), parsed once."""
+    (:class:`cdmp.robots.description.ArmFiles`), parsed once."""
     if not isinstance(which, str):
         from cdmp.robots.description import arm_description
 
