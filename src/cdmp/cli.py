@@ -788,6 +788,14 @@ def build_parser() -> argparse.ArgumentParser:
         "per centre (default 256,64,32; fewer are cheaper on a CPU)",
     )
     s.add_argument(
+        "--loss-points",
+        type=int,
+        default=None,
+        metavar="N",
+        help="mpinets on the panda: fixed surface points of its point-match and collision "
+        "losses (default 1024 as MπNets; fewer are cheaper on a CPU)",
+    )
+    s.add_argument(
         "--top-steps",
         type=int,
         default=None,

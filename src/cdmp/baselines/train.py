@@ -51,6 +51,7 @@ def train_baseline(a) -> int:
             points=getattr(a, "points", None) or (4096, 2048),
             pointnet=getattr(a, "pointnet", None) or encoders.POINTNET_DEFAULT,
             init=getattr(a, "init", None),
+            loss_points=getattr(a, "loss_points", None) or 1024,
         )
     else:
         raise InputError(

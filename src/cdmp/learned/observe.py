@@ -246,7 +246,7 @@ def violations(checker, traj: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-ROBOT, OBSTACLE = 0.0, 1.0  # the label column of a cloud
+ROBOT, OBSTACLE, TARGET = 0.0, 1.0, 2.0  # the label column of a cloud (TARGET: MπNets')
 
 
 def observe_points(
@@ -324,9 +324,12 @@ def observe_cloud(
 
 def obstacle_points(cloud: np.ndarray) -> np.ndarray:
     """The obstacle points ``(M, 3)`` of a cloud: all of an unlabelled ``(N, 3)`` one, the
-    obstacle-labelled rows of a labelled ``(N, 4)`` one (:func:`observe_points`)."""
+    obstacle-labelled rows of a labelled ``(N, 4)`` one (:func:`observe_points`; neither the
+    robot's nor a target's)."""
     pts = np.asarray(cloud, dtype=np.float64)
-    return pts[pts[:, 3] > 0.5, :3] if pts.shape[1] == 4 else pts
+    if pts.shape[1] != 4:
+        return pts
+    return pts[np.abs(pts[:, 3] - OBSTACLE) < 0.5, :3]
 
 
 class CloudChecker:

@@ -9,17 +9,18 @@ from cdmp.models.layers import mlp
 
 
 class ImageEncoder(nn.Module):
-    """Top-down occupancy image ``(B, 1, S, S)`` -> ``(B, out_dim)``.
+    """Top-down images ``(B, C, S, S)`` (an occupancy image ``(B, S, S)`` for ``C`` = 1) ->
+    ``(B, out_dim)``.
 
     Strided convolutions, then a linear layer over the flattened map, which keeps *where*
     obstacles are (a global pool would throw that away). CoordConv channels make the position
     explicit to the first layer.
     """
 
-    def __init__(self, size: int = 64, out_dim: int = 256, width: int = 16):
+    def __init__(self, size: int = 64, out_dim: int = 256, width: int = 16, channels: int = 1):
         super().__init__()
         # no normalisation layers: GroupNorm on 2D maps costs more than the convolutions on a CPU
-        chans = [3, width, 2 * width, 4 * width, 4 * width]
+        chans = [channels + 2, width, 2 * width, 4 * width, 4 * width]
         layers: list[nn.Module] = []
         for i in range(4):
             layers += [nn.Conv2d(chans[i], chans[i + 1], 3, stride=2, padding=1), nn.Mish()]

@@ -42,3 +42,39 @@ def robot_points_rows(q: np.ndarray, n: int, rng: np.random.Generator) -> np.nda
     f = fk_numpy(q)  # (P, L, 4, 4)
     fr = f[np.arange(len(q))[:, None], link[pick]]  # (P, n, 4, 4)
     return np.einsum("pnij,pnj->pni", fr[..., :3, :3], xyz[pick]) + fr[..., :3, 3]
+
+
+def moving_links(ch=None) -> np.ndarray:
+    """``(L,)`` bool: the links some joint moves (MπNets leaves the others, the base, out of
+    its losses: no prediction moves them)."""
+    from cdmp.robots.panda.kinematics import chain
+
+    ch = ch or chain()
+    moving = np.zeros(len(ch.parent), dtype=bool)
+    for li, (par, j) in enumerate(zip(ch.parent, ch.joint)):
+        moving[li] = j >= 0 or (par >= 0 and moving[par])
+    return moving
+
+
+class SurfacePoints:
+    """MπNets' loss points: a fixed set of ``n`` points on the moving links' hulls, moved by
+    differentiable forward kinematics: ``q (..., 7)`` (radians, torch) -> ``(..., n, 3)``
+    (metres). The same points at two configurations can be compared point by point."""
+
+    def __init__(self, n: int = 1024, seed: int = 1):
+        import torch
+
+        from cdmp.robots.panda.kinematics import TorchFK
+
+        link, xyz = _robot_surface()
+        rng = np.random.default_rng(seed)
+        keep = np.nonzero(moving_links()[link])[0]
+        pick = rng.choice(keep, n, replace=n > len(keep))
+        self.fk = TorchFK()
+        self.link = torch.as_tensor(link[pick])
+        self.xyz = torch.as_tensor(xyz[pick])
+
+    def __call__(self, q):
+        f = self.fk(q.double())[..., self.link, :, :]
+        p = self.xyz.to(f.dtype)
+        return (f[..., :3, :3] @ p[..., None])[..., 0] + f[..., :3, 3]
