@@ -11,12 +11,12 @@ from cdmp.baselines.mpinets import (
     MPiNetsConfig,
     MPiNetsObjective,
     MPiNetsPlanner,
+    MPiNetsPolicy,
     disk_images,
     load_mpinets,
     policy_clouds,
     policy_images,
     save_mpinets,
-    MPiNetsPolicy,
 )
 from cdmp.geometry import Scene2D, render_occupancy
 from cdmp.learned.observe import OBSTACLE, ROBOT, TARGET

@@ -19,9 +19,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from cdmp.data.normalize import Normalizer
+from cdmp.geometry.sampling3d import scene_points_rows
 from cdmp.learned.data import TrainingData
 from cdmp.learned.frame import frame_for, into_frame
-from cdmp.geometry.sampling3d import scene_points_rows
 from cdmp.learned.observe import OBSTACLE, ROBOT, TARGET, observe, obstacle_points
 from cdmp.models.encoders import (
     POINTNET_DEFAULT,
