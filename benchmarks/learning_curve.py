@@ -4,7 +4,9 @@ same step, run on held-out problems; writes a CSV and a PNG.
     python benchmarks/learning_curve.py RUN --problems F.json --out docs/learning-curve.png
 
 ``--vary top`` instead varies the top level alone (its snapshots, then its final weights)
-with every lower level at its final weights.
+with every lower level at its final weights. An mpinets run (``mpinets.json``) is rolled out
+at each snapshot and at its final weights: its success, goal-reached and collision-free
+rates.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 from pathlib import Path
 
 
@@ -38,6 +41,12 @@ def main() -> None:
     ap.add_argument("--vary", choices=("all", "top"), default="all")
     a = ap.parse_args()
     run = Path(a.run)
+    if (run / "mpinets.json").exists():
+        ps = load_problems(a.problems)
+        ps.problems = ps.problems[: a.max]
+        rows = mpinets_rows(run, ps)
+        _write(rows, Path(a.out), "training steps", f"mpinets, {len(ps)} held-out problems")
+        return
     cfg, _ = read_configs(run)
     if a.settings is None:
         from cdmp.planning import bundled_checkpoint
@@ -76,14 +85,46 @@ def main() -> None:
         row = {"step": step, **{n: res["planners"][n]["success_rate"] for n in planners}}
         print(row, flush=True)
         rows.append(row)
-    out = Path(a.out)
+    xlabel = "training steps per level" if a.vary == "all" else "top-level training steps"
+    _write(rows, Path(a.out), xlabel, f"nav2d, {len(ps)} held-out problems")
+
+
+def mpinets_rows(run: Path, ps) -> list[dict]:
+    """An mpinets run's snapshots (and final weights) rolled out on ``ps``: one row each."""
+    from cdmp.baselines.mpinets import MPiNetsConfig, MPiNetsPlanner, MPiNetsPolicy
+    from cdmp.evaluation.bench import bench
+    from cdmp.planners import PlannerOptions
+    from cdmp.training.loop import load_state
+
+    cfg = MPiNetsConfig(**json.loads((run / "mpinets.json").read_text())["config"])
+    snaps = sorted((run / "train" / "snapshots").glob("step-*"))
+    log = (run / "train" / "log.csv").read_text().split()
+    final = int(log[-1].split(",")[0])  # the step of the final weights
+    if not snaps or int(snaps[-1].name.split("-")[1]) != final:
+        snaps.append(run / "policy")
+    rows = []
+    for snap in snaps:
+        m = MPiNetsPolicy(cfg)
+        m.load_state_dict(load_state(snap))
+        planner = MPiNetsPlanner(PlannerOptions(math.inf))  # the rollout's steps, not the clock
+        planner._model = m.eval()
+        s = bench(ps, {"mpinets": planner})[0]["planners"]["mpinets"]
+        step = final if snap.name == "policy" else int(snap.name.split("-")[1])
+        rows.append({"step": step, "success": s["success_rate"],
+                     "goal_reached": s["goal_reached_rate"],
+                     "collision_free": s["collision_free_rate"]})  # fmt: skip
+        print(rows[-1], flush=True)
+    return rows
+
+
+def _write(rows: list[dict], out: Path, xlabel: str, title: str) -> None:
+    """``rows`` to ``out``'s CSV beside it and their curves to ``out`` (PNG)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_suffix(".csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    xlabel = "training steps per level" if a.vary == "all" else "top-level training steps"
-    plot(rows, out, xlabel, f"nav2d, {len(ps)} held-out problems")
+    plot(rows, out, xlabel, title)
     print(f"wrote {out} and {out.with_suffix('.csv')}")
 
 
@@ -95,7 +136,7 @@ def plot(rows: list[dict], out: Path, xlabel: str, title: str) -> None:
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
     steps = [int(r["step"]) for r in rows]
-    for name in ("cascade", "cascade-norepair"):
+    for name in [k for k in rows[0] if k != "step"]:
         ax.plot(steps, [100 * float(r[name]) for r in rows], "o-", label=name)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("success (%)")
