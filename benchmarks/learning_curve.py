@@ -45,7 +45,7 @@ def main() -> None:
         ps = load_problems(a.problems)
         ps.problems = ps.problems[: a.max]
         rows = mpinets_rows(run, ps)
-        _write(rows, Path(a.out), "training steps", f"mpinets, {len(ps)} held-out problems")
+        _write(rows, Path(a.out), "training steps", f"mpinets, {len(ps)} held-out problems", "%")
         return
     cfg, _ = read_configs(run)
     if a.settings is None:
@@ -117,18 +117,18 @@ def mpinets_rows(run: Path, ps) -> list[dict]:
     return rows
 
 
-def _write(rows: list[dict], out: Path, xlabel: str, title: str) -> None:
+def _write(rows: list[dict], out: Path, xlabel: str, title: str, ylabel: str = "success (%)"):
     """``rows`` to ``out``'s CSV beside it and their curves to ``out`` (PNG)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_suffix(".csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    plot(rows, out, xlabel, title)
+    plot(rows, out, xlabel, title, ylabel)
     print(f"wrote {out} and {out.with_suffix('.csv')}")
 
 
-def plot(rows: list[dict], out: Path, xlabel: str, title: str) -> None:
+def plot(rows: list[dict], out: Path, xlabel: str, title: str, ylabel: str = "success (%)"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -139,7 +139,7 @@ def plot(rows: list[dict], out: Path, xlabel: str, title: str) -> None:
     for name in [k for k in rows[0] if k != "step"]:
         ax.plot(steps, [100 * float(r[name]) for r in rows], "o-", label=name)
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("success (%)")
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
