@@ -83,6 +83,10 @@ class MPiNetsConfig:
         return d
 
 
+# MπNets' own values on the Panda, where the dataclass's defaults are the 2D disk's
+CLOUD_DEFAULTS = {"input_noise": 0.015, "collision_margin": 0.03}
+
+
 class MPiNetsPolicy(nn.Module):
     """``(obs_feat (B, obs_dim), q (B, D), goal (B, D)) -> Δq (B, D)`` (normalised)."""
 
@@ -354,7 +358,7 @@ def train_mpinets(
         upper=tuple(robot.upper),
         radius=float(getattr(robot, "radius", 0.0)),
         robot_model=getattr(robot, "model_id", None),
-        **({} if obs == "image" else {"input_noise": 0.015, "collision_margin": 0.03}),
+        **({} if obs == "image" else CLOUD_DEFAULTS),
     )
     rows = None if limit is None else np.arange(min(limit, len(ds)))
     data = TrainingData(ds, cfg, rows=rows, states=t + 1)
