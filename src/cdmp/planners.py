@@ -62,6 +62,12 @@ REGISTRY.update(
         # beyond the paper: every candidate refined by a short trajectory optimisation
         # against the observation's distance field before the best is chosen
         "cascade-opt": _diffusion("cascade-opt", refine=True),
+        # the paper's Table III: no guide at all (the observation's, on by default for
+        # images, off too), the true geometry's, or that with strong noise
+        "cascade-unguided": _diffusion("cascade-unguided", guidance="none"),
+        "cascade-norepair-unguided": _diffusion(
+            "cascade-norepair-unguided", repair=False, guidance="none"
+        ),
         "cascade-gt": _diffusion("cascade-gt", guidance="gt"),
         "cascade-noisy": _diffusion("cascade-noisy", guidance="noisy"),
         "cascade-norepair-gt": _diffusion("cascade-norepair-gt", repair=False, guidance="gt"),

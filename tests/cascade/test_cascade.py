@@ -285,3 +285,28 @@ def test_the_truth_check_searches_with_the_robots_own_search_check():
     assert [fn(a, b) for a, b in zip(qa, qb)] == list(search.motions_valid(qa, qb))
     disk = TruthChecker(Disk2D(0.03), Problem("d", [], np.zeros(2), np.ones(2) * 0.5))
     assert disk.for_search().motions_valid(np.zeros((1, 2)), np.full((1, 2), 0.5))[0]
+
+
+@needs_bundle
+def test_unguided_variant_leaves_out_the_observed_guide(monkeypatch):
+    """Table III's unguided column: the bundled image sampling guides half of the top
+    level's candidates away from the observed obstacles; ``guidance="none"`` draws with no
+    guide at all, the default variant with the observed one."""
+    import cdmp.cascade.planner as cp
+    from cdmp.scenes.nav2d import make_problem_set
+
+    calls = []
+    real = cp.observed_guide
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(cp, "observed_guide", spy)
+    ps = make_problem_set(1, seed=9)
+    robot = Disk2D(ps.robot_params["radius"])
+    for variant, expect in ((CascadeVariant(guidance="none"), 0), (CascadeVariant(), 1)):
+        calls.clear()
+        planner = CascadePlanner("c", variant, PlannerOptions())
+        planner.plan(ps.problems[0], robot, np.random.default_rng(0))
+        assert len(calls) == expect

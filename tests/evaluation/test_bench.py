@@ -327,3 +327,24 @@ def test_bench_over_ray_merges_one_results_file(tmp_path):
         assert i == j
         np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-6)
     assert res["planners"]["rrt-connect"]["success_rate"] == 1.0
+
+
+def test_table3_takes_the_unguided_planners_where_they_ran(tmp_path):
+    """The paper's unguided column is `cascade-unguided` where it ran (on images the
+    bundled `cascade` is guided by what it sees), else `cascade`; the table says which."""
+    from cdmp.evaluation.report import write_tables
+
+    def res(names):
+        P = {n: {"success_rate": r, "median_time_s": 0.1, "p95_time_s": 0.2}
+             for n, r in names.items()}  # fmt: skip
+        return {"planners": P, "n_problems": 4, "n_invalid": 0, "robot": "disk2d"}
+
+    both = {"cascade": 0.9, "cascade-unguided": 0.8, "cascade-gt": 0.85, "cascade-norepair": 0.7}
+    t3 = write_tables(res(both), tmp_path).split("## Table 3")[1]
+    row = [ln for ln in t3.splitlines() if ln.startswith("| cascade |")][0]
+    assert row == "| cascade | 80.0 | 85.0 | – |" and "`cascade-unguided`" in t3
+    assert [ln for ln in t3.splitlines() if ln.startswith("| no repair |")][0].startswith(
+        "| no repair | 70.0 |"
+    )
+    t3 = write_tables(res({"cascade": 0.9}), tmp_path).split("## Table 3")[1]
+    assert "| cascade | 90.0 | – | – |" in t3 and "`cascade`" in t3

@@ -68,7 +68,9 @@ class CascadePlanner:
         if self.check not in ("observed", "truth"):
             raise ValueError(f"collision check must be 'observed' or 'truth', got {self.check!r}")
         kind = variant.guidance or (options.guidance if variant.family == "cascade" else None)
-        self.guide = guide_factory(kind) if kind else None  # factory(problem, cascade, r, gen)
+        self.unguided = kind == "none"
+        # factory(problem, cascade, r, gen)
+        self.guide = guide_factory(kind) if kind and not self.unguided else None
         self._cascades: dict[str, Cascade] = {}
         self._field_s = 0.0  # what the last distance field took to make (refinement's budget)
 
@@ -163,7 +165,8 @@ class CascadePlanner:
         radius = float(getattr(robot, "radius", 0.0))
         with rec.stage("observe"):
             guide = self.guide(problem, c, radius, gen) if self.guide else None
-            if guide is None and c.cfg.obs == "image" and sp.observed_guidance > 0:
+            observed = c.cfg.obs == "image" and sp.observed_guidance > 0 and not self.unguided
+            if guide is None and observed:
                 guide = observed_guide(obs, c, radius, sp.guidance_clearance, sp.observed_guidance)
         with rec.stage("check"):
             seen = None  # a point cloud model's check (and refinement) looks for itself

@@ -15,15 +15,19 @@ from cdmp.io import atomic_path, atomic_write_text, save_results
 
 TABLE1 = ["mpinets", "diffuser", "edmp", "hdiffuser", "cascade"]
 TABLE2 = ["rrt-connect", "chomp", "cascade"]
+# Table III's planners; its unguided column takes ``cascade-unguided`` (no guide at all: on
+# images the bundled sampling guides the top level away from the observed obstacles) where
+# it ran, else ``cascade`` (the same planner where the observation is a point cloud)
 TABLE3 = {
-    ("cascade", "none"): "cascade",
+    ("cascade", "none"): "cascade-unguided",
     ("cascade", "gt"): "cascade-gt",
     ("cascade", "noisy"): "cascade-noisy",
-    ("no repair", "none"): "cascade-norepair",
+    ("no repair", "none"): "cascade-norepair-unguided",
     ("no repair", "gt"): "cascade-norepair-gt",
     ("no repair", "noisy"): "cascade-norepair-noisy",
 }
 ALL = list(dict.fromkeys(TABLE1 + TABLE2 + list(TABLE3.values()) + ["rrt-star"]))
+UNGUIDED_ELSE = {"cascade-unguided": "cascade", "cascade-norepair-unguided": "cascade-norepair"}
 
 # The paper's success rates (%), printed beside ours: Tables I-III of
 # shared/paper/cascaded-diffusion-motion-planning.tex. The 2D column is its Turtlebot task; the
@@ -90,21 +94,21 @@ def write_tables(results: dict, out: Path, robot: str | None = None) -> str:
     table("Table 1: learned planners", TABLE1, "table1.csv")
     table("Table 2: cascade vs classical planners", TABLE2 + ["rrt-star"], "table2.csv")
     rows = [["", "no guidance", "guidance w/ ground truth", "noisy guidance"]]
+    used = []
     for var in ("cascade", "no repair"):
-        rows.append(
-            [var]
-            + [
-                _pct(P[TABLE3[(var, g)]]["success_rate"]) if TABLE3[(var, g)] in P else "–"
-                for g in ("none", "gt", "noisy")
-            ]
-        )
+        names = [TABLE3[(var, g)] for g in ("none", "gt", "noisy")]
+        if names[0] not in P:
+            names[0] = UNGUIDED_ELSE[names[0]]
+        used += [n for n in names if n in P]
+        rows.append([var] + [_pct(P[n]["success_rate"]) if n in P else "–" for n in names])
     if robot == "panda":
         rows += [[f"{var} (paper, global)", *PAPER_TABLE3[var]] for var in ("cascade", "no repair")]
     _csv(out / "table3.csv", rows)
     lines.extend(
-        ["## Table 3: cascade with/without repair x guidance (success %)", "", _md(rows), ""]
-    )
-    shown = set(TABLE1) | set(TABLE2) | {"rrt-star"} | set(TABLE3.values())
+        ["## Table 3: cascade with/without repair x guidance (success %)", "", _md(rows), "",
+         "Planners: " + ", ".join(f"`{n}`" for n in used) + ".", ""]
+    )  # fmt: skip
+    shown = set(TABLE1) | set(TABLE2) | {"rrt-star"} | set(used)
     others = [n for n in P if n not in shown]
     if others:  # e.g. cascade-fallback: beyond the paper's tables
         table("Other planners", others, "others.csv")
