@@ -243,6 +243,10 @@ def test_panda_cascade_trains_and_plans_on_point_clouds(panda_tiny_data, tmp_pat
     np.testing.assert_allclose(r.trajectory[0], p.start)
     np.testing.assert_allclose(r.trajectory[-1], p.goal)
     assert robot.within_limits(r.trajectory).all()
+    if levels == 2:  # the true geometry's guide is made for 2D states: refused, with why
+        gt = CascadePlanner("cascade-gt", CascadeVariant(guidance="gt"), opts)
+        with pytest.raises(ValueError, match="7 dimensions"):
+            gt.prepare(robot)
 
 
 def test_seven_dimensional_references_bend_square_to_their_chord_both_ways():

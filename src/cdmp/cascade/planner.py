@@ -92,6 +92,13 @@ class CascadePlanner:
         src = checkpoint_path(self.options, robot.name, v.family, self.name, v.family)
         check_model(c.cfg.robot_params.get("model"), robot, src, "checkpoint")
         self._frame(c, robot)  # a workspace it cannot map is refused here
+        if self.guide is not None and c.cfg.state_dim != 2:
+            kind = self.variant.guidance or self.options.guidance
+            raise ValueError(
+                f"{self.name}: the {kind!r} guide moves 2D states against 2D obstacles; "
+                f"{robot.name} plans in {c.cfg.state_dim} dimensions (its cascade runs "
+                "unguided: planner cascade, or cascade-opt for refinement against what it sees)"
+            )
         self._warm_up(robot, src)
 
     def _warm_up(self, robot, path) -> None:

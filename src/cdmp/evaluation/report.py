@@ -166,7 +166,7 @@ def curve_figure(curves: dict[str, list[tuple[int, float]]], out: Path) -> None:
     for name, pts in curves.items():
         if pts:
             ax.plot([p[0] for p in pts], [100 * p[1] for p in pts], "o-", label=name)
-    ax.set_xlabel("training steps (lower level)")
+    ax.set_xlabel("training steps (each curve's name says of what)")
     ax.set_ylabel("success (%)")
     ax.grid(alpha=0.3)
     ax.legend()
