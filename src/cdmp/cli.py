@@ -617,8 +617,9 @@ def _learned_options(s) -> None:
         type=float,
         default=None,
         metavar="W",
-        help="cascade (images): step weight of the top level's guide away from the observed "
-        "obstacles, on half of the candidates; 0 turns it off (default: the checkpoint's)",
+        help="cascade: step weight of the top level's guide away from the observed "
+        "obstacles (an image's distance field; a point cloud's, for the robot's spheres), "
+        "on half of the candidates; 0 turns it off (default: the checkpoint's)",
     )
     g.add_argument(
         "--collision-check",

@@ -346,5 +346,8 @@ def test_table3_takes_the_unguided_planners_where_they_ran(tmp_path):
     assert [ln for ln in t3.splitlines() if ln.startswith("| no repair |")][0].startswith(
         "| no repair | 70.0 |"
     )
-    t3 = write_tables(res({"cascade": 0.9}), tmp_path).split("## Table 3")[1]
+    md = write_tables(res({"cascade": 0.9}), tmp_path)
+    t3 = md.split("## Table 3")[1]
     assert "| cascade | 90.0 | – | – |" in t3 and "`cascade`" in t3
+    # a planner of the paper's tables that did not run keeps the paper's figure in view
+    assert "| diffuser | not run | – | – | – | 82.4 |" in md.split("## Table 2")[0]

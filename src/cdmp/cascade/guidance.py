@@ -155,3 +155,46 @@ def observed_guide(
         return out
 
     return guide
+
+
+def observed_cloud_guide(
+    obs: np.ndarray,
+    cascade,
+    robot,
+    clearance: float,
+    weight: float,
+    every: int = 2,
+    dense: int = 4,
+):
+    """:func:`observed_guide` for a robot that sees a point cloud (the Panda): one gradient
+    step on the squared hinge ``clearance - (d - r)`` of each collision sphere (radius ``r``)
+    against the distance ``d`` to the observed obstacle points (a distance field of them,
+    :meth:`~cdmp.cascade.refine.DistanceField.from_points`), the spheres placed by the
+    differentiable kinematics at ``dense`` points per motion of the coarse plan, on every
+    ``every``-th row of the batch. ``weight``: the step, in normalised units per metre² of
+    hinge. ``obs (N, 4)``: the observation (points and labels).
+    -> ``guide(x0_hat (B, H, D), t) -> x0_hat``."""
+    from cdmp.cascade.refine import REACH, DistanceField
+    from cdmp.learned.observe import obstacle_points
+
+    field = DistanceField.from_points(obstacle_points(obs), within=REACH)
+    spheres = robot.model.torch_spheres
+    r = spheres.s_local[:, 3].float()
+    s = torch.linspace(0, 1, dense + 1)[:-1]
+
+    def guide(x0: torch.Tensor, t: int) -> torch.Tensor:
+        b = x0.shape[0]
+        w = torch.zeros(b, 1, 1)
+        w[::every] = weight
+        with torch.enable_grad():
+            x = x0.detach().requires_grad_(True)
+            q = cascade.denorm(x)
+            seg = q[:, :-1, None] + s[None, None, :, None] * (q[:, 1:] - q[:, :-1])[:, :, None]
+            centres = spheres.centres(seg.reshape(b, -1, q.shape[-1]))  # (B, P, S, 3)
+            cost = torch.relu(clearance - (field(centres) - r)).pow(2).sum()
+            (g,) = torch.autograd.grad(cost, x)
+        out = (x0 - w * g).detach()
+        out[:, 0], out[:, -1] = x0[:, 0], x0[:, -1]
+        return out
+
+    return guide

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cdmp.cascade.guidance import guide_factory, observed_guide
+from cdmp.cascade.guidance import guide_factory, observed_cloud_guide, observed_guide
 from cdmp.cascade.model import Cascade
 from cdmp.cascade.refine import field_for, refine
 from cdmp.cascade.repair import repair, replan
@@ -172,9 +172,13 @@ class CascadePlanner:
         radius = float(getattr(robot, "radius", 0.0))
         with rec.stage("observe"):
             guide = self.guide(problem, c, radius, gen) if self.guide else None
-            observed = c.cfg.obs == "image" and sp.observed_guidance > 0 and not self.unguided
-            if guide is None and observed:
+            observed = sp.observed_guidance > 0 and not self.unguided
+            if guide is None and observed and c.cfg.obs == "image":
                 guide = observed_guide(obs, c, radius, sp.guidance_clearance, sp.observed_guidance)
+            elif guide is None and observed:  # a point cloud: the spheres against its points
+                guide = observed_cloud_guide(
+                    obs, c, robot, sp.guidance_clearance, sp.observed_guidance
+                )
         with rec.stage("check"):
             seen = None  # a point cloud model's check (and refinement) looks for itself
             if c.cfg.obs != "image" and (self.check != "truth" or self.variant.refine):

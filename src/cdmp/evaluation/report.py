@@ -88,6 +88,8 @@ def write_tables(results: dict, out: Path, robot: str | None = None) -> str:
                     ]
                     + ([paper.get(n, "–")] if paper else [])
                 )
+            elif n in paper:  # the paper's figure stays in view beside a planner not run
+                rows.append([n, "not run", "–", "–", "–", paper[n]])
         _csv(out / fname, rows)
         lines.extend([f"## {title}", "", _md(rows), ""])
 
