@@ -51,7 +51,7 @@ def test_observed_guide_pushes_guided_rows_out_and_leaves_the_others():
 
 def test_observed_cloud_guide_moves_the_arm_out_of_the_points_and_leaves_the_others():
     """The Panda's top-level guide: the spheres, placed by the differentiable kinematics along
-    each motion, pushed out of the observed points of a box the middle state reaches into."""
+    each motion, pushed out of the observed points of a plate the middle state reaches into."""
     from cdmp.cascade.guidance import observed_cloud_guide
     from cdmp.cascade.refine import DistanceField
     from cdmp.learned.observe import observe_points
@@ -63,7 +63,7 @@ def test_observed_cloud_guide_moves_the_arm_out_of_the_points_and_leaves_the_oth
     spheres = robot.model.torch_spheres
     a, mid, b = (torch.tensor(q, dtype=torch.float32) for q in rng.uniform(-0.5, 0.5, (3, 7)))
     hand = spheres.centres(mid[None])[0, -1].numpy()  # the last sphere: on the hand
-    box = Cuboid(tuple(hand + [0.0, 0.0, -0.06]), (0.3, 0.3, 0.1))  # its top 1 cm under it
+    box = Cuboid(tuple(hand + [0.0, 0.0, -0.02]), (0.2, 0.2, 0.01))  # a plate the hand is in
     cloud = observe_points([box], a.numpy(), rng, 4096, 0)[:, :3]
     field = DistanceField.from_points(cloud)
     r = spheres.s_local[:, 3]
@@ -71,7 +71,7 @@ def test_observed_cloud_guide_moves_the_arm_out_of_the_points_and_leaves_the_oth
     class Same:  # plans already in joint units
         denorm = staticmethod(lambda x: x)
 
-    guide = observed_cloud_guide(cloud, Same, robot, clearance=0.02, weight=2.0, every=2)
+    guide = observed_cloud_guide(field, Same, robot, clearance=0.02, weight=2.0, every=2)
     plans = torch.stack([torch.stack([a, mid, b])] * 2)  # (2, 3, 7)
 
     def depth(p):  # the spheres' hinge along the two motions (8 points each), summed
@@ -82,7 +82,7 @@ def test_observed_cloud_guide_moves_the_arm_out_of_the_points_and_leaves_the_oth
     out = plans
     for _ in range(5):
         out = guide(out, 0)
-    assert depth(plans[0]) > 0.05  # the middle state reaches into the box
-    assert depth(out[0]) < 0.5 * depth(plans[0])
+    assert depth(plans[0]) > 1.0  # the hand reaches into the plate
+    assert depth(out[0]) < 0.3 * depth(plans[0])
     torch.testing.assert_close(out[1], plans[1])  # an unguided row: untouched
     torch.testing.assert_close(out[:, [0, -1]], plans[:, [0, -1]])  # ends: fixed

@@ -158,7 +158,7 @@ def observed_guide(
 
 
 def observed_cloud_guide(
-    obs: np.ndarray,
+    field,
     cascade,
     robot,
     clearance: float,
@@ -168,16 +168,11 @@ def observed_cloud_guide(
 ):
     """:func:`observed_guide` for a robot that sees a point cloud (the Panda): one gradient
     step on the squared hinge ``clearance - (d - r)`` of each collision sphere (radius ``r``)
-    against the distance ``d`` to the observed obstacle points (a distance field of them,
-    :meth:`~cdmp.cascade.refine.DistanceField.from_points`), the spheres placed by the
-    differentiable kinematics at ``dense`` points per motion of the coarse plan, on every
-    ``every``-th row of the batch. ``weight``: the step, in normalised units per metre² of
-    hinge. ``obs (N, 4)``: the observation (points and labels).
-    -> ``guide(x0_hat (B, H, D), t) -> x0_hat``."""
-    from cdmp.cascade.refine import REACH, DistanceField
-    from cdmp.learned.observe import obstacle_points
-
-    field = DistanceField.from_points(obstacle_points(obs), within=REACH)
+    against ``field``, the distance ``d`` to the observed obstacle points (a
+    :class:`~cdmp.cascade.refine.DistanceField`, ``field_for`` the observation), the spheres
+    placed by the differentiable kinematics at ``dense`` points per motion of the coarse plan,
+    on every ``every``-th row of the batch. ``weight``: the step, in normalised units per
+    metre² of hinge. -> ``guide(x0_hat (B, H, D), t) -> x0_hat``."""
     spheres = robot.model.torch_spheres
     r = spheres.s_local[:, 3].float()
     s = torch.linspace(0, 1, dense + 1)[:-1]

@@ -177,8 +177,9 @@ class CascadePlanner:
                 guide = observed_guide(obs, c, radius, sp.guidance_clearance, sp.observed_guidance)
             elif guide is None and observed:  # a point cloud: the spheres against its points
                 guide = observed_cloud_guide(
-                    obs, c, robot, sp.guidance_clearance, sp.observed_guidance
-                )
+                    field_for(obs, robot, c.cfg), c, robot, sp.guidance_clearance,
+                    sp.observed_guidance,
+                )  # fmt: skip
         with rec.stage("check"):
             seen = None  # a point cloud model's check (and refinement) looks for itself
             if c.cfg.obs != "image" and (self.check != "truth" or self.variant.refine):
