@@ -115,6 +115,23 @@ def image_distance_field(img: np.ndarray, pixel: float) -> torch.Tensor:
     return torch.tensor(d * pixel, dtype=torch.float32)
 
 
+def _rows_step(x0: torch.Tensor, weight: float, every: int, cost, dense: int) -> torch.Tensor:
+    """One gradient step of ``cost(points (B, P, D)) -> scalar`` on every ``every``-th row of
+    coarse plans ``x0 (B, H, D)`` (normalised), the cost asked at ``dense`` points per motion;
+    the ends stay where they are."""
+    b = x0.shape[0]
+    w = torch.zeros(b, 1, 1)
+    w[::every] = weight
+    s = torch.linspace(0, 1, dense + 1)[:-1]
+    with torch.enable_grad():
+        x = x0.detach().requires_grad_(True)
+        seg = x[:, :-1, None] + s[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
+        (g,) = torch.autograd.grad(cost(seg.reshape(b, -1, x.shape[-1])), x)
+    out = (x0 - w * g).detach()
+    out[:, 0], out[:, -1] = x0[:, 0], x0[:, -1]
+    return out
+
+
 def observed_guide(
     img: np.ndarray,
     cascade,
@@ -134,27 +151,16 @@ def observed_guide(
 
     lo, hi = np.asarray(cascade.cfg.lower), np.asarray(cascade.cfg.upper)
     field = image_distance_field(img, float((hi - lo).mean()) / img.shape[0])[None, None]
-    s = torch.linspace(0, 1, dense + 1)[:-1]
 
-    def guide(x0: torch.Tensor, t: int) -> torch.Tensor:
-        b = x0.shape[0]
-        w = torch.zeros(b, 1, 1)
-        w[::every] = weight
-        with torch.enable_grad():
-            x = x0.detach().requires_grad_(True)
-            seg = x[:, :-1, None] + s[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
-            pts = seg.reshape(b, -1, 2)  # normalised: x right, y up; the image's rows go down
-            grid = torch.stack([pts[..., 0], -pts[..., 1]], dim=-1)[:, None]
-            d = F.grid_sample(
-                field.expand(b, -1, -1, -1), grid, "bilinear", "border", align_corners=False
-            )
-            cost = torch.relu(radius + clearance - d).sum()
-            (g,) = torch.autograd.grad(cost, x)
-        out = (x0 - w * g).detach()
-        out[:, 0], out[:, -1] = x0[:, 0], x0[:, -1]
-        return out
+    def cost(pts: torch.Tensor) -> torch.Tensor:
+        # normalised: x right, y up; the image's rows go down
+        grid = torch.stack([pts[..., 0], -pts[..., 1]], dim=-1)[:, None]
+        d = F.grid_sample(
+            field.expand(len(pts), -1, -1, -1), grid, "bilinear", "border", align_corners=False
+        )
+        return torch.relu(radius + clearance - d).sum()
 
-    return guide
+    return lambda x0, t: _rows_step(x0, weight, every, cost, dense)
 
 
 def observed_cloud_guide(
@@ -175,21 +181,9 @@ def observed_cloud_guide(
     metre² of hinge. -> ``guide(x0_hat (B, H, D), t) -> x0_hat``."""
     spheres = robot.model.torch_spheres
     r = spheres.s_local[:, 3].float()
-    s = torch.linspace(0, 1, dense + 1)[:-1]
 
-    def guide(x0: torch.Tensor, t: int) -> torch.Tensor:
-        b = x0.shape[0]
-        w = torch.zeros(b, 1, 1)
-        w[::every] = weight
-        with torch.enable_grad():
-            x = x0.detach().requires_grad_(True)
-            q = cascade.denorm(x)
-            seg = q[:, :-1, None] + s[None, None, :, None] * (q[:, 1:] - q[:, :-1])[:, :, None]
-            centres = spheres.centres(seg.reshape(b, -1, q.shape[-1]))  # (B, P, S, 3)
-            cost = torch.relu(clearance - (field(centres) - r)).pow(2).sum()
-            (g,) = torch.autograd.grad(cost, x)
-        out = (x0 - w * g).detach()
-        out[:, 0], out[:, -1] = x0[:, 0], x0[:, -1]
-        return out
+    def cost(pts: torch.Tensor) -> torch.Tensor:
+        centres = spheres.centres(cascade.denorm(pts))  # (B, P, S, 3)
+        return torch.relu(clearance - (field(centres) - r)).pow(2).sum()
 
-    return guide
+    return lambda x0, t: _rows_step(x0, weight, every, cost, dense)
