@@ -119,8 +119,10 @@ def mpinets_rows(run: Path, ps) -> list[dict]:
 
 def _write(rows: list[dict], out: Path, xlabel: str, title: str, ylabel: str = "success (%)"):
     """``rows`` to ``out``'s CSV beside it and their curves to ``out`` (PNG)."""
+    from cdmp.io import atomic_path
+
     out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out.with_suffix(".csv"), "w", newline="") as f:
+    with atomic_path(out.with_suffix(".csv")) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -129,12 +131,9 @@ def _write(rows: list[dict], out: Path, xlabel: str, title: str, ylabel: str = "
 
 
 def plot(rows: list[dict], out: Path, xlabel: str, title: str, ylabel: str = "success (%)"):
-    import matplotlib
+    from cdmp.evaluation.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    fig, ax = pyplot().subplots(figsize=(5, 3.2))
     steps = [int(r["step"]) for r in rows]
     for name in [k for k in rows[0] if k != "step"]:
         ax.plot(steps, [100 * float(r[name]) for r in rows], "o-", label=name)
@@ -144,7 +143,7 @@ def plot(rows: list[dict], out: Path, xlabel: str, title: str, ylabel: str = "su
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out, dpi=130)
+    save_figure(fig, out)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from pathlib import Path
 
 def main() -> None:
     from cdmp.evaluation.bench import bench
-    from cdmp.io import load_problems
+    from cdmp.io import atomic_path, load_problems
     from cdmp.planners import PlannerOptions, make_planner
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -50,7 +50,7 @@ def main() -> None:
             rows.append(row)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out.with_suffix(".csv"), "w", newline="") as f:
+    with atomic_path(out.with_suffix(".csv")) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -61,12 +61,9 @@ def main() -> None:
 def plot(rows: list[dict], out: Path, title: str) -> None:
     """Success (%) against median time (s, log), a line per candidate count, each point
     labelled with its DDIM steps."""
-    import matplotlib
+    from cdmp.evaluation.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.2, 3.4))
+    fig, ax = pyplot().subplots(figsize=(5.2, 3.4))
     for c in sorted({r["candidates"] for r in rows}):
         rs = [r for r in rows if r["candidates"] == c]
         x = [r["median_time_s"] for r in rs]
@@ -82,7 +79,7 @@ def plot(rows: list[dict], out: Path, title: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out, dpi=130)
+    save_figure(fig, out)
 
 
 if __name__ == "__main__":
