@@ -813,6 +813,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep EMA snapshots every N steps (learning curves)",
     )
     s.add_argument("--device", default=None, help="default: cuda if present, else cpu")
+    s.add_argument(
+        "--precision",
+        default="auto",
+        choices=("auto", "fp32", "bf16", "fp16"),
+        help="the loss under autocast: auto = bf16 on a GPU that has it (fp16 with "
+        "gradient scaling on one that does not), fp32 on the CPU",
+    )
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes drawing batches ahead of the model (pinned memory on CUDA); "
+        "default: up to 4 on CUDA, 0 on the CPU (the same batches either way)",
+    )
     s.set_defaults(func=cmd_train)
 
     s = common(sub.add_parser("plan", help="plan a problem set, write cdmp.plans/v1"))

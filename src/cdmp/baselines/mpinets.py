@@ -165,6 +165,12 @@ class MPiNetsObjective:
 
             self.points = SurfacePoints(cfg.n_loss_points)
 
+    def to(self, device) -> None:
+        """The loss's tensors (true geometry, the loss points' kinematics) onto ``device``."""
+        self.data.loss_to(device)
+        if self.cfg.obs == "points":
+            self.points = self.points.to(device)
+
     def batch(self, rng, batch_size):
         per = self.cfg.per_obs
         obs_rows = rng.integers(0, len(self.data), max(1, batch_size // per))
@@ -188,22 +194,23 @@ class MPiNetsObjective:
     def loss(self, model, batch, generator):
         q = batch["q"]
         delta = model(model.encode_obs(batch["obs"]), q, batch["goal"])
-        x = self.data.denorm((q + delta).clamp(-1, 1))
-        want = self.data.denorm(batch["next"])
-        cfg = self.cfg
-        if cfg.obs == "points":
-            from cdmp.geometry.shapes3d import sdf_torch_rows
+        with torch.autocast(q.device.type, enabled=False):  # geometry in fp32 under autocast
+            x = self.data.denorm((q + delta.float()).clamp(-1, 1))
+            want = self.data.denorm(batch["next"])
+            cfg = self.cfg
+            if cfg.obs == "points":
+                from cdmp.geometry.shapes3d import sdf_torch_rows
 
-            pred = self.points(x).float()
-            with torch.no_grad():
-                target = self.points(want).float()
-            packed = {k: v[batch["rows"]] for k, v in self.data.packed.items()}
-            sd = sdf_torch_rows(pred, packed)
-            coll = F.relu(cfg.collision_margin - sd).mean()
-        else:  # the disk's surface points move with its centre
-            pred, target = x, want
-            coll = self.data.hinge(x[:, None], batch["rows"], cfg.radius, cfg.collision_margin)
-            coll = coll.mean()
+                pred = self.points(x).float()
+                with torch.no_grad():
+                    target = self.points(want).float()
+                packed = {k: v[batch["rows"]] for k, v in self.data.packed.items()}
+                sd = sdf_torch_rows(pred, packed)
+                coll = F.relu(cfg.collision_margin - sd).mean()
+            else:  # the disk's surface points move with its centre
+                pred, target = x, want
+                coll = self.data.hinge(x[:, None], batch["rows"], cfg.radius, cfg.collision_margin)
+                coll = coll.mean()
         match = F.mse_loss(pred, target) + F.l1_loss(pred, target)
         total = cfg.point_match_weight * match + cfg.collision_weight * coll
         return total, {"point_match": match.item(), "collision": coll.item()}
@@ -336,9 +343,12 @@ def train_mpinets(
     pointnet: tuple[int, int, int] = POINTNET_DEFAULT,
     init: str | None = None,
     loss_points: int = 1024,
+    precision: str = "auto",
+    workers: int | None = None,
 ) -> MPiNetsPolicy:
     """``init``: an mpinets checkpoint (``policy/model.safetensors``) to start from;
-    ``loss_points``: the Panda's fixed surface points of the losses (MπNets: 1024)."""
+    ``loss_points``: the Panda's fixed surface points of the losses (MπNets: 1024);
+    ``precision``, ``workers``: as :class:`cdmp.training.loop.TrainConfig` has them."""
     from cdmp.data.dataset import ExpertDataset
     from cdmp.training.loop import TrainConfig, load_init, pick_device, train
 
@@ -364,7 +374,13 @@ def train_mpinets(
     data = TrainingData(ds, cfg, rows=rows, states=t + 1)
     model = MPiNetsPolicy(cfg)
     tc = TrainConfig(
-        steps=steps, batch_size=batch_size, lr=lr, seed=seed, snapshot_every=snapshot_every
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        snapshot_every=snapshot_every,
+        precision=precision,
+        workers=workers,
     )
     ema = train(
         model,

@@ -52,6 +52,8 @@ def train_baseline(a) -> int:
             pointnet=getattr(a, "pointnet", None) or encoders.POINTNET_DEFAULT,
             init=getattr(a, "init", None),
             loss_points=getattr(a, "loss_points", None) or 1024,
+            precision=getattr(a, "precision", None) or "auto",
+            workers=getattr(a, "workers", None),
         )
     else:
         raise InputError(

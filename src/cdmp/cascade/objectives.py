@@ -37,8 +37,10 @@ def collision_hinge(
     x0_norm: torch.Tensor, data: TrainingData, rows: torch.Tensor, radius: float, margin: float
 ) -> torch.Tensor:
     """Mean hinge ``max(0, radius + margin - sdf)`` over states and motion midpoints of
-    ``x0_norm (B, H, D)`` (normalised) against rows' true obstacles -> ``(B,)``."""
-    return data.hinge(data.denorm(x0_norm), rows, radius, margin)
+    ``x0_norm (B, H, D)`` (normalised) against rows' true obstacles -> ``(B,)``; in fp32
+    under autocast too (distances to a few millimetres are lost in bf16)."""
+    with torch.autocast(x0_norm.device.type, enabled=False):
+        return data.hinge(data.denorm(x0_norm.float()), rows, radius, margin)
 
 
 class _LevelObjective:
@@ -50,6 +52,10 @@ class _LevelObjective:
         self.sched = DDIMScheduler(cfg.n_train_steps, cfg.schedule, cfg.prediction, clip=None)
         self.radius = float(cfg.robot_params.get("radius", 0.0))
 
+    def to(self, device) -> None:
+        """The loss's tensors (the rows' true geometry) onto the model's device."""
+        self.data.loss_to(device)
+
     def _rows(self, rng, batch_size):
         per = self.loss_cfg.per_obs
         p = max(1, batch_size // per)
@@ -59,8 +65,9 @@ class _LevelObjective:
     def loss(self, model, batch, generator):
         x0, q, ref = batch["x0"], batch["q"], batch.get("ref")
         b = x0.shape[0]
-        t = torch.randint(0, self.cfg.n_train_steps, (b,), generator=generator)
-        noise = torch.randn(x0.shape, generator=generator)
+        # drawn by the (CPU) generator on any device: the same stream on a GPU as here
+        t = torch.randint(0, self.cfg.n_train_steps, (b,), generator=generator).to(x0.device)
+        noise = torch.randn(x0.shape, generator=generator).to(x0.device)
         x_t = self.sched.add_noise(x0, noise, t)
         x_t[:, 0], x_t[:, -1] = x0[:, 0], x0[:, -1]  # inpainted states are given, not noised
         feat = model.encode_obs(batch["obs"]).repeat_interleave(self.loss_cfg.per_obs, 0)

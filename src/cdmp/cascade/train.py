@@ -45,6 +45,8 @@ class CascadeTrainConfig:
     # a cascade checkpoint (``level-k/model.safetensors``) whose weights each level starts
     # from: fine-tuning on new data (another robot model, more scenes); None: from scratch
     init: str | None = None
+    precision: str = "auto"  # TrainConfig.precision: bf16/fp16 autocast on CUDA, else fp32
+    workers: int | None = None  # TrainConfig.workers: loader processes (None: auto)
 
     def steps(self, T: int = 64) -> tuple[int, ...]:
         """Sub-sampling steps n_k per level: the first that fits ``T`` (each n_k divides it,
@@ -68,6 +70,8 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
         snapshot_every=a.snapshot_every,
         top_steps=getattr(a, "top_steps", None),
         init=getattr(a, "init", None),
+        precision=getattr(a, "precision", None) or "auto",
+        workers=getattr(a, "workers", None),
     )
     if getattr(a, "points", None):
         kw["scene_points"], kw["robot_points"] = a.points
@@ -123,7 +127,7 @@ def build_pool(
     for i in range(0, len(rows), batch):
         r = rows[i : i + batch]
         feats = {k: cascade.models[k].encode_obs(data.obs(r, rng).to(cascade.device))}
-        x0 = data.traj[r]
+        x0 = data.traj[r].to(cascade.device)
         final, trace = cascade.sample_top(
             feats, x0[:, 0], x0[:, -1], samples, gen, intermediates=True
         )
@@ -208,6 +212,8 @@ def train_cascade(
                 seed=tcfg.seed + k,
                 snapshot_every=tcfg.snapshot_every,
                 checkpoint_every=tcfg.checkpoint_every,
+                precision=tcfg.precision,
+                workers=tcfg.workers,
             )
             init = None
             if tcfg.init is not None:

@@ -20,9 +20,17 @@ class Normalizer:
             raise ValueError(f"limits must satisfy lower < upper, got {lower} and {upper}")
         self.lo = torch.tensor(self.lower.tolist(), dtype=torch.float32, device=device)
         self.hi = torch.tensor(self.upper.tolist(), dtype=torch.float32, device=device)
+        self._on: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def _limits(self, x):
-        return (self.lower, self.upper) if isinstance(x, np.ndarray) else (self.lo, self.hi)
+        if isinstance(x, np.ndarray):
+            return self.lower, self.upper
+        if x.device != self.lo.device:  # a tensor elsewhere (a loss on the GPU): copies kept
+            key = str(x.device)
+            if key not in self._on:
+                self._on[key] = (self.lo.to(x.device), self.hi.to(x.device))
+            return self._on[key]
+        return self.lo, self.hi
 
     def norm(self, q):
         lo, hi = self._limits(q)

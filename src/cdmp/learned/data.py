@@ -79,6 +79,17 @@ class TrainingData:
     def __len__(self) -> int:
         return len(self.traj)
 
+    def loss_to(self, device) -> None:
+        """The true geometry that :meth:`hinge` reads onto ``device`` (once, before training:
+        the loss indexes it by the batch's rows there). What batches are drawn from (plans,
+        images, clouds) stays on the CPU, where loader workers read it."""
+        if self.cfg.obs == "image":
+            for k in ("boxes", "circles", "box_mask", "circle_mask"):
+                setattr(self, k, getattr(self, k).to(device))
+        else:
+            self.packed = {k: v.to(device) for k, v in self.packed.items()}
+            self.spheres = self.spheres.to(device)
+
     def denorm(self, x: torch.Tensor) -> torch.Tensor:
         """Normalised states ``(..., D)`` in [-1, 1] -> world units."""
         return self.normalizer.denorm(x)

@@ -8,7 +8,15 @@ share, gradients averaged over ranks each step, only rank 0 writes; N ranks take
 one process takes with the same batch size (tested).
 
 An *objective* is anything with ``batch(rng, batch_size) -> dict`` and
-``loss(model, batch, generator) -> (loss, {name: float})``.
+``loss(model, batch, generator) -> (loss, {name: float})``, and optionally ``to(device)``
+(the tensors its loss reads, moved once to the model's device). ``batch`` runs on the CPU,
+in loader workers when ``TrainConfig.workers`` > 0; ``loss`` runs on the model's device.
+
+The batch of step ``s`` is drawn from its own stream, ``SeedSequence([seed, 2, s])``: a pure
+function of the seed and the step, so that any number of loader workers (or none) draw the
+same bytes, and a resumed run draws what the killed one would have. On CUDA the loss runs
+under autocast (``precision``: bf16 where the GPU has it, else fp16 with a gradient scaler);
+on the CPU in fp32 unless asked.
 """
 
 from __future__ import annotations
@@ -53,10 +61,92 @@ class TrainConfig:
     checkpoint_every: int = 250
     snapshot_every: int = 0  # keep EMA snapshots (learning curves); 0: none
     seed: int = 0
+    # "auto": bf16 autocast on a GPU that has it (fp16 + gradient scaling on one that does
+    # not), fp32 on the CPU; or "fp32", "bf16", "fp16" as asked
+    precision: str = "auto"
+    # processes drawing batches ahead of the model (pinned memory on CUDA); None: auto
+    # (on CUDA up to 4, leaving a core to the main process; on the CPU 0: the main process
+    # draws them, as the cores are the model's)
+    workers: int | None = None
+    prefetch: int = 4  # batches each worker draws ahead
 
     def __post_init__(self):
         if self.steps <= 0 or self.batch_size <= 0:
             raise ValueError("steps and batch_size must be > 0")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, "
+                             f"got {self.precision!r}")  # fmt: skip
+        if self.workers is not None and self.workers < 0:
+            raise ValueError("workers must be >= 0")
+
+
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+
+
+def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
+    """The dtype the loss runs in under autocast, None for fp32 (no autocast)."""
+    if precision == "auto":
+        if device.type != "cuda":
+            return None
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    return {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+
+
+def loader_workers(cfg: TrainConfig, device: torch.device) -> int:
+    if cfg.workers is not None:
+        return cfg.workers
+    if device.type != "cuda":
+        return 0
+    return max(0, min(4, (os.cpu_count() or 1) - 1))
+
+
+def step_rng(seed: int, step: int) -> np.random.Generator:
+    """The stream that draws step ``step``'s batch (a pure function of both)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, 2, step]))
+
+
+class StepBatches(torch.utils.data.Dataset):
+    """Item ``s``: rank ``rank``'s share of the global batch of step ``s``, drawn on the CPU
+    (in a loader worker or in the main process: the same bytes)."""
+
+    def __init__(self, objective: Objective, cfg: TrainConfig, rank: int, world: int):
+        self.objective, self.cfg, self.rank, self.world = objective, cfg, rank, world
+
+    def __len__(self) -> int:
+        return self.cfg.steps
+
+    def __getitem__(self, step: int) -> dict[str, Any]:
+        b = self.objective.batch(step_rng(self.cfg.seed, int(step)), self.cfg.batch_size)
+        return shard_batch(b, self.rank, self.world)
+
+
+def _as_is(batch):
+    return batch
+
+
+def batch_loader(
+    objective: Objective, cfg: TrainConfig, start: int, rank: int, world: int,
+    device: torch.device,
+) -> torch.utils.data.DataLoader:  # fmt: skip
+    """Batches of steps ``start, ..., cfg.steps - 1`` in order, drawn by
+    :func:`loader_workers` processes ahead of the model, pinned for the copy on CUDA."""
+    import multiprocessing as mp
+    import sys
+
+    workers = loader_workers(cfg, device)
+    # forked workers share the dataset in memory and never touch the GPU; a spawned or
+    # forkserver worker would be sent a copy of it (and of the loss's GPU tensors)
+    fork = workers and sys.platform == "linux" and "fork" in mp.get_all_start_methods()
+    return torch.utils.data.DataLoader(
+        StepBatches(objective, cfg, rank, world),
+        batch_size=None,
+        sampler=range(start, cfg.steps),
+        num_workers=workers,
+        collate_fn=_as_is,
+        pin_memory=device.type == "cuda",
+        prefetch_factor=cfg.prefetch if workers else None,
+        multiprocessing_context="fork" if fork else None,
+    )
 
 
 def pick_device(requested: str | None = None) -> torch.device:
@@ -269,7 +359,6 @@ def _save_checkpoint(
     step: int,
     model_config: dict,
     cfg: TrainConfig,
-    rng: np.random.Generator,
     gens: dict[str, torch.Tensor],
     extra: dict,
 ) -> None:
@@ -287,9 +376,8 @@ def _save_checkpoint(
                 "format": CHECKPOINT_FORMAT,
                 "model": model_config,
                 "train": asdict(cfg),
-                "step": step,
+                "step": step,  # also where the batch streams go on (step_rng)
                 "optimizer": om,
-                "numpy_rng": rng.bit_generator.state,
                 **extra,
             },
             indent=1,
@@ -324,11 +412,15 @@ def train(
     rank, world = _dist()
     device = device or pick_device()
     model.to(device)
+    if hasattr(objective, "to"):
+        objective.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ema = EMA(model, cfg.ema_decay)
-    # every rank draws the same global batch (the shared stream) and trains on its part, so
-    # N ranks take the steps one process takes with the same batch size; the torch stream
-    # (noise, diffusion steps) is each rank's own
+    amp = autocast_dtype(cfg.precision, device)
+    scaler = torch.amp.GradScaler(device.type, enabled=amp == torch.float16)
+    # every rank draws the same global batch (step_rng) and trains on its part, so N ranks
+    # take the steps one process takes with the same batch size; the torch stream (noise,
+    # diffusion steps) is each rank's own
     if cfg.batch_size % world:
         raise ValueError(f"batch size {cfg.batch_size} is not divisible by {world} ranks")
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0]))
@@ -340,9 +432,10 @@ def train(
         model.load_state_dict(load_state(ck, "model.safetensors"))
         ema.model.load_state_dict(load_state(ck, "ema.safetensors"))
         _unflatten_optimizer(opt, load_state(ck, "optimizer.safetensors"), meta["optimizer"])
-        rng.bit_generator.state = meta["numpy_rng"]
         gens = load_state(ck, "rng.safetensors")
         gen.set_state(gens.get(f"torch_rng_{rank}", gens["torch_rng"]))
+        if meta.get("scaler") and scaler.is_enabled():
+            scaler.load_state_dict(meta["scaler"])
         step = int(meta["step"])
     elif init is not None:
         model.load_state_dict(init)
@@ -350,12 +443,15 @@ def train(
     if world > 1:  # every rank starts from rank 0's weights (as DDP does)
         for t in [*model.parameters(), *model.buffers()]:
             torch.distributed.broadcast(t.data, 0)
+    workers = loader_workers(cfg, device)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         _trim_log(out / "log.csv", step)
-        if world > 1:
-            print(f"DDP: {world} ranks x {cfg.batch_size // world} = effective batch "
-                  f"{cfg.batch_size}", flush=True)  # fmt: skip
+        if world > 1 or workers or amp is not None:
+            print(f"train {out.name}: {world} rank(s) x {cfg.batch_size // world} = effective "
+                  f"batch {cfg.batch_size}; {device.type}, "
+                  f"{'fp32' if amp is None else str(amp).removeprefix('torch.')}, "
+                  f"{workers} loader worker(s)", flush=True)  # fmt: skip
     bar = None
     if progress and rank == 0:
         from tqdm import tqdm
@@ -371,18 +467,25 @@ def train(
     t0 = time.time()
     done_here = 0
     model.train()
+    batches = iter(batch_loader(objective, cfg, step, rank, world, device))
     while step < cfg.steps:
-        batch = shard_batch(objective.batch(rng, cfg.batch_size), rank, world)
-        batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+        batch = next(batches)
+        batch = {
+            k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v)
+            for k, v in batch.items()
+        }
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, step)
-        loss, logs = objective.loss(model, batch, gen)
+        with torch.autocast(device.type, dtype=amp or torch.float32, enabled=amp is not None):
+            loss, logs = objective.loss(model, batch, gen)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        scaler.scale(loss).backward()
         if world > 1:
             _average_gradients(model, world)
+        scaler.unscale_(opt)
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
+        scaler.step(opt)
+        scaler.update()
         ema.update(model, step)
         step += 1
         done_here += 1
@@ -411,13 +514,15 @@ def train(
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             gens = _gather_generators(gen, world)
             if rank == 0:
+                more = {"scaler": scaler.state_dict()} if scaler.is_enabled() else {}
                 _save_checkpoint(
-                    ck, model, ema, opt, step, model_config, cfg, rng, gens, extra or {}
+                    ck, model, ema, opt, step, model_config, cfg, gens, {**(extra or {}), **more}
                 )
             if world > 1:
                 torch.distributed.barrier()  # a resumed rank reads what rank 0 wrote
         if stop_after is not None and done_here >= stop_after:
             break
+    del batches  # stops the loader's workers
     if bar is not None:
         bar.close()
     if rank == 0 and step >= cfg.steps:

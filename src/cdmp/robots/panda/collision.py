@@ -998,8 +998,8 @@ class SphereModel(torch.nn.Module):
         m = model or PandaModel()
         self.fk = TorchFK(m.chain)
         self.register_buffer("s_local", torch.as_tensor(m.s_local))
-        self.s_link = torch.as_tensor(m.s_link)
-        self.pairs = torch.as_tensor(m.pairs)
+        self.register_buffer("s_link", torch.as_tensor(m.s_link), persistent=False)
+        self.register_buffer("pairs", torch.as_tensor(m.pairs), persistent=False)
 
     def centres(self, q: torch.Tensor) -> torch.Tensor:
         """``q (..., 7)`` -> world sphere centres ``(..., S, 3)``."""

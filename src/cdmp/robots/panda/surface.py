@@ -74,6 +74,12 @@ class SurfacePoints:
         self.link = torch.as_tensor(link[pick])
         self.xyz = torch.as_tensor(xyz[pick])
 
+    def to(self, device) -> SurfacePoints:
+        """These points' kinematics on ``device`` (for a loss computed there)."""
+        self.fk = self.fk.to(device)
+        self.link, self.xyz = self.link.to(device), self.xyz.to(device)
+        return self
+
     def __call__(self, q):
         f = self.fk(q.double())[..., self.link, :, :]
         p = self.xyz.to(f.dtype)
