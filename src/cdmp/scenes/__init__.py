@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from cdmp.robots.disk2d import Disk2D
-from cdmp.scenes.nav2d import LAYOUTS, MAX_OBSTACLES, Nav2DConfig, problem_rng, sample_problem
+from cdmp.scenes.nav2d import LAYOUTS, MAX_OBSTACLES, MIXABLE, Nav2DConfig, problem_rng, sample_problem
 from cdmp.scenes.panda import PandaSceneConfig
 from cdmp.types import Box2D, Circle, Cuboid, Cylinder, Problem, ProblemSet, Sphere
 
@@ -41,6 +41,10 @@ class Nav2DDomain:
         d = asdict(self.config)
         if d["layout"] == "clutter":  # added later: older datasets keep their fingerprints
             del d["layout"]
+        if not d["mixture"]:  # the same
+            del d["mixture"]
+        else:
+            d["mixture"] = list(d["mixture"])
         return d
 
     def expert_config(self):
@@ -209,9 +213,17 @@ def _nav2d(layout: str):
     return lambda: Nav2DDomain(Nav2DConfig(layout=layout), f"nav2d-{layout}", MAX_OBSTACLES)
 
 
+def _nav2d_without(left_out: str):
+    """The mixture of every layout but one (a leave-one-layout-out training world)."""
+    mix = tuple(k for k in MIXABLE if k != left_out)
+    name = f"nav2d-mixed-no-{left_out}"
+    return lambda: Nav2DDomain(Nav2DConfig(layout="mixed", mixture=mix), name, MAX_OBSTACLES)
+
+
 DOMAINS = {
     "nav2d": Nav2DDomain,
     **{f"nav2d-{k}": _nav2d(k) for k in LAYOUTS if k != "clutter"},
+    **{f"nav2d-mixed-no-{k}": _nav2d_without(k) for k in MIXABLE},
     **{f"panda-{f}": _panda(f) for f in ("tabletop", "cubby", "merged-cubby", "dresser", "mixed")},
     "arm": ArmDomain,
 }

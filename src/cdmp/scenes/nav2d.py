@@ -5,7 +5,8 @@ pure function of its seed and index): ``clutter`` (the project's 2D benchmark: b
 circles anywhere), ``walls`` (long walls across the workspace, each with one or two gaps),
 ``rooms`` (a grid of rooms joined by doors, a little furniture), ``narrow`` (a barrier of
 blocks with gaps barely wider than the disk), ``dense`` (many small obstacles) and ``mixed``
-(one of those per problem)."""
+(one of those per problem; ``Nav2DConfig.mixture`` names which, e.g. all but one for a
+leave-one-layout-out split: the domains ``nav2d-mixed-no-<layout>``)."""
 
 from __future__ import annotations
 
@@ -33,10 +34,15 @@ class Nav2DConfig:
     endpoint_clearance: float = 0.01  # free space around start and goal, beyond the radius
     max_tries: int = 2000
     layout: str = "clutter"  # see the module's docstring (LAYOUTS)
+    mixture: tuple[str, ...] = ()  # the layouts "mixed" draws from, uniformly; (): all
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
             raise ValueError(f"unknown layout {self.layout!r} ({', '.join(LAYOUTS)})")
+        object.__setattr__(self, "mixture", tuple(self.mixture))  # a list from a manifest
+        bad = [m for m in self.mixture if m not in MIXABLE]
+        if bad:
+            raise ValueError(f"unknown layout {bad[0]!r} in the mixture ({', '.join(MIXABLE)})")
         if not 0 < self.min_obstacles <= self.max_obstacles:
             raise ValueError("need 0 < min_obstacles <= max_obstacles")
         if not 0 < self.min_size <= self.max_size:
@@ -170,7 +176,8 @@ def _dense(rng: np.random.Generator) -> list:
 
 
 GENERATORS = {"walls": _walls, "rooms": _rooms, "narrow": _narrow, "dense": _dense}
-LAYOUTS = ("clutter", *GENERATORS, "mixed")
+MIXABLE = ("clutter", *GENERATORS)
+LAYOUTS = (*MIXABLE, "mixed")
 MAX_OBSTACLES = 32  # the most any layout makes (rooms: up to 12 wall pieces + 4; dense: 30)
 
 
@@ -178,7 +185,7 @@ def _layout_obstacles(cfg: Nav2DConfig, rng: np.random.Generator) -> tuple[list,
     """One scene's obstacles and the layout it was drawn from."""
     layout = cfg.layout
     if layout == "mixed":
-        layout = str(rng.choice(["clutter", *GENERATORS]))
+        layout = str(rng.choice(list(cfg.mixture or MIXABLE)))
     if layout == "clutter":
         return _obstacles(cfg, rng), layout
     return GENERATORS[layout](rng), layout
