@@ -115,3 +115,20 @@ def test_rooms_are_joined_by_doors():
     solved = sum(expert.plan(d.sample(9, i).obstacles, d.sample(9, i).start,
                              d.sample(9, i).goal)[0] is not None for i in range(10))  # fmt: skip
     assert solved == 10
+
+
+def test_a_mixture_without_one_layout_never_draws_it_and_keeps_old_fingerprints():
+    from collections import Counter
+
+    from cdmp.scenes.nav2d import MIXABLE
+
+    d = make_domain("nav2d-mixed-no-walls")
+    seen = Counter((d.sample(5, i).tags[1:] or ["clutter"])[0] for i in range(60))
+    assert "walls" not in seen and set(seen) == set(MIXABLE) - {"walls"}
+    assert d.config_dict()["mixture"] == ["clutter", "rooms", "narrow", "dense"]
+    # the full mixture and the clutter domain write no "mixture" field (their datasets'
+    # fingerprints stay as they were)
+    assert "mixture" not in make_domain("nav2d-mixed").config_dict()
+    assert "mixture" not in make_domain("nav2d").config_dict()
+    with pytest.raises(ValueError, match="mixture"):
+        Nav2DConfig(layout="mixed", mixture=("clutter", "caves"))
