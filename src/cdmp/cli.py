@@ -933,11 +933,34 @@ def _quiet_exit() -> None:
     atexit.register(hush)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler's pre-emption, `timeout`, torchrun stopping a rank): unwound as
+    an interrupt is, so that worker pools are stopped and finished work is kept."""
+
+
+def _terminate_as_interrupt():
+    """Raise :class:`Terminated` on SIGTERM while a command runs (main thread only) -> the
+    previous handler, to put back."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def raise_terminated(signum, frame):
+        raise Terminated()
+
+    return signal.signal(signal.SIGTERM, raise_terminated)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     parser = build_parser()
     a = parser.parse_args(argv)
     if "ompl" in sys.modules or a.command in ("problems", "generate", "bench", "plan", "demo"):
         _quiet_exit()
+    previous = _terminate_as_interrupt()
     try:
         rc = a.func(a)
         sys.stdout.flush()  # here, so that a closed pipe is caught below
@@ -954,9 +977,13 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"cdmp: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("cdmp: interrupted (finished work is kept; rerun to resume)", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        what = "terminated" if isinstance(e, Terminated) else "interrupted"
+        print(f"cdmp: {what} (finished work is kept; rerun to resume)", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -166,3 +166,29 @@ def test_ray_tasks_make_the_same_bytes(tmp_path):
     for k in range(2):
         name = f"shard-{k:05d}.h5"
         assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "ray" / name).read_bytes()
+
+
+def test_sigterm_stops_the_workers_and_keeps_the_finished_shards(tmp_path):
+    """A scheduler's SIGTERM ends `cdmp generate` as an interrupt does: its worker pool is
+    stopped (no shard appears after it has gone) and a rerun finishes the dataset."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "d"
+    cmd = [sys.executable, "-m", "cdmp", "generate", "--num", "2000", "--seed", "2",
+           "--shard-size", "250", "--workers", "2", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not list(out.glob("shard-*.h5")) and time.time() - t0 < 60:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143 and "terminated" in err
+    left = sorted(out.glob("shard-*.h5"))
+    assert 0 < len(left) < 8
+    time.sleep(4)  # a shard takes about 1 s a worker here: an orphaned one would finish one
+    assert sorted(out.glob("shard-*.h5")) == left
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "(complete)" in again.stdout
