@@ -60,8 +60,12 @@ def _draw_ms(objective, batch_size: int, n: int = 3) -> float:
 def main() -> None:
     import torch
 
-    from cdmp.baselines.mpinets import CLOUD_DEFAULTS, MPiNetsConfig, MPiNetsObjective
-    from cdmp.baselines.mpinets import MPiNetsPolicy
+    from cdmp.baselines.mpinets import (
+        CLOUD_DEFAULTS,
+        MPiNetsConfig,
+        MPiNetsObjective,
+        MPiNetsPolicy,
+    )
     from cdmp.cascade.objectives import LowerObjective, TopObjective
     from cdmp.cascade.train import CascadeTrainConfig, cascade_config_for
     from cdmp.data.dataset import ExpertDataset
@@ -85,15 +89,15 @@ def main() -> None:
     dev = pick_device(a.device)
     precisions = (a.precision or ("fp32,auto" if dev.type == "cuda" else "fp32")).split(",")
     ds = ExpertDataset(_data(a))
-    tcfg = CascadeTrainConfig(scene_points=a.points[0], robot_points=a.points[1],
-                              **({"pointnet": tuple(a.pointnet)} if a.pointnet else {}))  # fmt: skip
+    net = {"pointnet": tuple(a.pointnet)} if a.pointnet else {}
+    tcfg = CascadeTrainConfig(scene_points=a.points[0], robot_points=a.points[1], **net)
     ccfg = cascade_config_for(ds, tcfg)
     data = TrainingData(ds, ccfg, states=ccfg.T + 1)
     robot = ds.domain.robot()
     mcfg = MPiNetsConfig(state_dim=robot.dof, obs="points", n_scene_points=a.points[0],
                          n_robot_points=a.points[1], lower=tuple(robot.lower),
                          upper=tuple(robot.upper), robot_model=robot.model_id,
-                         **({"pointnet": tuple(a.pointnet)} if a.pointnet else {}),
+                         **net,
                          **CLOUD_DEFAULTS)  # fmt: skip
     mdata = TrainingData(ds, mcfg, states=ccfg.T + 1)
 

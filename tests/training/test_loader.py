@@ -74,8 +74,9 @@ def nav2d_tiny(tmp_path_factory):
 def _small(**kw):
     from cdmp.cascade.train import CascadeTrainConfig
 
-    return CascadeTrainConfig(steps_per_level=3, batch_size=8, pool_problems=4, dims=(16, 32, 64),
-                              scene_points=64, robot_points=32, checkpoint_every=3, **kw)  # fmt: skip
+    return CascadeTrainConfig(steps_per_level=3, batch_size=8, pool_problems=4,
+                              dims=(16, 32, 64), scene_points=64, robot_points=32,
+                              checkpoint_every=3, **kw)  # fmt: skip
 
 
 def _losses(run):

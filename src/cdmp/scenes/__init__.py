@@ -12,7 +12,14 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from cdmp.robots.disk2d import Disk2D
-from cdmp.scenes.nav2d import LAYOUTS, MAX_OBSTACLES, MIXABLE, Nav2DConfig, problem_rng, sample_problem
+from cdmp.scenes.nav2d import (
+    LAYOUTS,
+    MAX_OBSTACLES,
+    MIXABLE,
+    Nav2DConfig,
+    problem_rng,
+    sample_problem,
+)
 from cdmp.scenes.panda import PandaSceneConfig
 from cdmp.types import Box2D, Circle, Cuboid, Cylinder, Problem, ProblemSet, Sphere
 
