@@ -150,3 +150,17 @@ def test_train_init_names_a_checkpoint_or_is_refused(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "--init" in err and "panda-cascade" in err
+
+
+def test_checkpoint_takes_a_bundled_name_or_is_refused(tmp_path, capsys):
+    """``--checkpoint`` takes a run folder or a bundled checkpoint's name, as ``--init`` does;
+    a name that is neither is an input error that lists the bundled ones."""
+    probs = tmp_path / "p.json"
+    assert main(["problems", "--num", "2", "--seed", "9", "--out", str(probs)]) == 0
+    args = ["plan", "--problems", str(probs), "--planner", "cascade-norepair",
+            "--out", str(tmp_path / "plans.json"), "--checkpoint"]  # fmt: skip
+    assert main([*args, "disk2d-cascade"]) == 0
+    capsys.readouterr()
+    assert main([*args, "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "--checkpoint" in err and "disk2d-cascade" in err

@@ -361,13 +361,10 @@ def _train(a) -> int:
     from cdmp.cascade.train import train_cascade, train_config_from_args
     from cdmp.training.loop import maybe_init_distributed
 
-    if a.init is not None and not Path(a.init).is_dir():
-        bundled = _bundled("checkpoints") / a.init
-        if not bundled.is_dir():
-            names = sorted(p.name for p in _bundled("checkpoints").iterdir() if p.is_dir())
-            raise InputError(a.init, f"no such checkpoint: a run folder or one of "
-                             f"{', '.join(names)}", field="--init")  # fmt: skip
-        a.init = str(bundled)
+    if a.init is not None:
+        from cdmp.planning import resolve_checkpoint
+
+        a.init = resolve_checkpoint(a.init, field="--init")
     if a.method != "cascade":
         from cdmp.baselines.train import train_baseline
 

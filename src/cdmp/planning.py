@@ -10,6 +10,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -102,6 +103,25 @@ def bundled_checkpoint(robot: str, method: str = "cascade") -> str:
     return str(path)
 
 
+def bundled_names() -> list[str]:
+    """The checkpoints shipped in the package, by name (``disk2d-cascade``, ...)."""
+    root = resources.files("cdmp") / "assets" / "checkpoints"
+    return sorted(p.name for p in root.iterdir() if p.is_dir())
+
+
+def resolve_checkpoint(value: str, field: str = "--checkpoint") -> str:
+    """A run folder as given, or the bundled checkpoint of that name (``disk2d-cascade-mixed``);
+    neither: refused with the names there are."""
+    if Path(value).is_dir():
+        return value
+    if value in bundled_names():
+        return str(resources.files("cdmp") / "assets" / "checkpoints" / value)
+    raise InputError(value, f"no such checkpoint: a run folder or one of "
+                     f"{', '.join(bundled_names())}", field=field)  # fmt: skip
+
+
 def checkpoint_path(options: PlannerOptions, robot: str, method: str, *names: str) -> str:
-    """``--checkpoint`` for this planner (by any of ``names``), else the bundled one."""
-    return options.checkpoint_for(*names) or bundled_checkpoint(robot, method)
+    """``--checkpoint`` for this planner (by any of ``names``: a run folder or a bundled
+    name), else the bundled one for ``robot`` and ``method``."""
+    given = options.checkpoint_for(*names)
+    return resolve_checkpoint(given) if given else bundled_checkpoint(robot, method)
