@@ -1,0 +1,66 @@
+"""The leave-one-layout-out table: each model's success per 2D layout, and for each model
+trained without one layout, its success there beside its success on the layouts it saw.
+
+    python benchmarks/layout_splits.py --problems data/nav2d-mixed-1231.json \\
+        --results clutter=bundled.json,mixture=mixed.json,no-walls=mixed-no-walls.json,...
+
+A label ``no-<layout>`` marks a model trained without that layout. Each results file's
+planners are all tabulated (``label/planner`` columns). Prints markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+
+
+def layout_of(tags: list[str]) -> str:
+    return tags[1] if len(tags) > 1 else "clutter"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--problems", required=True)
+    ap.add_argument("--results", required=True, help="label=results.json,...")
+    a = ap.parse_args()
+    lay = {p["id"]: layout_of(p.get("tags", [])) for p in json.load(open(a.problems))["problems"]}
+    layouts = sorted(set(lay.values()), key=lambda k: (k != "clutter", k))
+    cols: dict[str, dict[str, list[int]]] = {}
+    for item in a.results.split(","):
+        label, path = item.split("=", 1)
+        for planner, v in json.load(open(path))["planners"].items():
+            n = defaultdict(lambda: [0, 0])
+            for r in v["per_problem"]:
+                n[lay[r["id"]]][0] += bool(r["success"])
+                n[lay[r["id"]]][1] += 1
+            cols[f"{label}/{planner}"] = n
+
+    def pct(k, n):
+        return f"{100 * k / n:.1f} %" if n else "-"
+
+    print("| layout (problems) | " + " | ".join(cols) + " |")
+    print("| --- " * (len(cols) + 1) + "|")
+    for L in layouts:
+        n = next(iter(cols.values()))[L][1]
+        cells = []
+        for name, c in cols.items():
+            cell = pct(*c[L])
+            cells.append(f"**{cell}** (left out)" if name.startswith(f"no-{L}/") else cell)
+        print(f"| {L} ({n}) | " + " | ".join(cells) + " |")
+    print()
+    print("| model | left-out layout | its success there | on the layouts it saw | "
+          "the whole mixture's model there |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- |")
+    whole = next((c for name, c in cols.items() if name.startswith("mixture/cascade")), None)
+    for name, c in cols.items():
+        if not name.startswith("no-"):
+            continue
+        left = name.split("/")[0].removeprefix("no-")
+        seen = [sum(c[L][i] for L in layouts if L != left) for i in (0, 1)]
+        ref = pct(*whole[left]) if whole else "-"
+        print(f"| {name} | {left} | {pct(*c[left])} | {pct(*seen)} | {ref} |")
+
+
+if __name__ == "__main__":
+    main()
