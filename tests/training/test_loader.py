@@ -49,6 +49,18 @@ def test_precision_names_and_what_they_mean_on_each_device():
         TrainConfig(workers=-1)
 
 
+def test_loader_workers_share_the_nodes_cores_among_its_ranks(monkeypatch):
+    from cdmp.training.loop import loader_workers
+
+    monkeypatch.setattr("os.cpu_count", lambda: 16)
+    cuda = torch.device("cuda")
+    assert loader_workers(TrainConfig(), torch.device("cpu")) == 0
+    assert loader_workers(TrainConfig(), cuda) == 4
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "8")  # 2 cores a rank: one for it, one worker
+    assert loader_workers(TrainConfig(), cuda) == 1
+    assert loader_workers(TrainConfig(workers=3), cuda) == 3
+
+
 def test_fp16_scales_its_gradients_and_a_killed_run_resumes_with_the_scale(tmp_path):
     cfg = TrainConfig(steps=20, batch_size=16, lr=1e-2, warmup=2, log_every=5, checkpoint_every=10,
                       precision="fp16")  # fmt: skip

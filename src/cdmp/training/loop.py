@@ -93,11 +93,14 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
 
 
 def loader_workers(cfg: TrainConfig, device: torch.device) -> int:
+    """``cfg.workers``, or on CUDA up to 4, from this rank's share of the node's cores
+    (torchrun's ``LOCAL_WORLD_SIZE`` ranks share them), one left to the rank itself."""
     if cfg.workers is not None:
         return cfg.workers
     if device.type != "cuda":
         return 0
-    return max(0, min(4, (os.cpu_count() or 1) - 1))
+    cores = (os.cpu_count() or 1) // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    return max(0, min(4, cores - 1))
 
 
 def step_rng(seed: int, step: int) -> np.random.Generator:
