@@ -18,8 +18,23 @@ def family(tags: list[str]) -> str:
     return name + ("+neutral" if any(t.startswith("neutral") for t in tags) else "")
 
 
-def main() -> None:
+def counts(per_problem: list[dict], fam: dict[str, str]):
+    """Per family of the valid problems: ``(problems, successes, plans its check passed
+    that collide)``, each ``{family: int}``."""
     from cdmp.evaluation.bench import passed_check
+
+    n, k, lied = defaultdict(int), defaultdict(int), defaultdict(int)
+    for r in per_problem:
+        if not r.get("valid", True):
+            continue
+        f = fam.get(r["id"], "-")
+        n[f] += 1
+        k[f] += bool(r["success"])
+        lied[f] += passed_check(r) and not r["collision_free"]
+    return n, k, lied
+
+
+def main() -> None:
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--problems", required=True)
@@ -28,14 +43,7 @@ def main() -> None:
     fam = {p["id"]: family(p.get("tags", [])) for p in json.load(open(a.problems))["problems"]}
     for path in a.results.split(","):
         for name, v in json.load(open(path))["planners"].items():
-            n, k, lied = defaultdict(int), defaultdict(int), defaultdict(int)
-            for r in v["per_problem"]:
-                if not r.get("valid", True):
-                    continue
-                f = fam.get(r["id"], "-")
-                n[f] += 1
-                k[f] += bool(r["success"])
-                lied[f] += passed_check(r) and not r["collision_free"]
+            n, k, lied = counts(v["per_problem"], fam)
             cells = [f"{f} {k[f]}/{n[f]} ({100 * k[f] / n[f]:.0f} %)" for f in sorted(n)]
             print(f"{name}: " + "; ".join(cells))
             if any(lied.values()):

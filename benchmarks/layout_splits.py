@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections import defaultdict
+
+from by_family import counts  # benchmarks/, beside this script
 
 
 def layout_of(tags: list[str]) -> str:
+    """A nav2d problem's layout: its second tag (clutter, the benchmark's, has none)."""
     return tags[1] if len(tags) > 1 else "clutter"
 
 
@@ -26,15 +28,12 @@ def main() -> None:
     a = ap.parse_args()
     lay = {p["id"]: layout_of(p.get("tags", [])) for p in json.load(open(a.problems))["problems"]}
     layouts = sorted(set(lay.values()), key=lambda k: (k != "clutter", k))
-    cols: dict[str, dict[str, list[int]]] = {}
+    cols: dict[str, dict[str, tuple[int, int]]] = {}  # {column: {layout: (successes, n)}}
     for item in a.results.split(","):
         label, path = item.split("=", 1)
         for planner, v in json.load(open(path))["planners"].items():
-            n = defaultdict(lambda: [0, 0])
-            for r in v["per_problem"]:
-                n[lay[r["id"]]][0] += bool(r["success"])
-                n[lay[r["id"]]][1] += 1
-            cols[f"{label}/{planner}"] = n
+            n, k, _ = counts(v["per_problem"], lay)
+            cols[f"{label}/{planner}"] = {L: (k[L], n[L]) for L in layouts}
 
     def pct(k, n):
         return f"{100 * k / n:.1f} %" if n else "-"

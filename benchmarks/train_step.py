@@ -60,12 +60,7 @@ def _draw_ms(objective, batch_size: int, n: int = 3) -> float:
 def main() -> None:
     import torch
 
-    from cdmp.baselines.mpinets import (
-        CLOUD_DEFAULTS,
-        MPiNetsConfig,
-        MPiNetsObjective,
-        MPiNetsPolicy,
-    )
+    from cdmp.baselines.mpinets import MPiNetsObjective, MPiNetsPolicy, mpinets_config_for
     from cdmp.cascade.objectives import LowerObjective, TopObjective
     from cdmp.cascade.train import CascadeTrainConfig, cascade_config_for
     from cdmp.data.dataset import ExpertDataset
@@ -93,12 +88,7 @@ def main() -> None:
     tcfg = CascadeTrainConfig(scene_points=a.points[0], robot_points=a.points[1], **net)
     ccfg = cascade_config_for(ds, tcfg)
     data = TrainingData(ds, ccfg, states=ccfg.T + 1)
-    robot = ds.domain.robot()
-    mcfg = MPiNetsConfig(state_dim=robot.dof, obs="points", n_scene_points=a.points[0],
-                         n_robot_points=a.points[1], lower=tuple(robot.lower),
-                         upper=tuple(robot.upper), robot_model=robot.model_id,
-                         **net,
-                         **CLOUD_DEFAULTS)  # fmt: skip
+    mcfg = mpinets_config_for(ds, tuple(a.points), tcfg.pointnet)  # as `cdmp train` has it
     mdata = TrainingData(ds, mcfg, states=ccfg.T + 1)
 
     def make(method):

@@ -9,6 +9,7 @@ import argparse
 import json
 import os
 import sys
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
@@ -935,31 +936,35 @@ class Terminated(KeyboardInterrupt):
     an interrupt is, so that worker pools are stopped and finished work is kept."""
 
 
-def _terminate_as_interrupt():
-    """Raise :class:`Terminated` on SIGTERM while a command runs (main thread only) -> the
-    previous handler, to put back."""
+@contextmanager
+def _sigterm_as_interrupt():
+    """While a command runs, SIGTERM raises :class:`Terminated` (main thread only); the
+    previous handler is put back after."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
-        return None
+        yield
+        return
 
     def raise_terminated(signum, frame):
         raise Terminated()
 
-    return signal.signal(signal.SIGTERM, raise_terminated)
+    previous = signal.signal(signal.SIGTERM, raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def main(argv: list[str] | None = None) -> int:
-    import signal
-
     parser = build_parser()
     a = parser.parse_args(argv)
     if "ompl" in sys.modules or a.command in ("problems", "generate", "bench", "plan", "demo"):
         _quiet_exit()
-    previous = _terminate_as_interrupt()
     try:
-        rc = a.func(a)
+        with _sigterm_as_interrupt():
+            rc = a.func(a)
         sys.stdout.flush()  # here, so that a closed pipe is caught below
         return rc
     except BrokenPipeError:  # `cdmp check F.json | head`: the reader has all it wanted
@@ -978,9 +983,6 @@ def main(argv: list[str] | None = None) -> int:
         what = "terminated" if isinstance(e, Terminated) else "interrupted"
         print(f"cdmp: {what} (finished work is kept; rerun to resume)", file=sys.stderr)
         return 143 if isinstance(e, Terminated) else 130
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -328,6 +328,31 @@ class MPiNetsPlanner:
         return PlanResult(traj, record=rec)
 
 
+def mpinets_config_for(
+    dataset,
+    points: tuple[int, int] = (4096, 2048),
+    pointnet: tuple[int, int, int] = POINTNET_DEFAULT,
+    loss_points: int = 1024,
+) -> MPiNetsConfig:
+    """The policy's config for ``dataset``'s robot (what ``cdmp train --method mpinets``
+    trains): an image for the disk, a labelled cloud of ``points`` (obstacle, robot) else."""
+    robot = dataset.domain.robot()
+    obs = "image" if robot.name == "disk2d" else "points"
+    return MPiNetsConfig(
+        state_dim=robot.dof,
+        obs=obs,
+        n_scene_points=points[0],
+        n_robot_points=points[1],
+        pointnet=tuple(pointnet),
+        n_loss_points=loss_points,
+        lower=tuple(robot.lower),
+        upper=tuple(robot.upper),
+        radius=float(getattr(robot, "radius", 0.0)),
+        robot_model=getattr(robot, "model_id", None),
+        **({} if obs == "image" else CLOUD_DEFAULTS),
+    )
+
+
 def train_mpinets(
     data_dir,
     out,
@@ -354,22 +379,8 @@ def train_mpinets(
 
     ds = ExpertDataset(data_dir)
     ds.check_robot_model()
-    robot = ds.domain.robot()
     t = ds.column("trajectory").shape[1] - 1
-    obs = "image" if robot.name == "disk2d" else "points"
-    cfg = MPiNetsConfig(
-        state_dim=robot.dof,
-        obs=obs,
-        n_scene_points=points[0],
-        n_robot_points=points[1],
-        pointnet=tuple(pointnet),
-        n_loss_points=loss_points,
-        lower=tuple(robot.lower),
-        upper=tuple(robot.upper),
-        radius=float(getattr(robot, "radius", 0.0)),
-        robot_model=getattr(robot, "model_id", None),
-        **({} if obs == "image" else CLOUD_DEFAULTS),
-    )
+    cfg = mpinets_config_for(ds, points, pointnet, loss_points)
     rows = None if limit is None else np.arange(min(limit, len(ds)))
     data = TrainingData(ds, cfg, rows=rows, states=t + 1)
     model = MPiNetsPolicy(cfg)

@@ -426,8 +426,9 @@ def train(
     # diffusion steps) is each rank's own
     if cfg.batch_size % world:
         raise ValueError(f"batch size {cfg.batch_size} is not divisible by {world} ranks")
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0]))
-    gen = torch.Generator().manual_seed(int(rng.integers(2**62)) + rank)
+    # the torch stream's seed (the batches have theirs: step_rng)
+    first = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0])).integers(2**62)
+    gen = torch.Generator().manual_seed(int(first) + rank)
     step = 0
     ck = out / "checkpoint"
     if (ck / "config.json").exists():
