@@ -81,6 +81,8 @@ def main() -> None:
     ap.add_argument("--device", default=None)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
+    if a.steps < 5:
+        ap.error("--steps must be at least 5 (3 are warm-up, the rest timed)")
     dev = pick_device(a.device)
     precisions = (a.precision or ("fp32,auto" if dev.type == "cuda" else "fp32")).split(",")
     ds = ExpertDataset(_data(a))
