@@ -197,7 +197,18 @@ SAMPLING_OPTIONS = (
     "check_margin",
     "check_image",
     "check_spacing",
+    "check_mesh",
 )
+
+
+def _on_off(text: str) -> bool:
+    """``on``/``off`` (also true/false, yes/no, 1/0) -> bool, for argparse."""
+    v = text.strip().lower()
+    if v in ("on", "true", "yes", "1"):
+        return True
+    if v in ("off", "false", "no", "0"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected on or off, got {text!r}")
 
 
 def sampling_overrides(a) -> dict:
@@ -580,6 +591,15 @@ def _learned_options(s) -> None:
         "included) the observation check looks at the scene with (0: the network's input "
         "cloud; default: the checkpoint's); it lets nothing through, each sphere asking for "
         "what the grid needs on top of --check-margin, every motion certified",
+    )
+    g.add_argument(
+        "--check-mesh",
+        type=_on_off,
+        default=None,
+        metavar="{on,off}",
+        help="point clouds, a robot whose spheres cover its meshes (MoveIt's Panda): what the "
+        "spheres flag against the check's grid is settled by the mesh triangles they hold, "
+        "against each grid point's supporting plane (default: the checkpoint's; off)",
     )
     g.add_argument(
         "--check-margin",

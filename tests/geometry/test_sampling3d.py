@@ -63,3 +63,21 @@ def test_a_ball_touching_an_obstacle_has_a_grid_point_within_radius_plus_its_mar
         if shape.type == "cuboid":  # flat faces: far less than the plain bound
             assert cover.margins(np.array([0.05]))[0] < 0.55 * cover.rho
     assert worst > 0.0  # some balls are not touched by a grid point: the margin is needed
+
+
+@pytest.mark.parametrize("shape", SHAPES, ids=lambda o: o.type)
+def test_each_grid_point_s_normal_is_a_supporting_plane_of_its_obstacle(shape):
+    """The mesh layer's premise: the whole (convex) primitive lies on the inner side of the
+    plane through each grid point with its normal, and the normal is a unit vector."""
+    from cdmp.geometry.sampling3d import surface_grid_normals
+
+    g = np.random.default_rng(1)
+    pts, nrm = surface_grid_normals([shape], 0.03)
+    np.testing.assert_array_equal(pts, surface_grid([shape], 0.03))
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-12)
+    x = _on_surface(shape, 4000, g)
+    side = np.einsum("ij,kj->ik", nrm, x) - np.einsum("ij,ij->i", nrm, pts)[:, None]
+    assert side.max() <= 1e-9
+    # and it points outward: a step along it leaves the primitive
+    out = sdf_np(Scene3D.from_obstacles([shape]), pts + 1e-3 * nrm)
+    assert (out > 0).all()

@@ -324,3 +324,55 @@ def test_with_moveits_panda_a_sampled_motion_asks_the_robots_own_check_at_its_sa
     np.testing.assert_array_equal([fn(a, b) for a, b in zip(qa, qb)], want)
     np.testing.assert_array_equal(check.paths_valid(np.stack([qa, qb], axis=1))[:, 0], want)
     assert 0 < sum(want) < len(want)
+
+
+def test_the_mesh_layer_lets_no_collision_through_and_frees_what_the_spheres_cannot():
+    """MoveIt's Panda (spheres that cover its meshes, fat near contact) on the check's grid
+    with its supporting normals, against the exact check (the meshes): near the problems'
+    starts and goals, where contact is close by design, no colliding state is called free
+    and no certified motion collides, and the mesh layer frees states and motions the
+    spheres alone refuse (at least half of those)."""
+    from cdmp.learned.observe import check_cover, check_points_normals
+
+    g = np.random.default_rng(5)
+    panda = Panda()
+    d = make_domain("panda-mixed")
+    totals = dict(free=0, spheres=0, mesh=0, missed=0, moves=0, moves_spheres=0,
+                  moves_mesh=0, moves_missed=0)  # fmt: skip
+    for i in range(3):
+        p = d.sample(31, i)
+        pts, nrm = check_points_normals(None, p, 0.02)
+        cover = check_cover(p, 0.02, pts)
+        ends = np.stack([p.start, p.goal])
+        spheres = CloudChecker(pts, panda, 0.001, ends, cover)
+        mesh = CloudChecker(pts, panda, 0.001, ends, cover, nrm)
+        assert mesh.mesh_layer and not spheres.mesh_layer
+        truth = panda.bind(p.obstacles)
+        q = np.repeat(ends, 60, axis=0) + g.normal(0, 0.04, (120, 7))
+        want = truth.states_valid(q)
+        got = mesh.states_valid(q)
+        totals["free"] += want.sum()
+        totals["spheres"] += spheres.states_valid(q).sum()
+        totals["mesh"] += got.sum()
+        totals["missed"] += (got & ~want).sum()
+        qa = q[got][:40]
+        qb = qa + g.normal(0, 0.08, qa.shape)
+        ok = truth.motions_valid(qa, qb)
+        cert = mesh.motions_valid(qa, qb)
+        totals["moves"] += ok.sum()
+        totals["moves_spheres"] += spheres.motions_valid(qa, qb).sum()
+        totals["moves_mesh"] += cert.sum()
+        totals["moves_missed"] += (cert & ~ok).sum()
+    assert totals["missed"] == 0 and totals["moves_missed"] == 0, totals
+    # it frees at least half of the free states the spheres alone refuse
+    assert totals["mesh"] - totals["spheres"] > 0.5 * (totals["free"] - totals["spheres"]), totals
+    assert totals["moves_mesh"] > totals["moves_spheres"], totals
+
+
+def test_a_grid_keeps_the_order_it_sorted_its_points_by():
+    from cdmp.learned.cloud_kernels import PointGrid
+
+    pts = np.random.default_rng(2).uniform(-1, 1, (500, 3))
+    for grid in (PointGrid.build(pts), PointGrid.build_reference(pts)):
+        np.testing.assert_array_equal(grid.points, pts[grid.order])
+    np.testing.assert_array_equal(PointGrid.build(pts).order, PointGrid.build_reference(pts).order)

@@ -154,6 +154,12 @@ class SamplingConfig:
     # through, at any check_margin >= 0. A problem that brings its own cloud is checked on all
     # of its points, each sphere asking for check_margin plus the cloud's estimated gaps.
     check_spacing: float = 0.0
+    # point clouds on the check's grid, a robot whose spheres cover its meshes (MoveIt's
+    # Panda): what the spheres flag is settled by the mesh triangles they hold against each
+    # grid point's supporting plane (CloudChecker's mesh layer: as safe, far less strict near
+    # contact, but 5-10x slower there: off by default, since the fallback's search does less
+    # in its budget with it; docs/panda.md)
+    check_mesh: bool = False
     # cascade-fallback: refine the candidates (when none passes) before falling back; off
     # where the fallback does more with that time (the Panda's: measured on validation)
     fallback_refine: bool = True
@@ -177,6 +183,9 @@ class SamplingConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ValueError(f"sampling {name} must be an integer >= {low}, got {v!r}")
+        if not isinstance(self.check_mesh, bool):
+            raise ValueError(f"sampling check_mesh must be true or false, got "
+                             f"{self.check_mesh!r}")  # fmt: skip
         if not isinstance(self.fallback_refine, bool):
             raise ValueError(f"sampling fallback_refine must be true or false, got "
                              f"{self.fallback_refine!r}")  # fmt: skip

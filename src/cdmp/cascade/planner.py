@@ -19,7 +19,7 @@ from cdmp.learned.frame import frame_for, into_frame, plan_back
 from cdmp.learned.observe import (
     TruthChecker,
     check_cover,
-    check_points,
+    check_points_normals,
     observe,
     observed_checker,
     violations,
@@ -181,16 +181,17 @@ class CascadePlanner:
                     sp.observed_guidance,
                 )  # fmt: skip
         with rec.stage("check"):
-            seen = None  # a point cloud model's check (and refinement) looks for itself
+            seen = normals = None  # a point cloud model's check (and refinement) looks itself
             if c.cfg.obs != "image" and (self.check != "truth" or self.variant.refine):
-                seen = check_points(obs, problem, sp.check_spacing)
+                seen, normals = check_points_normals(obs, problem, sp.check_spacing)
             if self.check == "truth":
                 checker = TruthChecker(robot, problem)
             else:
                 cover = (check_cover(problem, sp.check_spacing, seen) if seen is not None
                          else None)  # fmt: skip
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin, problem,
-                                           sp.check_image, seen, cover)  # fmt: skip
+                                           sp.check_image, seen, cover,
+                                           normals if sp.check_mesh else None)  # fmt: skip
         field = None
         if self.variant.refine:  # the observation's distance field, made when first needed
             made: list = []

@@ -45,11 +45,14 @@ def _segment(a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray:
     return a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
 
 
-def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
-    """One primitive's surface grid (world frame) -> ``(n, 3)``: every point of the surface
-    within ``spacing / sqrt(2)`` of one (measured along the surface, so also in space), and
-    the edges (a box's, a cylinder's rims) sampled no more than ``spacing`` apart, corners
-    included (:class:`GridCover`)."""
+def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """One primitive's surface grid (world frame) -> ``(points (n, 3), normals (n, 3))``:
+    every point of the surface within ``spacing / sqrt(2)`` of one (measured along the
+    surface, so also in space), and the edges (a box's, a cylinder's rims) sampled no more
+    than ``spacing`` apart, corners included (:class:`GridCover`). Each point's normal is an
+    outward unit normal of a plane that supports the primitive there (on an edge or a rim,
+    the mean of its faces' normals): the primitive is convex, so it lies wholly on the
+    plane's inner side."""
     if isinstance(o, Sphere):  # a latitude-longitude grid, rows spaced along the meridian
         rows = max(1, int(np.ceil(np.pi * o.radius / spacing)))
         pts = []
@@ -59,10 +62,11 @@ def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
             ph = (np.arange(ring) + 0.5) / ring * 2 * np.pi
             pts.append(np.c_[np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph),
                              np.full(ring, np.cos(th))])  # fmt: skip
-        return np.asarray(o.center) + o.radius * np.concatenate(pts)
+        unit = np.concatenate(pts)
+        return np.asarray(o.center) + o.radius * unit, unit
     r = quat_to_matrix(o.quaternion)
     if isinstance(o, Cuboid):
-        loc = []
+        loc, nrm = [], []
         for axis, (u, v) in enumerate(((1, 2), (0, 2), (0, 1))):
             uv = _grid(o.size[u], o.size[v], spacing)
             for sign in (1.0, -1.0):
@@ -70,6 +74,8 @@ def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
                 f[:, u], f[:, v] = uv[:, 0], uv[:, 1]
                 f[:, axis] = sign * o.size[axis] / 2
                 loc.append(f)
+                nrm.append(np.zeros((len(uv), 3)))
+                nrm[-1][:, axis] = sign
         h = np.asarray(o.size, dtype=np.float64) / 2
         for axis in range(3):  # the 12 edges, each from corner to corner
             for su in (1.0, -1.0):
@@ -80,12 +86,16 @@ def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
                     b = a.copy()
                     a[axis], b[axis] = -h[axis], h[axis]
                     loc.append(_segment(a, b, spacing))
-        loc = np.concatenate(loc)
+                    n = np.zeros(3)
+                    n[u], n[v] = su / np.sqrt(2.0), sv / np.sqrt(2.0)
+                    nrm.append(np.tile(n, (len(loc[-1]), 1)))
+        loc, nrm = np.concatenate(loc), np.concatenate(nrm)
     else:  # cylinder: the side unrolled, and each cap's square cells, those past the rim on it
         rad, h = o.radius, o.height
         side = _grid(2 * np.pi * rad, h, spacing)
         th = side[:, 0] / rad
         loc = [np.c_[rad * np.cos(th), rad * np.sin(th), side[:, 1]]]
+        nrm = [np.c_[np.cos(th), np.sin(th), np.zeros(len(th))]]
         cap = _grid(2 * rad, 2 * rad, spacing)
         d = np.linalg.norm(cap, axis=1)
         cap = cap[d < rad + spacing]
@@ -93,19 +103,32 @@ def _surface_grid(o: Obstacle, spacing: float) -> np.ndarray:
         n_rim = max(3, int(np.ceil(2 * np.pi * rad / spacing)))
         ph = np.arange(n_rim) / n_rim * 2 * np.pi
         for z in (h / 2, -h / 2):
+            up = np.sign(z)
             loc.append(np.c_[cap, np.full(len(cap), z)])
+            nrm.append(np.tile([0.0, 0.0, up], (len(cap), 1)))
             loc.append(np.c_[rad * np.cos(ph), rad * np.sin(ph), np.full(n_rim, z)])  # the rim
-        loc = np.concatenate(loc)
-    return loc @ r.T + np.asarray(o.center)
+            nrm.append(np.c_[np.cos(ph), np.sin(ph), np.full(n_rim, up)] / np.sqrt(2.0))
+        loc, nrm = np.concatenate(loc), np.concatenate(nrm)
+    return loc @ r.T + np.asarray(o.center), nrm @ r.T
 
 
 def surface_grid(obstacles: Sequence[Obstacle], spacing: float) -> np.ndarray:
     """An even grid on every obstacle's surface, edges and corners -> ``(M, 3)``: each point
     of every surface lies within ``spacing / sqrt(2)`` of a grid point; what that promises a
     sphere check: :class:`GridCover`."""
+    return surface_grid_normals(obstacles, spacing)[0]
+
+
+def surface_grid_normals(
+    obstacles: Sequence[Obstacle], spacing: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`surface_grid` with each point's outward normal -> ``(points (M, 3), normals
+    (M, 3))``: the normal of a plane through the point that supports its obstacle (a depth
+    camera's surface normal; on an edge or a rim, one within its faces' normal cone)."""
     if not len(obstacles):
-        return np.zeros((0, 3))
-    return np.concatenate([_surface_grid(o, spacing) for o in obstacles])
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    parts = [_surface_grid(o, spacing) for o in obstacles]
+    return np.concatenate([p for p, _ in parts]), np.concatenate([n for _, n in parts])
 
 
 @dataclass(frozen=True)

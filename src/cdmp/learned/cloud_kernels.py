@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from cdmp.robots.panda.collision import _sphere_centres, _valid_one, resolve_nb
+from cdmp.robots.panda.collision import _sphere_centres, _tri_point_dist2, _valid_one, resolve_nb
 from cdmp.robots.panda.kinematics import link_frames_nb
 
 
@@ -42,6 +42,7 @@ class PointGrid:
     dims: np.ndarray  # (3,) int64 cells per axis
     cell: float
     clear: np.ndarray  # (C,) m
+    order: np.ndarray | None = None  # (M,) int64: ``points = input[order]``
 
     @staticmethod
     def build(points: np.ndarray, cell: float = 0.04) -> PointGrid:
@@ -51,8 +52,8 @@ class PointGrid:
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if not len(pts):
             return PointGrid._empty(pts, cell)
-        out, start, lo, dims, clear = _grid_build_nb(pts, float(cell))
-        return PointGrid(out, start, lo, dims, float(cell), clear)
+        out, start, lo, dims, clear, order = _grid_build_nb(pts, float(cell))
+        return PointGrid(out, start, lo, dims, float(cell), clear, order)
 
     @staticmethod
     def build_reference(points: np.ndarray, cell: float = 0.04) -> PointGrid:
@@ -72,12 +73,12 @@ class PointGrid:
         np.cumsum(counts, out=start[1:])
         edt = distance_transform_edt(counts.reshape(tuple(dims)) == 0) * cell
         clear = (edt - cell * np.sqrt(3.0)).ravel()
-        return PointGrid(pts[order], start, lo, dims, float(cell), clear)
+        return PointGrid(pts[order], start, lo, dims, float(cell), clear, order)
 
     @staticmethod
     def _empty(pts: np.ndarray, cell: float) -> PointGrid:
         return PointGrid(pts, np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64), cell,
-                         np.full(1, np.inf))  # fmt: skip
+                         np.full(1, np.inf), np.zeros(0, np.int64))  # fmt: skip
 
     def arrays(self) -> tuple:
         return self.points, self.start, self.lo, self.dims, self.cell, self.clear
@@ -88,7 +89,8 @@ _FAR = 1e30  # a squared distance no cell has (no occupied cell on the line yet)
 
 @nb.njit(cache=True)
 def _grid_build_nb(pts, cell):
-    """:meth:`PointGrid.build`'s arrays ``(points sorted by cell, start, lo, dims, clear)``."""
+    """:meth:`PointGrid.build`'s arrays ``(points sorted by cell, start, lo, dims, clear,
+    order)``."""
     n = pts.shape[0]
     lo = pts[0].copy()
     hi = pts[0].copy()
@@ -112,9 +114,11 @@ def _grid_build_nb(pts, cell):
         start[c + 1] += start[c]
     fill = start[:-1].copy()
     out = np.empty_like(pts)
+    order = np.empty(n, np.int64)
     for i in range(n):  # a stable counting sort
         c = flat[i]
         out[fill[c]] = pts[i]
+        order[fill[c]] = i
         fill[c] += 1
     # squared distance (in cells) from each cell to the nearest occupied one, one axis at a
     # time (Felzenszwalb and Huttenlocher's lower envelope of parabolas)
@@ -141,7 +145,7 @@ def _grid_build_nb(pts, cell):
     diag = cell * np.sqrt(3.0)
     for c in range(cells):
         clear[c] = np.sqrt(d2[c]) * cell - diag
-    return out, start, lo, dims, clear
+    return out, start, lo, dims, clear, order
 
 
 @nb.njit(cache=True, inline="always")
@@ -268,14 +272,123 @@ def _link_gap(f, ball, s_link, k, margins, lo, dims, cell, clear):
 
 
 @nb.njit(cache=True)
+def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, mesh, world):
+    """The mesh under sphere ``k`` (link frame ``f``, centre ``c`` placed, radius ``r``)
+    against the points that carry supporting normals (``mesh``: ``observe._mesh_arrays``): a
+    certificate that it keeps ``mm`` clear of the obstacles, capped at ``look`` (> 0: clear).
+
+    Every surface point ``y`` of an obstacle lies within ``rho`` of a point ``g`` whose
+    plane ``n . (x - g) = 0`` supports the (convex) obstacle. A part ``P`` of the mesh is
+    ``mm`` clear of what ``g`` covers if ``P`` lies beyond that plane by more than ``mm``
+    (then it is beyond the whole obstacle), or more than ``rho + mm`` from ``g``. So the
+    pair ``(P, g)`` gets ``max(n . (x - g) - mm`` least over ``P``, ``|x - g| - rho - mm``
+    least over ``P)``, with ``P`` the sphere itself, else the hull of the vertices of the
+    triangles the sphere holds (beyond the plane; its distance at least its extent along
+    ``c - g``), else each of those triangles (the
+    spheres cover the mesh, so a part of the mesh within ``mm`` of an obstacle lies in a
+    sphere within ``r + rho + mm`` of some ``g``: the pairs looked at). Each term moves at
+    most as fast as the mesh does (1-Lipschitz), so the least of them is a clearance that
+    conservative advancement can spend; points farther than ``r + rho + mm + look`` give
+    more than ``look``. ``world``: buffers for the hull vertices and triangles placed."""
+    normals, tris, t_start, t_index, rho, hull, h_start, t_ball = mesh
+    w_hull, w_tri, w_ball = world
+    reach = r + rho + mm + look
+    best = look
+    hull_placed = False
+    tris_placed = False
+    n_t = t_start[k + 1] - t_start[k]
+    n_h = h_start[k + 1] - h_start[k]
+    i0 = max(0, int(np.floor((cx - reach - lo[0]) / cell)))
+    i1 = min(dims[0] - 1, int(np.floor((cx + reach - lo[0]) / cell)))
+    j0 = max(0, int(np.floor((cy - reach - lo[1]) / cell)))
+    j1 = min(dims[1] - 1, int(np.floor((cy + reach - lo[1]) / cell)))
+    k0 = max(0, int(np.floor((cz - reach - lo[2]) / cell)))
+    k1 = min(dims[2] - 1, int(np.floor((cz + reach - lo[2]) / cell)))
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            base = (i * dims[1] + j) * dims[2]
+            for c in range(base + k0, base + k1 + 1):
+                for p in range(start[c], start[c + 1]):
+                    gx, gy, gz = points[p, 0], points[p, 1], points[p, 2]
+                    dx, dy, dz = cx - gx, cy - gy, cz - gz
+                    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    if d >= reach:
+                        continue
+                    nx, ny, nz = normals[p, 0], normals[p, 1], normals[p, 2]
+                    ball = d - r - rho - mm
+                    v = max(nx * dx + ny * dy + nz * dz - r - mm, ball)
+                    if v >= best:
+                        continue
+                    if not hull_placed:
+                        for m in range(n_h):
+                            w_hull[m, 0], w_hull[m, 1], w_hull[m, 2] = _placed(
+                                f, hull[h_start[k] + m])
+                        hull_placed = True
+                    pl = np.inf  # the hull beyond the plane
+                    for m in range(n_h):
+                        pl = min(pl, nx * (w_hull[m, 0] - gx) + ny * (w_hull[m, 1] - gy)
+                                 + nz * (w_hull[m, 2] - gz))  # fmt: skip
+                    v = max(v, pl - mm)
+                    if v >= best:
+                        continue
+                    # the hull's distance from g, at least its extent along g -> c
+                    sep = np.inf
+                    ux, uy, uz = dx / max(d, 1e-12), dy / max(d, 1e-12), dz / max(d, 1e-12)
+                    for m in range(n_h):
+                        sep = min(sep, ux * (w_hull[m, 0] - gx) + uy * (w_hull[m, 1] - gy)
+                                  + uz * (w_hull[m, 2] - gz))  # fmt: skip
+                    v = max(v, sep - rho - mm)
+                    if v >= best:
+                        continue
+                    if not tris_placed:  # the sphere's triangles, placed once per call
+                        for m in range(n_t):
+                            t = tris[t_index[t_start[k] + m]]
+                            for a in range(3):
+                                for b in range(3):
+                                    w_tri[m, a, b] = (f[b, 0] * t[a, 0] + f[b, 1] * t[a, 1]
+                                                      + f[b, 2] * t[a, 2] + f[b, 3])  # fmt: skip
+                            tb = t_ball[t_index[t_start[k] + m]]
+                            w_ball[m, 0], w_ball[m, 1], w_ball[m, 2] = _placed(f, tb)
+                            w_ball[m, 3] = tb[3]
+                        tris_placed = True
+                    low = np.inf  # the least over the triangles, while it can matter
+                    for m in range(n_t):
+                        bx, by, bz = w_ball[m, 0] - gx, w_ball[m, 1] - gy, w_ball[m, 2] - gz
+                        far = np.sqrt(bx * bx + by * by + bz * bz) - w_ball[m, 3] - rho - mm
+                        if far >= min(best, low):
+                            continue  # its bounding ball is far enough: so is the triangle
+                        w = w_tri[m]
+                        tp = min(nx * (w[0, 0] - gx) + ny * (w[0, 1] - gy) + nz * (w[0, 2] - gz),
+                                 nx * (w[1, 0] - gx) + ny * (w[1, 1] - gy) + nz * (w[1, 2] - gz),
+                                 nx * (w[2, 0] - gx) + ny * (w[2, 1] - gy) + nz * (w[2, 2] - gz))
+                        tp -= mm
+                        if tp >= min(best, low):
+                            continue
+                        tv = max(tp, np.sqrt(_tri_point_dist2(w, gx, gy, gz)) - rho - mm)
+                        if tv < low:
+                            low = tv
+                            if low <= v:
+                                break
+                    v = max(v, low)
+                    if v < best:
+                        best = v
+                        if best <= 0.0:
+                            return best
+    return best
+
+
+@nb.njit(cache=True)
 def _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames) -> bool:
-    """Every sphere of ``q`` more than its radius + ``margins`` from the points; a link
-    whose bounding ball ``balls[link] (4,)`` (link frame) is that clear of them everywhere
-    settles its spheres at once (spheres sorted by link)."""
+    """Every sphere of ``q`` more than its radius + ``margins[:S]`` from the points, or,
+    where one is not and the grid has a mesh layer, the mesh it holds ``margins[S + s]``
+    clear of the obstacles by :func:`_mesh_value`; a link whose bounding ball ``balls[link]
+    (4,)`` (link frame) is clear of the points everywhere settles its spheres at once
+    (spheres sorted by link)."""
     origin, parent, joint, kind, axis, scale, offset = kin
-    points, start, lo, dims, cell, clear = grid
+    points, start, lo, dims, cell, clear, mesh, world = grid
     link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
     k, n = 0, s_link.shape[0]
+    on = mesh[0].shape[0] > 0
     while k < n:
         li = s_link[k]
         f = frames[li]
@@ -285,7 +398,10 @@ def _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames) -> bool:
                 cx, cy, cz = _placed(f, s_local[s])
                 if _touches(cx, cy, cz, s_local[s, 3] + margins[s], points, start, lo, dims,
                             cell, clear):  # fmt: skip
-                    return False
+                    if not on or _mesh_value(f, s, cx, cy, cz, s_local[s, 3], margins[n + s],
+                                             1e-12, points, start, lo, dims, cell, mesh,
+                                             world) <= 0.0:  # fmt: skip
+                        return False
         k = k1
     return True
 
@@ -296,7 +412,7 @@ def cloud_states_clear_nb(q, kin, s_link, s_local, balls, margin, grid, n_links,
     """``q (N, dof)`` -> ``(N,)``: every sphere more than radius + its margin from the points
     (``ends (E, dof)``, ``relief (E, S)``: module docstring)."""
     frames = np.empty((n_links, 3, 4))
-    margins = np.empty(s_link.shape[0])
+    margins = np.empty(margin.shape[0])
     out = np.empty(q.shape[0], dtype=np.bool_)
     for i in range(q.shape[0]):
         _margins(q[i], margin, ends, relief, near, margins)
@@ -309,7 +425,7 @@ def sphere_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
     """``q (dof,)`` -> each sphere's clearance ``(S,)`` (distance to the nearest point less
     its radius), at most ``cap``."""
     origin, parent, joint, kind, axis, scale, offset = kin
-    points, start, lo, dims, cell, clear = grid
+    points, start, lo, dims, cell, clear, mesh, world = grid
     frames = np.empty((n_links, 3, 4))
     centres = np.empty((s_link.shape[0], 3))
     _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
@@ -320,6 +436,25 @@ def sphere_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
         d2 = _nearest2(centres[s, 0], centres[s, 1], centres[s, 2], r + cap, points, start, lo,
                        dims, cell, -1.0)  # fmt: skip
         out[s] = min(cap, np.sqrt(d2) - r)
+    return out
+
+
+@nb.njit(cache=True)
+def mesh_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
+    """``q (dof,)`` -> each sphere's mesh certificate ``(S,)`` (:func:`_mesh_value` with no
+    margin), at most ``cap``; ``cap`` for every sphere when the grid has no mesh layer."""
+    origin, parent, joint, kind, axis, scale, offset = kin
+    points, start, lo, dims, cell, clear, mesh, world = grid
+    frames = np.empty((n_links, 3, 4))
+    link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
+    out = np.full(s_link.shape[0], cap)
+    if mesh[0].shape[0] == 0:
+        return out
+    for s in range(s_link.shape[0]):
+        f = frames[s_link[s]]
+        cx, cy, cz = _placed(f, s_local[s])
+        out[s] = min(cap, _mesh_value(f, s, cx, cy, cz, s_local[s, 3], 0.0, cap, points,
+                                      start, lo, dims, cell, mesh, world))  # fmt: skip
     return out
 
 
@@ -351,7 +486,7 @@ def cloud_paths_clear_nb(trajs, counts, kin, s_link, s_local, balls, margin, gri
     both its ends are clear."""
     m_, h, dof = trajs.shape
     frames = np.empty((n_links, 3, 4))
-    margins = np.empty(s_link.shape[0])
+    margins = np.empty(margin.shape[0])
     q = np.empty(dof)
     out = np.zeros((m_, h - 1), dtype=np.bool_)
     for m in range(m_):
@@ -388,7 +523,7 @@ def cloud_sampled_motions_nb(qa, qb, resolution, kin, s_link, s_local, balls, ma
     frames = np.empty((n_links, 3, 4))
     w = np.empty((own[7].shape[0], 3))
     lb = np.empty((n_links, 3))
-    margins = np.empty(s_link.shape[0])
+    margins = np.empty(margin.shape[0])
     q = np.empty(dof)
     out = np.ones(qa.shape[0], dtype=np.bool_)
     for i in range(qa.shape[0]):
@@ -422,7 +557,7 @@ def cloud_motion_resolve_nb(qa, qb, resolution, first, kin, s_link, s_local, bal
     frames = np.empty((n_links, 3, 4))
     w = np.empty((own[7].shape[0], 3))
     lb = np.empty((n_links, 3))
-    margins = np.empty(s_link.shape[0])
+    margins = np.empty(margin.shape[0])
     lo, hi = own[16], own[17]
     d = 0.0
     for j in range(dof):
@@ -457,16 +592,20 @@ def _clear_on(qa, dq, t, q, args) -> bool:
 
 
 @nb.njit(cache=True)
-def _advance(q, dq, speed, link_speed, kin, s_link, s_local, balls, margins, grid, frames,
-             cap) -> float:  # fmt: skip
+def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, margins, grid,
+             frames, cap) -> float:  # fmt: skip
     """How far a straight motion may go from ``q`` along ``dq`` (a share of ``dq``, at most
     ``cap``) with every sphere certainly more than its radius + margin from the points: a
     sphere closes on them at most at ``speed[s]`` per unit of the motion (its joints' reach,
     and its margin's growth away from an end), so a clearance ``c`` lasts ``c / speed[s]``.
-    ``-1.0`` when a sphere touches at ``q``."""
+    Where that is not enough and the grid has a mesh layer, the sphere's mesh certificate
+    (:func:`_mesh_value`) lasts its value over ``mspeed[s]`` (how fast the link's mesh
+    moves, and its margin grows), whichever lasts longer. ``-1.0`` when a sphere touches at
+    ``q`` (and its mesh is not certified clear)."""
     origin, parent, joint, kind, axis, scale, offset = kin
-    points, start, lo, dims, cell, clear = grid
+    points, start, lo, dims, cell, clear, mesh, world = grid
     link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
+    on = mesh[0].shape[0] > 0
     ds = cap
     k, n = 0, s_link.shape[0]
     while k < n:
@@ -483,35 +622,58 @@ def _advance(q, dq, speed, link_speed, kin, s_link, s_local, balls, margins, gri
             if c <= 0.0 or c < ds * speed[s]:  # the cell's bound is not enough: the points
                 look = req + ds * speed[s]  # farther than this cannot shorten the step
                 d2 = _nearest2(cx, cy, cz, look, points, start, lo, dims, cell, req * req)
-                if d2 <= req * req:
-                    return -1.0
-                dist = np.sqrt(d2)
-                if dist >= look:
-                    continue  # nothing within reach of this step
-                c = dist - req
-            if c < ds * speed[s]:
-                ds = c / speed[s]
+                if d2 > req * req:
+                    dist = np.sqrt(d2)
+                    if dist >= look:
+                        continue  # nothing within reach of this step
+                    c = dist - req
+                else:
+                    c = -1.0  # the sphere touches: only its mesh can pass it
+            if c >= ds * speed[s]:
+                continue
+            step = c / speed[s] if c > 0.0 else -1.0
+            if on:  # the mesh it holds may last longer
+                v = _mesh_value(f, s, cx, cy, cz, s_local[s, 3], margins[n + s],
+                                ds * mspeed[s], points, start, lo, dims, cell, mesh, world)
+                if v > 0.0:
+                    step = max(step, v / mspeed[s])
+            if step <= 0.0:
+                return -1.0
+            if step < ds:
+                ds = step
         k = k1
     return ds
 
 
 @nb.njit(cache=True)
 def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid, n_links, ends,
-                               relief, near, reach, min_step, resolution):  # fmt: skip
+                               relief, near, reach, link_reach, min_step,
+                               resolution):  # fmt: skip
     """Straight motions ``qa[i] -> qb[i] (N, dof)`` certified clear of the points by
     conservative advancement -> ``(N,)`` bool: from each state the motion advances as far
     as the spheres' clearance certainly lasts (:func:`_advance`), so nothing between the
     states it stops at comes within radius + margin of a point; it fails where a sphere
     touches, or where the advance falls below ``min_step`` rad (largest joint), a graze that
-    close. ``reach (S, dof)``: how far each sphere moves per radian of each joint. A motion
+    close. ``reach (S, dof)``: how far each sphere moves per radian of each joint;
+    ``link_reach (L, dof)``: each link's mesh points (for the mesh layer). A motion
     is first sampled at ``resolution`` (rad), coarse to fine: one that touches at a sample
     fails at once (advancement could not pass it either, only slower)."""
     dof = qa.shape[1]
     n_s = s_link.shape[0]
     frames = np.empty((n_links, 3, 4))
-    margins = np.empty(n_s)
+    margins = np.empty(margin.shape[0])
     speed = np.empty(n_s)
+    mspeed = np.empty(n_s)
     link_speed = np.empty(n_links)
+    mesh_speed = np.empty(n_links)
+    # how fast each margin can grow away from an end, per unit of a motion's largest joint:
+    # from the lowest relief (which may be below 0) to the whole margin over ``near``
+    grow = np.empty(margin.shape[0])
+    for s in range(margin.shape[0]):
+        low = 0.0
+        for e in range(relief.shape[0]):
+            low = min(low, relief[e, s])
+        grow[s] = (margin[s] - low) / near
     q = np.empty(dof)
     dq = np.empty(dof)
     out = np.zeros(qa.shape[0], dtype=np.bool_)
@@ -521,12 +683,19 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
             dq[j] = qb[i, j] - qa[i, j]
             d = max(d, abs(dq[j]))
         link_speed[:] = 0.0
+        for li in range(n_links):  # a link's mesh points (and so its spheres' triangles)
+            v = 0.0
+            for j in range(dof):
+                v += link_reach[li, j] * abs(dq[j])
+            mesh_speed[li] = v
         for s in range(n_s):
-            v = margin[s] / near * d  # the margin grows away from an end at most this fast
+            v = grow[s] * d  # the margin grows away from an end at most this fast
             for j in range(dof):
                 v += reach[s, j] * abs(dq[j])
             speed[s] = v
             link_speed[s_link[s]] = max(link_speed[s_link[s]], v)
+            mspeed[s] = (max(v - grow[s] * d, mesh_speed[s_link[s]])
+                         + grow[n_s + s] * d if margin.shape[0] > n_s else v)  # fmt: skip
         n = _count(d, resolution)
         args = (margin, ends, relief, near, margins, kin, s_link, s_local, balls, grid, frames)
         hit = not (_clear_on(qa[i], dq, 0.0, q, args) and _clear_on(qa[i], dq, 1.0, q, args))
@@ -549,8 +718,8 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
             for j in range(dof):
                 q[j] = qa[i, j] + t * dq[j]
             _margins(q, margin, ends, relief, near, margins)
-            ds = _advance(q, dq, speed, link_speed, kin, s_link, s_local, balls, margins, grid,
-                          frames, 1.0 - t)  # fmt: skip
+            ds = _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls,
+                          margins, grid, frames, 1.0 - t)  # fmt: skip
             if ds >= 1.0 - t:
                 out[i] = True
                 break

@@ -16,7 +16,12 @@ import numba as nb
 import numpy as np
 
 from cdmp.geometry import Scene2D, render_occupancy
-from cdmp.geometry.sampling3d import GridCover, scene_points, scene_points_rows, surface_grid
+from cdmp.geometry.sampling3d import (
+    GridCover,
+    scene_points,
+    scene_points_rows,
+    surface_grid_normals,
+)
 from cdmp.types import Obstacle, Problem
 
 
@@ -361,11 +366,20 @@ class CloudChecker:
         margin: float = 0.01,
         ends: np.ndarray | None = None,
         cover: GridCover | None = None,
+        normals: np.ndarray | None = None,
     ):
         """``ends (E, 7)``: the problem's start and goal (free by contract, and perhaps
         nearer a surface than the margin): at one a sphere asks only for half the clearance
-        it has there, and for its whole margin from :attr:`NEAR` away on."""
-        from cdmp.learned.cloud_kernels import PointGrid, sphere_clearances_nb
+        it has there, and for its whole margin from :attr:`NEAR` away on. ``normals (M,
+        3)``: each point's supporting normal (:func:`check_points_normals`), with a
+        ``cover``: a robot whose spheres cover its meshes (MoveIt's Panda) then has what its
+        spheres flag settled by the mesh triangles they hold (the mesh layer,
+        :func:`~cdmp.learned.cloud_kernels._mesh_value`), each keeping ``margin`` clear."""
+        from cdmp.learned.cloud_kernels import (
+            PointGrid,
+            mesh_clearances_nb,
+            sphere_clearances_nb,
+        )
 
         m = robot.model
         # a link no joint moves (the base) is where it is in every state: its contact with
@@ -380,10 +394,14 @@ class CloudChecker:
                         else np.full(len(radii), float(margin)))  # fmt: skip
         self.cover = cover
         pts = obstacle_points(points)
+        layer = normals is not None and cover is not None and getattr(robot, "exact", False)
+        rho = cover.rho if layer else 0.0
         # points no sphere can come within its margin of, in any configuration, are dropped
-        far = m.max_extent + float(self.margins.max(initial=0.0))
-        self.points = pts = pts[np.einsum("ij,ij->i", pts, pts) <= far * far]
+        far = m.max_extent + max(float(self.margins.max(initial=0.0)), rho + margin)
+        keep = np.einsum("ij,ij->i", pts, pts) <= far * far
+        self.points = pts = pts[keep]
         self.grid = PointGrid.build(pts, self.CELL)
+        self.mesh_layer = layer and len(pts) > 0
         self.robot = robot
         self.alone = robot.bind([])
         self.margin = margin
@@ -392,7 +410,8 @@ class CloudChecker:
         # the plan's states alone (False: the screening's, for ranking)
         self.own_checked = True
         self.resolution = robot.resolution  # rad, between a sampled motion's states
-        grid = self.grid.arrays()
+        grid = self.grid.arrays() + (_mesh_arrays(m, moving, normals, keep, self.grid, rho)
+                                     if self.mesh_layer else _no_mesh(len(s_link)))  # fmt: skip
         ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64)
         self.ends = ends.reshape(-1, 7)
         cap = float(self.margins.max(initial=0.0))
@@ -405,9 +424,21 @@ class CloudChecker:
         clear = relief.reshape(len(self.ends), len(s_link))
         relief = np.where(clear >= 0.0, 0.5 * clear, clear - self.END_SLACK)
         self.relief = np.clip(relief, -0.9 * radii, self.margins)
-        self._args = (kin, s_link, s_local, m.link_ball, self.margins, grid, len(m.origin),
-                      self.ends, self.relief, self.NEAR)  # fmt: skip
+        # the mesh layer's margin (each sphere's mesh keeps ``margin`` clear), relieved at
+        # the ends the same way from its certificate there
+        mesh_margin = np.full(len(s_link), float(margin))
+        mesh = np.array([mesh_clearances_nb(e, kin, s_link, s_local, float(margin), grid,
+                                            len(m.origin)) for e in self.ends])  # fmt: skip
+        mesh = mesh.reshape(len(self.ends), len(s_link))
+        mesh = np.where(mesh >= 0.0, 0.5 * mesh, mesh - self.END_SLACK)
+        mesh_relief = np.clip(mesh, -(radii + rho + margin), mesh_margin)
+        self._args = (kin, s_link, s_local, m.link_ball,
+                      np.concatenate([self.margins, mesh_margin]), grid, len(m.origin),
+                      self.ends, np.ascontiguousarray(np.concatenate([self.relief, mesh_relief],
+                                                                     axis=1)),
+                      self.NEAR)  # fmt: skip
         self._reach = np.ascontiguousarray(m.reach[moving])
+        self._link_reach = np.ascontiguousarray(m.link_reach, dtype=np.float64)
         self._known: dict[bytes, bool] = {}  # motion (its two states' bytes) -> valid
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
@@ -456,8 +487,8 @@ class CloudChecker:
 
         if not len(self.points):
             return np.ones(len(qa), bool)
-        return cloud_motions_certified_nb(qa, qb, *self._args, self._reach, CERTIFIED_MIN_STEP,
-                                          self.resolution)  # fmt: skip
+        return cloud_motions_certified_nb(qa, qb, *self._args, self._reach, self._link_reach,
+                                          CERTIFIED_MIN_STEP, self.resolution)  # fmt: skip
 
     def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
         """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
@@ -608,6 +639,48 @@ class CloudChecker:
         return c
 
 
+def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarray, grid,
+                 rho: float) -> tuple:  # fmt: skip
+    """The kernels' mesh layer for the ``moving`` spheres: ``((normals (M, 3) in the grid's
+    order, triangles (T, 3, 3) link frames, start (S + 1,), index (K,), rho, hull vertices
+    (H, 3) link frames, hull start (S + 1,), triangles' bounding balls (T, 4)), buffers)``:
+    each sphere's triangles (:attr:`PandaModel.sphere_triangles`) and the vertices of their
+    convex hull."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    tris, start, index = model.sphere_triangles
+    lists = [index[start[k]:start[k + 1]] for k in np.nonzero(moving)[0]]
+    t_start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
+    t_index = (np.concatenate(lists) if lists else np.zeros(0)).astype(np.int64)
+    hulls = []
+    for x in lists:
+        v = np.unique(tris[x].reshape(-1, 3), axis=0)
+        try:
+            v = v[ConvexHull(v).vertices] if len(v) >= 4 else v
+        except QhullError:  # flat or degenerate: all of its vertices
+            pass
+        hulls.append(v)
+    h_start = np.concatenate([[0], np.cumsum([len(v) for v in hulls])]).astype(np.int64)
+    hull = np.concatenate(hulls) if hulls else np.zeros((0, 3))
+    centre = tris.mean(axis=1)
+    ball = np.c_[centre, np.linalg.norm(tris - centre[:, None], axis=2).max(axis=1)]
+    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)[keep][grid.order]
+    longest = max(1, int(np.diff(t_start).max(initial=0)))
+    widest = max(1, int(np.diff(h_start).max(initial=0)))
+    return ((np.ascontiguousarray(nrm), np.ascontiguousarray(tris, dtype=np.float64), t_start,
+             t_index, float(rho), np.ascontiguousarray(hull, dtype=np.float64), h_start,
+             np.ascontiguousarray(ball)),
+            (np.empty((widest, 3)), np.empty((longest, 3, 3)), np.empty((longest, 4))))  # fmt: skip
+
+
+def _no_mesh(n_spheres: int) -> tuple:
+    """:func:`_mesh_arrays` of no layer (the kernels skip it)."""
+    none = np.zeros(n_spheres + 1, np.int64)
+    return ((np.zeros((0, 3)), np.zeros((0, 3, 3)), none, np.zeros(0, np.int64), 0.0,
+             np.zeros((0, 3)), none, np.zeros((0, 4))),
+            (np.empty((1, 3)), np.empty((1, 3, 3)), np.empty((1, 4))))  # fmt: skip
+
+
 def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarray:
     """The observation a model of config ``cfg`` takes (``cfg.obs``: ``"image"`` of
     ``cfg.image_size`` pixels, or ``"points"``: a labelled cloud of ``cfg.n_scene_points`` +
@@ -618,17 +691,26 @@ def observe(problem: Problem, robot, cfg, rng: np.random.Generator) -> np.ndarra
 
 
 def check_points(obs: np.ndarray, problem: Problem | None, spacing: float) -> np.ndarray:
+    """:func:`check_points_normals` without the normals."""
+    return check_points_normals(obs, problem, spacing)[0]
+
+
+def check_points_normals(
+    obs: np.ndarray, problem: Problem | None, spacing: float
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The obstacle points ``(M, 3)`` a point-cloud check is made on: a problem's own cloud
     whole (the network sees a resampled ``n_scene_points`` of it), else for ``spacing`` > 0
     an even grid of that spacing on the scene's surfaces (the sensor looked at more closely
     than the network's input: 4,096 random points over a 3 x 3 m floor leave gaps of 3 cm
     and more, room for a finger to slip through; the grid leaves none wider than
-    ``spacing / sqrt(2)``), else the network's observation ``obs``."""
+    ``spacing / sqrt(2)``), else the network's observation ``obs``. With each point's
+    supporting normal ``(M, 3)`` for the grid (a depth camera's normals; what the mesh layer
+    of :class:`CloudChecker` needs), None for a cloud (its normals are not known)."""
     if problem is not None and problem.pointcloud is not None:
-        return obstacle_points(problem.pointcloud)
+        return obstacle_points(problem.pointcloud), None
     if spacing > 0 and problem is not None:
-        return surface_grid(problem.obstacles, spacing)
-    return obstacle_points(obs)
+        return surface_grid_normals(problem.obstacles, spacing)
+    return obstacle_points(obs), None
 
 
 def check_cover(
@@ -652,6 +734,7 @@ def check_cover(
 def observed_checker(
     obs: np.ndarray, robot, cfg, margin: float, problem: Problem | None = None, image: int = 0,
     points: np.ndarray | None = None, cover: GridCover | None = None,
+    normals: np.ndarray | None = None,
 ):  # fmt: skip
     """A checker against what the robot sees (``obs`` from :func:`observe`), asking for
     ``margin`` of clearance. ``image`` > 0: a 2D check on its own rendering of the scene at
@@ -659,7 +742,8 @@ def observed_checker(
     a margin of two thirds of its pixel); a problem that brings its own point cloud is
     checked on the observation itself (a sparse cloud leaves gaps in a fine raster). A point
     cloud model is checked on ``points`` when given (:func:`check_points`, with what they
-    promise: ``cover``, :func:`check_cover`), else on ``obs``."""
+    promise: ``cover``, :func:`check_cover`; their ``normals``, for the mesh layer), else on
+    ``obs``."""
     if cfg.obs == "image":
         radius = float(getattr(robot, "radius", 0.0))
         step = 0.0
@@ -670,4 +754,4 @@ def observed_checker(
             obs = observe_image(problem, robot.bounds, image)
         return ImageChecker.from_image(obs, robot.bounds, radius, margin, step)
     ends = None if problem is None else np.stack([problem.start, problem.goal])
-    return CloudChecker(obs if points is None else points, robot, margin, ends, cover)
+    return CloudChecker(obs if points is None else points, robot, margin, ends, cover, normals)
