@@ -321,8 +321,8 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
                         continue
                     if not hull_placed:
                         for m in range(n_h):
-                            w_hull[m, 0], w_hull[m, 1], w_hull[m, 2] = _placed(
-                                f, hull[h_start[k] + m])
+                            hx, hy, hz = _placed(f, hull[h_start[k] + m])
+                            w_hull[m, 0], w_hull[m, 1], w_hull[m, 2] = hx, hy, hz
                         hull_placed = True
                     pl = np.inf  # the hull beyond the plane
                     for m in range(n_h):
@@ -360,7 +360,8 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
                         w = w_tri[m]
                         tp = min(nx * (w[0, 0] - gx) + ny * (w[0, 1] - gy) + nz * (w[0, 2] - gz),
                                  nx * (w[1, 0] - gx) + ny * (w[1, 1] - gy) + nz * (w[1, 2] - gz),
-                                 nx * (w[2, 0] - gx) + ny * (w[2, 1] - gy) + nz * (w[2, 2] - gz))
+                                 nx * (w[2, 0] - gx) + ny * (w[2, 1] - gy)
+                                 + nz * (w[2, 2] - gz))  # fmt: skip
                         tp -= mm
                         if tp >= min(best, low):
                             continue
@@ -634,7 +635,8 @@ def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, marg
             step = c / speed[s] if c > 0.0 else -1.0
             if on:  # the mesh it holds may last longer
                 v = _mesh_value(f, s, cx, cy, cz, s_local[s, 3], margins[n + s],
-                                ds * mspeed[s], points, start, lo, dims, cell, mesh, world)
+                                ds * mspeed[s], points, start, lo, dims, cell, mesh,
+                                world)  # fmt: skip
                 if v > 0.0:
                     step = max(step, v / mspeed[s])
             if step <= 0.0:

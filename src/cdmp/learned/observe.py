@@ -649,7 +649,7 @@ def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarra
     from scipy.spatial import ConvexHull, QhullError
 
     tris, start, index = model.sphere_triangles
-    lists = [index[start[k]:start[k + 1]] for k in np.nonzero(moving)[0]]
+    lists = [index[start[k] : start[k + 1]] for k in np.nonzero(moving)[0]]
     t_start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
     t_index = (np.concatenate(lists) if lists else np.zeros(0)).astype(np.int64)
     hulls = []
