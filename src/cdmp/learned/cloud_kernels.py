@@ -185,16 +185,23 @@ def _envelope(f, m, g, v, z):
 
 
 @nb.njit(cache=True, inline="always")
+def _cells_within(x, y, z, rad, lo, dims, cell):
+    """The grid's cell index ranges (inclusive, clipped) that hold every point within
+    ``rad`` of ``(x, y, z)`` -> ``(i0, i1, j0, j1, k0, k1)``."""
+    return (max(0, int(np.floor((x - rad - lo[0]) / cell))),
+            min(dims[0] - 1, int(np.floor((x + rad - lo[0]) / cell))),
+            max(0, int(np.floor((y - rad - lo[1]) / cell))),
+            min(dims[1] - 1, int(np.floor((y + rad - lo[1]) / cell))),
+            max(0, int(np.floor((z - rad - lo[2]) / cell))),
+            min(dims[2] - 1, int(np.floor((z + rad - lo[2]) / cell))))  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
 def _nearest2(x, y, z, rad, points, start, lo, dims, cell, enough2) -> float:
     """The least squared distance from ``(x, y, z)`` to the points of the cells within
     ``rad`` of it (inf when there are none); it stops at the first within ``enough2``."""
     best = np.inf
-    i0 = max(0, int(np.floor((x - rad - lo[0]) / cell)))
-    i1 = min(dims[0] - 1, int(np.floor((x + rad - lo[0]) / cell)))
-    j0 = max(0, int(np.floor((y - rad - lo[1]) / cell)))
-    j1 = min(dims[1] - 1, int(np.floor((y + rad - lo[1]) / cell)))
-    k0 = max(0, int(np.floor((z - rad - lo[2]) / cell)))
-    k1 = min(dims[2] - 1, int(np.floor((z + rad - lo[2]) / cell)))
+    i0, i1, j0, j1, k0, k1 = _cells_within(x, y, z, rad, lo, dims, cell)
     for i in range(i0, i1 + 1):
         for j in range(j0, j1 + 1):
             base = (i * dims[1] + j) * dims[2]
@@ -298,12 +305,7 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
     tris_placed = False
     n_t = t_start[k + 1] - t_start[k]
     n_h = h_start[k + 1] - h_start[k]
-    i0 = max(0, int(np.floor((cx - reach - lo[0]) / cell)))
-    i1 = min(dims[0] - 1, int(np.floor((cx + reach - lo[0]) / cell)))
-    j0 = max(0, int(np.floor((cy - reach - lo[1]) / cell)))
-    j1 = min(dims[1] - 1, int(np.floor((cy + reach - lo[1]) / cell)))
-    k0 = max(0, int(np.floor((cz - reach - lo[2]) / cell)))
-    k1 = min(dims[2] - 1, int(np.floor((cz + reach - lo[2]) / cell)))
+    i0, i1, j0, j1, k0, k1 = _cells_within(cx, cy, cz, reach, lo, dims, cell)
     for i in range(i0, i1 + 1):
         for j in range(j0, j1 + 1):
             base = (i * dims[1] + j) * dims[2]
