@@ -198,6 +198,7 @@ SAMPLING_OPTIONS = (
     "check_image",
     "check_spacing",
     "check_mesh",
+    "search_spheres",
 )
 
 
@@ -600,6 +601,14 @@ def _learned_options(s) -> None:
         help="point clouds, a robot whose spheres cover its meshes (MoveIt's Panda): what the "
         "spheres flag against the check's grid is settled by the mesh triangles they hold, "
         "against each grid point's supporting plane (default: the checkpoint's; off)",
+    )
+    g.add_argument(
+        "--search-spheres",
+        default=None,
+        choices=["urdf", "fitted", ""],
+        help="with --check-mesh on: the spheres the fallback's tree search checks with instead "
+        "of the full check (urdf: the spherized URDF's, tight, promising nothing; '': the "
+        "check's own); its path is certified by the full check (default: the checkpoint's: '')",
     )
     g.add_argument(
         "--check-margin",

@@ -376,3 +376,35 @@ def test_a_grid_keeps_the_order_it_sorted_its_points_by():
     for grid in (PointGrid.build(pts), PointGrid.build_reference(pts)):
         np.testing.assert_array_equal(grid.points, pts[grid.order])
     np.testing.assert_array_equal(PointGrid.build(pts).order, PointGrid.build_reference(pts).order)
+
+
+def test_the_mesh_layer_is_a_sampling_setting_and_a_search_may_use_other_spheres():
+    """``check_mesh`` and ``search_spheres`` are checked sampling settings; with the layer,
+    ``search_spheres`` gives the tree search a check on those spheres (no layer), while the
+    checker itself certifies with its own."""
+    import pytest
+
+    from cdmp.cascade.model import SamplingConfig
+    from cdmp.learned.observe import check_cover, check_points_normals, observed_checker
+
+    with pytest.raises(ValueError, match="check_mesh"):
+        SamplingConfig().override({"check_mesh": 1})
+    with pytest.raises(ValueError, match="search_spheres"):
+        SamplingConfig().override({"search_spheres": "vamp"})
+    assert SamplingConfig().check_mesh is False
+
+    class Cfg:
+        obs = "points"
+
+    panda = Panda()
+    p = make_domain("panda-mixed").sample(31, 0)
+    pts, nrm = check_points_normals(None, p, 0.02)
+    cover = check_cover(p, 0.02, pts)
+    plain = observed_checker(None, panda, Cfg, 0.001, p, 0, pts, cover, nrm)
+    assert plain.mesh_layer and plain.search is None
+    assert len(plain.for_search().robot.model.s_link) == len(panda.model.s_link)
+    tight = observed_checker(None, panda, Cfg, 0.001, p, 0, pts, cover, nrm, "urdf")
+    search = tight.for_search()
+    assert search.sampled and not search.mesh_layer
+    assert len(search.robot.model.s_link) != len(panda.model.s_link)
+    assert observed_checker(None, panda, Cfg, 0.001, p, 0, pts, cover, None, "urdf").search is None

@@ -160,6 +160,10 @@ class SamplingConfig:
     # contact, but 5-10x slower there: off by default, since the fallback's search does less
     # in its budget with it; docs/panda.md)
     check_mesh: bool = False
+    # with the mesh layer: the sphere set the fallback's tree search checks with instead
+    # ("urdf": the spherized URDF's, tight, not conservative; "": the check's own), its path
+    # certified by the full check
+    search_spheres: str = ""
     # cascade-fallback: refine the candidates (when none passes) before falling back; off
     # where the fallback does more with that time (the Panda's: measured on validation)
     fallback_refine: bool = True
@@ -183,6 +187,9 @@ class SamplingConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ValueError(f"sampling {name} must be an integer >= {low}, got {v!r}")
+        if self.search_spheres not in ("", "urdf", "fitted"):
+            raise ValueError(f"sampling search_spheres must be '', 'urdf' or 'fitted', got "
+                             f"{self.search_spheres!r}")  # fmt: skip
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip

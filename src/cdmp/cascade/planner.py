@@ -191,7 +191,8 @@ class CascadePlanner:
                          else None)  # fmt: skip
                 checker = observed_checker(obs, robot, c.cfg, sp.check_margin, problem,
                                            sp.check_image, seen, cover,
-                                           normals if sp.check_mesh else None)  # fmt: skip
+                                           normals if sp.check_mesh else None,
+                                           sp.search_spheres)  # fmt: skip
         field = None
         if self.variant.refine:  # the observation's distance field, made when first needed
             made: list = []

@@ -594,6 +594,11 @@ def _clear_on(qa, dq, t, q, args) -> bool:
     return _state_clear(q, kin, s_link, s_local, balls, margins, grid, frames)
 
 
+# m: the most a mesh certificate is asked to prove in one step of an advancement (a larger
+# one visits more points and triangles for a step that near contact is short anyway)
+MESH_LOOK = 0.01
+
+
 @nb.njit(cache=True)
 def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, margins, grid,
              frames, cap) -> float:  # fmt: skip
@@ -637,8 +642,8 @@ def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, marg
             step = c / speed[s] if c > 0.0 else -1.0
             if on:  # the mesh it holds may last longer
                 v = _mesh_value(f, s, cx, cy, cz, s_local[s, 3], margins[n + s],
-                                ds * mspeed[s], points, start, lo, dims, cell, mesh,
-                                world)  # fmt: skip
+                                min(ds * mspeed[s], MESH_LOOK), points, start, lo, dims,
+                                cell, mesh, world)  # fmt: skip
                 if v > 0.0:
                     step = max(step, v / mspeed[s])
             if step <= 0.0:

@@ -439,6 +439,8 @@ class CloudChecker:
                       self.NEAR)  # fmt: skip
         self._reach = np.ascontiguousarray(m.reach[moving])
         self._link_reach = np.ascontiguousarray(m.link_reach, dtype=np.float64)
+        # a cheaper check a tree search may use instead (its path certified by this one)
+        self.search: CloudChecker | None = None
         self._known: dict[bytes, bool] = {}  # motion (its two states' bytes) -> valid
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
@@ -622,9 +624,12 @@ class CloudChecker:
     def for_search(self) -> CloudChecker:
         """The same check with motions sampled at the robot's resolution, the robot's own
         collisions tested at the samples (not certified: several times cheaper): for a tree
-        search, whose path the full check certifies after (:meth:`OMPLExpert.plan_checked`)."""
+        search, whose path the full check certifies after (:meth:`OMPLExpert.plan_checked`).
+        With :attr:`search`, that check's instead."""
         import copy
 
+        if self.search is not None:
+            return self.search.for_search()
         c = copy.copy(self)
         c.sampled = True
         return c
@@ -734,7 +739,7 @@ def check_cover(
 def observed_checker(
     obs: np.ndarray, robot, cfg, margin: float, problem: Problem | None = None, image: int = 0,
     points: np.ndarray | None = None, cover: GridCover | None = None,
-    normals: np.ndarray | None = None,
+    normals: np.ndarray | None = None, search_spheres: str = "",
 ):  # fmt: skip
     """A checker against what the robot sees (``obs`` from :func:`observe`), asking for
     ``margin`` of clearance. ``image`` > 0: a 2D check on its own rendering of the scene at
@@ -743,7 +748,9 @@ def observed_checker(
     checked on the observation itself (a sparse cloud leaves gaps in a fine raster). A point
     cloud model is checked on ``points`` when given (:func:`check_points`, with what they
     promise: ``cover``, :func:`check_cover`; their ``normals``, for the mesh layer), else on
-    ``obs``."""
+    ``obs``. ``search_spheres`` (with the mesh layer): the sphere set a tree search checks
+    with instead (e.g. ``urdf``, the spherized URDF's: tight, not conservative), its path
+    certified by the full check."""
     if cfg.obs == "image":
         radius = float(getattr(robot, "radius", 0.0))
         step = 0.0
@@ -754,4 +761,13 @@ def observed_checker(
             obs = observe_image(problem, robot.bounds, image)
         return ImageChecker.from_image(obs, robot.bounds, radius, margin, step)
     ends = None if problem is None else np.stack([problem.start, problem.goal])
-    return CloudChecker(obs if points is None else points, robot, margin, ends, cover, normals)
+    pts = obs if points is None else points
+    checker = CloudChecker(pts, robot, margin, ends, cover, normals)
+    if checker.mesh_layer and search_spheres:
+        # the tree search on tight spheres that promise nothing (the mesh layer's check is
+        # several times dearer near contact); the path it finds is certified by the full
+        # check and mended where refused
+        tight = type(robot)(robot.goal_tolerance, robot.resolution, robot.description,
+                            search_spheres)  # fmt: skip
+        checker.search = CloudChecker(pts, tight, margin, ends, cover)
+    return checker
