@@ -650,7 +650,22 @@ def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarra
     order, triangles (T, 3, 3) link frames, start (S + 1,), index (K,), rho, hull vertices
     (H, 3) link frames, hull start (S + 1,), triangles' bounding balls (T, 4)), buffers)``:
     each sphere's triangles (:attr:`PandaModel.sphere_triangles`) and the vertices of their
-    convex hull."""
+    convex hull (the robot's part made once per model: 60 ms)."""
+    cache = model.__dict__.setdefault("_cloud_mesh_layer", {})
+    key = np.asarray(moving, bool).tobytes()
+    if key not in cache:
+        cache[key] = _mesh_model_arrays(model, moving)
+    tris, t_start, t_index, hull, h_start, ball = cache[key]
+    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)[keep][grid.order]
+    longest = max(1, int(np.diff(t_start).max(initial=0)))
+    widest = max(1, int(np.diff(h_start).max(initial=0)))
+    return ((np.ascontiguousarray(nrm), tris, t_start, t_index, float(rho), hull, h_start, ball),
+            (np.empty((widest, 3)), np.empty((longest, 3, 3)), np.empty((longest, 4))))  # fmt: skip
+
+
+def _mesh_model_arrays(model, moving: np.ndarray) -> tuple:
+    """The robot's part of :func:`_mesh_arrays`: ``(triangles, start, index, hull vertices,
+    hull start, bounding balls)``."""
     from scipy.spatial import ConvexHull, QhullError
 
     tris, start, index = model.sphere_triangles
@@ -669,13 +684,9 @@ def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarra
     hull = np.concatenate(hulls) if hulls else np.zeros((0, 3))
     centre = tris.mean(axis=1)
     ball = np.c_[centre, np.linalg.norm(tris - centre[:, None], axis=2).max(axis=1)]
-    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)[keep][grid.order]
-    longest = max(1, int(np.diff(t_start).max(initial=0)))
-    widest = max(1, int(np.diff(h_start).max(initial=0)))
-    return ((np.ascontiguousarray(nrm), np.ascontiguousarray(tris, dtype=np.float64), t_start,
-             t_index, float(rho), np.ascontiguousarray(hull, dtype=np.float64), h_start,
-             np.ascontiguousarray(ball)),
-            (np.empty((widest, 3)), np.empty((longest, 3, 3)), np.empty((longest, 4))))  # fmt: skip
+    return (np.ascontiguousarray(tris, dtype=np.float64), t_start, t_index,
+            np.ascontiguousarray(hull, dtype=np.float64), h_start,
+            np.ascontiguousarray(ball))  # fmt: skip
 
 
 def _no_mesh(n_spheres: int) -> tuple:
