@@ -68,7 +68,8 @@ def main(argv=None) -> None:
             r["m_free_refused"] += int((~cert & ok).sum())
             r["m_free"] += int(ok.sum())
             r["m_colliding"] += int((~ok).sum())
-    print(f"{a.num} problems of {a.problems}, {2 * a.per_end} states and motions near the ends each")
+    n = 2 * a.per_end
+    print(f"{a.num} problems of {a.problems}, {n} states and motions near the ends each")
     for name, r in rows.items():
         print(
             f"{name:8s} states: {r['collide_free']} of {r['colliding']} colliding called free, "

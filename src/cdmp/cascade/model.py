@@ -157,8 +157,8 @@ class SamplingConfig:
     # point clouds on the check's grid, a robot whose spheres cover its meshes (MoveIt's
     # Panda): what the spheres flag is settled by the mesh triangles they hold against each
     # grid point's supporting plane (CloudChecker's mesh layer: as safe, far less strict near
-    # contact, but 5-10x slower there: off by default, since the fallback's search does less
-    # in its budget with it; docs/panda.md)
+    # contact, 3-4x dearer there; off by default, on in the bundled Panda checkpoint, where
+    # it lifts cascade-fallback: docs/panda.md)
     check_mesh: bool = False
     # with the mesh layer: the sphere set the fallback's tree search checks with instead
     # ("urdf": the spherized URDF's, tight, not conservative; "": the check's own), its path

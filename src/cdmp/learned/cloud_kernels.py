@@ -346,9 +346,7 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
                         for m in range(n_t):
                             t = tris[t_index[t_start[k] + m]]
                             for a in range(3):
-                                for b in range(3):
-                                    w_tri[m, a, b] = (f[b, 0] * t[a, 0] + f[b, 1] * t[a, 1]
-                                                      + f[b, 2] * t[a, 2] + f[b, 3])  # fmt: skip
+                                w_tri[m, a, 0], w_tri[m, a, 1], w_tri[m, a, 2] = _placed(f, t[a])
                             tb = t_ball[t_index[t_start[k] + m]]
                             w_ball[m, 0], w_ball[m, 1], w_ball[m, 2] = _placed(f, tb)
                             w_ball[m, 3] = tb[3]
@@ -663,8 +661,9 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
     as the spheres' clearance certainly lasts (:func:`_advance`), so nothing between the
     states it stops at comes within radius + margin of a point; it fails where a sphere
     touches, or where the advance falls below ``min_step`` rad (largest joint), a graze that
-    close. ``reach (S, dof)``: how far each sphere moves per radian of each joint;
-    ``link_reach (L, dof)``: each link's mesh points (for the mesh layer). A motion
+    close. ``margin (2S,)``, ``relief (E, 2S)``: the spheres' then the mesh layer's; ``reach
+    (S, dof)``: how far each sphere moves per radian of each joint; ``link_reach (L,
+    dof)``: each link's mesh points (for the mesh layer). A motion
     is first sampled at ``resolution`` (rad), coarse to fine: one that touches at a sample
     fails at once (advancement could not pass it either, only slower)."""
     dof = qa.shape[1]
@@ -703,8 +702,8 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
                 v += reach[s, j] * abs(dq[j])
             speed[s] = v
             link_speed[s_link[s]] = max(link_speed[s_link[s]], v)
-            mspeed[s] = (max(v - grow[s] * d, mesh_speed[s_link[s]])
-                         + grow[n_s + s] * d if margin.shape[0] > n_s else v)  # fmt: skip
+            # the mesh it holds (at least as fast as its centre), and the mesh layer's margin
+            mspeed[s] = max(v - grow[s] * d, mesh_speed[s_link[s]]) + grow[n_s + s] * d
         n = _count(d, resolution)
         args = (margin, ends, relief, near, margins, kin, s_link, s_local, balls, grid, frames)
         hit = not (_clear_on(qa[i], dq, 0.0, q, args) and _clear_on(qa[i], dq, 1.0, q, args))

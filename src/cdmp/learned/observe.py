@@ -427,11 +427,13 @@ class CloudChecker:
         # the mesh layer's margin (each sphere's mesh keeps ``margin`` clear), relieved at
         # the ends the same way from its certificate there
         mesh_margin = np.full(len(s_link), float(margin))
-        mesh = np.array([mesh_clearances_nb(e, kin, s_link, s_local, float(margin), grid,
-                                            len(m.origin)) for e in self.ends])  # fmt: skip
-        mesh = mesh.reshape(len(self.ends), len(s_link))
-        mesh = np.where(mesh >= 0.0, 0.5 * mesh, mesh - self.END_SLACK)
-        mesh_relief = np.clip(mesh, -(radii + rho + margin), mesh_margin)
+        mesh_relief = np.tile(mesh_margin, (len(self.ends), 1))  # no layer: nothing relieved
+        if self.mesh_layer:
+            mesh = np.array([mesh_clearances_nb(e, kin, s_link, s_local, float(margin), grid,
+                                                len(m.origin)) for e in self.ends])  # fmt: skip
+            mesh = mesh.reshape(len(self.ends), len(s_link))
+            mesh = np.where(mesh >= 0.0, 0.5 * mesh, mesh - self.END_SLACK)
+            mesh_relief = np.clip(mesh, -(radii + rho + margin), mesh_margin)
         self._args = (kin, s_link, s_local, m.link_ball,
                       np.concatenate([self.margins, mesh_margin]), grid, len(m.origin),
                       self.ends, np.ascontiguousarray(np.concatenate([self.relief, mesh_relief],
