@@ -81,3 +81,41 @@ def test_each_grid_point_s_normal_is_a_supporting_plane_of_its_obstacle(shape):
     # and it points outward: a step along it leaves the primitive
     out = sdf_np(Scene3D.from_obstacles([shape]), pts + 1e-3 * nrm)
     assert (out > 0).all()
+
+
+@pytest.mark.parametrize("shape", SHAPES, ids=lambda o: o.type)
+def test_every_surface_point_lies_in_a_grid_point_s_patch(shape):
+    """What :class:`SurfacePatches` promises the mesh layer: a face's cells tile it (each
+    surface point of a flat face lies in a cell's rectangle, its normal the face's), every
+    other surface point lies within rho of a plain or wedge point; a wedge's two normals are
+    orthogonal and each supports the primitive, a cell's edges are orthonormal to its normal."""
+    from cdmp.geometry.sampling3d import CELL, COVERED, PLAIN, WEDGE, surface_grid_patches
+
+    g = np.random.default_rng(2)
+    s = 0.03
+    pts, pat = surface_grid_patches([shape], s)
+    assert len(pat) == len(pts) and set(np.unique(pat.kind)) <= {PLAIN, CELL, WEDGE, COVERED}
+    cell = pat.kind == CELL
+    ax = pat.axes[cell]
+    np.testing.assert_allclose(np.einsum("ikj,ij->ik", ax, pat.normal[cell]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", ax[:, 0], ax[:, 1]), 0.0, atol=1e-12)
+    wedge = pat.kind == WEDGE
+    np.testing.assert_allclose(np.einsum("ij,ij->i", pat.axes[wedge, 0], pat.axes[wedge, 1]),
+                               0.0, atol=1e-12)  # fmt: skip
+    x = _on_surface(shape, 4000, g)
+    for k in range(2):  # the wedges' faces support the primitive
+        n = pat.axes[wedge, k]
+        assert (np.einsum("ij,kj->ik", n, x) - np.einsum("ij,ij->i", n, pts[wedge])[:, None]
+                ).max(initial=0.0) <= 1e-9  # fmt: skip
+    y = x[:, None, :] - pts[cell][None]
+    h = np.abs(np.einsum("kij,ij->ki", y, pat.normal[cell]))
+    a = np.abs(np.einsum("kij,ij->ki", y, ax[:, 0]))
+    b = np.abs(np.einsum("kij,ij->ki", y, ax[:, 1]))
+    in_cell = ((h <= 1e-9) & (a <= pat.half[cell, 0] + 1e-9)
+               & (b <= pat.half[cell, 1] + 1e-9)).any(axis=1)  # fmt: skip
+    rest = (pat.kind == PLAIN) | wedge
+    near = (cKDTree(pts[rest]).query(x)[0] <= s / np.sqrt(2) + 1e-9 if rest.any()
+            else np.zeros(len(x), bool))  # fmt: skip
+    assert (in_cell | near).all(), shape.type
+    if shape.type == "cuboid":  # its faces' cells alone cover it
+        assert in_cell.all() and not rest.any() and (pat.kind == COVERED).any()

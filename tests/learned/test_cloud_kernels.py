@@ -331,13 +331,14 @@ def test_the_mesh_layer_lets_no_collision_through_and_frees_what_the_spheres_can
     with its supporting normals, against the exact check (the meshes): near the problems'
     starts and goals, where contact is close by design, no colliding state is called free
     and no certified motion collides, and the mesh layer frees states and motions the
-    spheres alone refuse (at least half of those)."""
+    spheres alone refuse: at least three quarters of those states with the faces' cells, more
+    than with the points' normals alone."""
     from cdmp.learned.observe import check_cover, check_points_normals
 
     g = np.random.default_rng(5)
     panda = Panda()
     d = make_domain("panda-mixed")
-    totals = dict(free=0, spheres=0, mesh=0, missed=0, moves=0, moves_spheres=0,
+    totals = dict(free=0, spheres=0, mesh=0, planes=0, missed=0, moves=0, moves_spheres=0,
                   moves_mesh=0, moves_missed=0)  # fmt: skip
     for i in range(3):
         p = d.sample(31, i)
@@ -346,7 +347,8 @@ def test_the_mesh_layer_lets_no_collision_through_and_frees_what_the_spheres_can
         ends = np.stack([p.start, p.goal])
         spheres = CloudChecker(pts, panda, 0.001, ends, cover)
         mesh = CloudChecker(pts, panda, 0.001, ends, cover, nrm)
-        assert mesh.mesh_layer and not spheres.mesh_layer
+        planes = CloudChecker(pts, panda, 0.001, ends, cover, nrm.normal)
+        assert mesh.mesh_layer and planes.mesh_layer and not spheres.mesh_layer
         truth = panda.bind(p.obstacles)
         q = np.repeat(ends, 60, axis=0) + g.normal(0, 0.04, (120, 7))
         want = truth.states_valid(q)
@@ -354,7 +356,9 @@ def test_the_mesh_layer_lets_no_collision_through_and_frees_what_the_spheres_can
         totals["free"] += want.sum()
         totals["spheres"] += spheres.states_valid(q).sum()
         totals["mesh"] += got.sum()
-        totals["missed"] += (got & ~want).sum()
+        by_planes = planes.states_valid(q)
+        totals["planes"] += by_planes.sum()
+        totals["missed"] += (got & ~want).sum() + (by_planes & ~want).sum()
         qa = q[got][:40]
         qb = qa + g.normal(0, 0.08, qa.shape)
         ok = truth.motions_valid(qa, qb)
@@ -364,8 +368,9 @@ def test_the_mesh_layer_lets_no_collision_through_and_frees_what_the_spheres_can
         totals["moves_mesh"] += cert.sum()
         totals["moves_missed"] += (cert & ~ok).sum()
     assert totals["missed"] == 0 and totals["moves_missed"] == 0, totals
-    # it frees at least half of the free states the spheres alone refuse
-    assert totals["mesh"] - totals["spheres"] > 0.5 * (totals["free"] - totals["spheres"]), totals
+    # it frees most of the free states the spheres alone refuse, more than planes alone do
+    assert totals["mesh"] - totals["spheres"] > 0.75 * (totals["free"] - totals["spheres"]), totals
+    assert totals["mesh"] > totals["planes"] > totals["spheres"], totals
     assert totals["moves_mesh"] > totals["moves_spheres"], totals
 
 
@@ -408,3 +413,71 @@ def test_the_mesh_layer_is_a_sampling_setting_and_a_search_may_use_other_spheres
     assert search.sampled and not search.mesh_layer
     assert len(search.robot.model.s_link) != len(panda.model.s_link)
     assert observed_checker(None, panda, Cfg, 0.001, p, 0, pts, cover, None, "urdf").search is None
+
+
+def _brute_min(tri, f, n=200):
+    """``min over triangle tri (3, 3)`` of ``f(points (K, 3)) -> (K,)`` on a fine barycentric
+    grid (a slow reference: at least the exact minimum)."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    m = (u + v) <= 1
+    x = tri[0] + u[m, None] * (tri[1] - tri[0]) + v[m, None] * (tri[2] - tri[0])
+    return float(f(x).min())
+
+
+def test_the_cell_bound_is_the_exact_least_over_a_triangle():
+    """``_cell_sep3`` (separating axes) against a fine sampling of the triangle: ``max(|h|,
+    |a| - hu, |b| - hv)`` at its least (below 0 where they touch), never above what the
+    sampling finds, and close to it; and at most the triangle's distance from the cell."""
+    from cdmp.learned.cloud_kernels import _cell_sep3
+
+    g = np.random.default_rng(3)
+    for _ in range(200):
+        frame = np.linalg.qr(g.normal(size=(3, 3)))[0]
+        nrm, ax = frame[0], frame[1:]
+        gp = g.normal(size=3) * 0.1
+        hu, hv = g.uniform(0.002, 0.02, 2)
+        tri = gp + g.normal(size=(3, 3)) * g.uniform(0.005, 0.05)
+
+        def psi(x):
+            y = x - gp
+            return np.maximum.reduce([np.abs(y @ nrm), np.abs(y @ ax[0]) - hu,
+                                      np.abs(y @ ax[1]) - hv])  # fmt: skip
+
+        def dist(x):  # to the rectangle
+            y = x - gp
+            a, b = np.clip(y @ ax[0], -hu, hu), np.clip(y @ ax[1], -hv, hv)
+            return np.linalg.norm(y - a[:, None] * ax[0] - b[:, None] * ax[1], axis=1)
+
+        got = _cell_sep3(tri, *gp, nrm, np.ascontiguousarray(ax), hu, hv, np.inf)
+        ref = _brute_min(tri, psi)
+        assert got <= ref + 1e-12
+        # (touching, the gap is negative where the least is 0); the sampling's resolution
+        edge = np.linalg.norm(tri - np.roll(tri, 1, axis=0), axis=1).max()
+        assert max(got, 0.0) >= ref - edge / 199
+        assert got <= _brute_min(tri, dist) + 1e-12
+
+
+def test_the_wedge_bound_is_the_best_plane_of_the_arc():
+    """``_arc_sep3`` against the planes of the arc tried one by one: the best of them, and no
+    more than the triangle's distance from the wedge."""
+    from cdmp.learned.cloud_kernels import _arc_sep3
+
+    g = np.random.default_rng(4)
+    t = np.linspace(0, np.pi / 2, 2001)
+    for _ in range(200):
+        frame = np.linalg.qr(g.normal(size=(3, 3)))[0]
+        n1, n2 = frame[0], frame[1]
+        gp = g.normal(size=3) * 0.1
+        tri = gp + g.normal(size=(3, 3)) * 0.03
+        arc = np.cos(t)[:, None] * n1 + np.sin(t)[:, None] * n2
+        ref = ((tri - gp) @ arc.T).min(axis=0).max()
+        got = _arc_sep3(tri, *gp, n1, n2)
+        assert ref - 1e-12 <= got <= ref + 1e-4  # the sampling of the arc
+
+        def wedge_dist(x):  # to {n1 . y <= 0, n2 . y <= 0}
+            y = x - gp
+            a, b = np.maximum(y @ n1, 0), np.maximum(y @ n2, 0)
+            return np.sqrt(a * a + b * b)
+
+        if got > 0:
+            assert got <= _brute_min(tri, wedge_dist) + 1e-12

@@ -33,7 +33,7 @@ def _area(o: Obstacle) -> float:
 def _grid(a: float, b: float, spacing: float) -> np.ndarray:
     """Cell centres ``(n, 2)`` of the coarsest grid over ``[-a/2, a/2] x [-b/2, b/2]`` whose
     cells are no wider than ``spacing`` on either side."""
-    na, nb = max(1, int(np.ceil(a / spacing))), max(1, int(np.ceil(b / spacing)))
+    na, nb = _cells(a, spacing), _cells(b, spacing)
     u = (np.arange(na) + 0.5) / na * a - a / 2
     v = (np.arange(nb) + 0.5) / nb * b - b / 2
     return np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
@@ -45,14 +45,60 @@ def _segment(a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray:
     return a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
 
 
-def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """One primitive's surface grid (world frame) -> ``(points (n, 3), normals (n, 3))``:
-    every point of the surface within ``spacing / sqrt(2)`` of one (measured along the
-    surface, so also in space), and the edges (a box's, a cylinder's rims) sampled no more
-    than ``spacing`` apart, corners included (:class:`GridCover`). Each point's normal is an
-    outward unit normal of a plane that supports the primitive there (on an edge or a rim,
-    the mean of its faces' normals): the primitive is convex, so it lies wholly on the
-    plane's inner side."""
+# what a grid point of :func:`surface_grid_patches` stands for (``SurfacePatches.kind``)
+PLAIN = 0  # the surface within rho of it (a curved surface's point)
+CELL = 1  # its flat face's cell: the rectangle of half-edges ``axes`` around it
+WEDGE = 2  # a rim's point: the surface within rho of it, in the wedge of its faces
+COVERED = 3  # a box's edge or corner: its faces' cells cover it
+
+
+@dataclass(frozen=True)
+class SurfacePatches:
+    """What each point of an even surface grid stands for (:func:`surface_grid_patches`),
+    for a check that uses more than the points (the Panda's mesh layer).
+
+    ``normal (M, 3)``: an outward unit normal of a plane through the point that supports its
+    (convex) obstacle (on an edge or a rim, the mean of its faces'); ``kind (M,)``: one of
+    :data:`PLAIN`, :data:`CELL`, :data:`WEDGE`, :data:`COVERED`; ``axes (M, 2, 3)``: a
+    cell's unit edge directions (in its face), a wedge's two faces' unit normals (orthogonal),
+    else zeros; ``half (M, 2)``: a cell's half-edges along them (m). A face's cells tile it,
+    so every surface point lies in a cell or within ``rho`` of a plain or wedge point."""
+
+    normal: np.ndarray
+    kind: np.ndarray
+    axes: np.ndarray
+    half: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+    def take(self, idx) -> SurfacePatches:
+        """The patches of the points ``idx`` (an index or a mask)."""
+        return SurfacePatches(self.normal[idx], self.kind[idx], self.axes[idx], self.half[idx])
+
+    @staticmethod
+    def concat(parts: Sequence[SurfacePatches]) -> SurfacePatches:
+        if not parts:
+            return SurfacePatches(np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2, 3)),
+                                  np.zeros((0, 2)))  # fmt: skip
+        return SurfacePatches(*(np.concatenate([getattr(p, k) for p in parts])
+                                for k in ("normal", "kind", "axes", "half")))  # fmt: skip
+
+
+def _patches(normal, kind, axes=None, half=None) -> SurfacePatches:
+    n = len(normal)
+    return SurfacePatches(np.asarray(normal, np.float64), np.full(n, kind, np.int64),
+                          np.zeros((n, 2, 3)) if axes is None else np.asarray(axes, np.float64),
+                          np.zeros((n, 2)) if half is None else np.asarray(half, np.float64))  # fmt: skip
+
+
+def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatches]:
+    """One primitive's surface grid (world frame) -> ``(points (n, 3), patches)``: every
+    point of the surface within ``spacing / sqrt(2)`` of one (measured along the surface, so
+    also in space), and the edges (a box's, a cylinder's rims) sampled no more than
+    ``spacing`` apart, corners included (:class:`GridCover`). What each point stands for:
+    :class:`SurfacePatches` (its normal supports the primitive: the primitive is convex, so
+    it lies wholly on the plane's inner side)."""
     if isinstance(o, Sphere):  # a latitude-longitude grid, rows spaced along the meridian
         rows = max(1, int(np.ceil(np.pi * o.radius / spacing)))
         pts = []
@@ -63,19 +109,25 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, np.ndarray]:
             pts.append(np.c_[np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph),
                              np.full(ring, np.cos(th))])  # fmt: skip
         unit = np.concatenate(pts)
-        return np.asarray(o.center) + o.radius * unit, unit
+        return np.asarray(o.center) + o.radius * unit, _patches(unit, PLAIN)
     r = quat_to_matrix(o.quaternion)
+    loc, parts = [], []
     if isinstance(o, Cuboid):
-        loc, nrm = [], []
         for axis, (u, v) in enumerate(((1, 2), (0, 2), (0, 1))):
             uv = _grid(o.size[u], o.size[v], spacing)
+            half = [o.size[u] / (2 * _cells(o.size[u], spacing)),
+                    o.size[v] / (2 * _cells(o.size[v], spacing))]  # fmt: skip
+            edge = np.zeros((2, 3))
+            edge[0, u], edge[1, v] = 1.0, 1.0
             for sign in (1.0, -1.0):
                 f = np.zeros((len(uv), 3))
                 f[:, u], f[:, v] = uv[:, 0], uv[:, 1]
                 f[:, axis] = sign * o.size[axis] / 2
                 loc.append(f)
-                nrm.append(np.zeros((len(uv), 3)))
-                nrm[-1][:, axis] = sign
+                n = np.zeros(3)
+                n[axis] = sign
+                parts.append(_patches(np.tile(n, (len(uv), 1)), CELL,
+                                      np.tile(edge, (len(uv), 1, 1)), np.tile(half, (len(uv), 1))))
         h = np.asarray(o.size, dtype=np.float64) / 2
         for axis in range(3):  # the 12 edges, each from corner to corner
             for su in (1.0, -1.0):
@@ -88,28 +140,41 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, np.ndarray]:
                     loc.append(_segment(a, b, spacing))
                     n = np.zeros(3)
                     n[u], n[v] = su / np.sqrt(2.0), sv / np.sqrt(2.0)
-                    nrm.append(np.tile(n, (len(loc[-1]), 1)))
-        loc, nrm = np.concatenate(loc), np.concatenate(nrm)
+                    parts.append(_patches(np.tile(n, (len(loc[-1]), 1)), COVERED))
     else:  # cylinder: the side unrolled, and each cap's square cells, those past the rim on it
         rad, h = o.radius, o.height
         side = _grid(2 * np.pi * rad, h, spacing)
         th = side[:, 0] / rad
-        loc = [np.c_[rad * np.cos(th), rad * np.sin(th), side[:, 1]]]
-        nrm = [np.c_[np.cos(th), np.sin(th), np.zeros(len(th))]]
+        loc.append(np.c_[rad * np.cos(th), rad * np.sin(th), side[:, 1]])
+        parts.append(_patches(np.c_[np.cos(th), np.sin(th), np.zeros(len(th))], PLAIN))
         cap = _grid(2 * rad, 2 * rad, spacing)
-        d = np.linalg.norm(cap, axis=1)
-        cap = cap[d < rad + spacing]
+        half = 2 * rad / (2 * _cells(2 * rad, spacing))
+        cap = cap[np.linalg.norm(cap, axis=1) < rad + spacing]
+        corner = np.linalg.norm(np.abs(cap) + half, axis=1)
+        inside = corner <= rad  # a cell wholly on the cap: itself; else its centre on the disc
         cap = cap * np.minimum(1.0, rad / np.maximum(np.linalg.norm(cap, axis=1), 1e-12))[:, None]
         n_rim = max(3, int(np.ceil(2 * np.pi * rad / spacing)))
         ph = np.arange(n_rim) / n_rim * 2 * np.pi
+        edge = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         for z in (h / 2, -h / 2):
-            up = np.sign(z)
+            up = np.array([0.0, 0.0, np.sign(z)])
             loc.append(np.c_[cap, np.full(len(cap), z)])
-            nrm.append(np.tile([0.0, 0.0, up], (len(cap), 1)))
+            k = np.where(inside, CELL, PLAIN)
+            parts.append(SurfacePatches(np.tile(up, (len(cap), 1)), k.astype(np.int64),
+                                        np.tile(edge, (len(cap), 1, 1)) * inside[:, None, None],
+                                        np.full((len(cap), 2), half) * inside[:, None]))  # fmt: skip
             loc.append(np.c_[rad * np.cos(ph), rad * np.sin(ph), np.full(n_rim, z)])  # the rim
-            nrm.append(np.c_[np.cos(ph), np.sin(ph), np.full(n_rim, up)] / np.sqrt(2.0))
-        loc, nrm = np.concatenate(loc), np.concatenate(nrm)
-    return loc @ r.T + np.asarray(o.center), nrm @ r.T
+            side_n = np.c_[np.cos(ph), np.sin(ph), np.zeros(n_rim)]
+            faces = np.stack([side_n, np.tile(up, (n_rim, 1))], axis=1)
+            parts.append(_patches((side_n + up) / np.sqrt(2.0), WEDGE, faces))
+    pt = SurfacePatches.concat(parts)
+    out = SurfacePatches(pt.normal @ r.T, pt.kind, pt.axes @ r.T, pt.half)
+    return np.concatenate(loc) @ r.T + np.asarray(o.center), out
+
+
+def _cells(a: float, spacing: float) -> int:
+    """How many cells :func:`_grid` puts along a side of length ``a``."""
+    return max(1, int(np.ceil(a / spacing)))
 
 
 def surface_grid(obstacles: Sequence[Obstacle], spacing: float) -> np.ndarray:
@@ -125,10 +190,20 @@ def surface_grid_normals(
     """:func:`surface_grid` with each point's outward normal -> ``(points (M, 3), normals
     (M, 3))``: the normal of a plane through the point that supports its obstacle (a depth
     camera's surface normal; on an edge or a rim, one within its faces' normal cone)."""
+    pts, patches = surface_grid_patches(obstacles, spacing)
+    return pts, patches.normal
+
+
+def surface_grid_patches(
+    obstacles: Sequence[Obstacle], spacing: float
+) -> tuple[np.ndarray, SurfacePatches]:
+    """:func:`surface_grid` with what each point stands for -> ``(points (M, 3), patches)``
+    (:class:`SurfacePatches`: its supporting normal, and its face's cell where it has one)."""
     if not len(obstacles):
-        return np.zeros((0, 3)), np.zeros((0, 3))
+        return np.zeros((0, 3)), SurfacePatches.concat([])
     parts = [_surface_grid(o, spacing) for o in obstacles]
-    return np.concatenate([p for p, _ in parts]), np.concatenate([n for _, n in parts])
+    return (np.concatenate([p for p, _ in parts]),
+            SurfacePatches.concat([q for _, q in parts]))  # fmt: skip
 
 
 @dataclass(frozen=True)

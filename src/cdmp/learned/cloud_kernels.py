@@ -278,26 +278,129 @@ def _link_gap(f, ball, s_link, k, margins, lo, dims, cell, clear):
     return k1, _bound(bx, by, bz, lo, dims, cell, clear) - ball[3] - m
 
 
+# the angles at which a wedge's planes are tried against a hull's vertices (the exact best
+# is sought for triangles): any plane of the arc supports the obstacle, so each is a bound
+ARC = np.linspace(0.0, 0.5 * np.pi, 7)
+
+
+@nb.njit(cache=True, inline="always")
+def _arc_best(a, b):
+    """``max over t in [0, pi/2] of a cos t + b sin t``: how far a point lies beyond the best
+    plane of a wedge whose two (orthogonal) faces it lies ``a`` and ``b`` beyond."""
+    if a > 0.0 and b > 0.0:
+        return np.sqrt(a * a + b * b)
+    return max(a, b)
+
+
+@nb.njit(cache=True)
+def _arc_sep3(w, gx, gy, gz, n1, n2):
+    """The exact clearance of triangle ``w (3, 3)`` beyond the best plane through ``g`` of the
+    wedge of unit normals ``n1 ⟂ n2``: ``max over t of min over its vertices of n(t) . (v -
+    g)``, ``n(t) = n1 cos t + n2 sin t``, ``t in [0, pi/2]``; the optimum is at an end of the
+    arc, where two vertices' terms cross, or at one's peak. Where positive, the triangle's
+    distance from the wedge (so from the obstacle it holds)."""
+    a = np.empty(3)
+    b = np.empty(3)
+    for v in range(3):
+        x, y, z = w[v, 0] - gx, w[v, 1] - gy, w[v, 2] - gz
+        a[v] = n1[0] * x + n1[1] * y + n1[2] * z
+        b[v] = n2[0] * x + n2[1] * y + n2[2] * z
+    best = max(min(a[0], a[1], a[2]), min(b[0], b[1], b[2]))
+    for v in range(6):
+        if v < 3:  # vertex v's peak
+            if not (a[v] > 0.0 and b[v] > 0.0):
+                continue
+            t = np.arctan2(b[v], a[v])
+        else:  # where the terms of the other two vertices cross
+            i, j = (v - 3 + 1) % 3, (v - 3 + 2) % 3
+            t = np.arctan2(a[i] - a[j], b[j] - b[i])
+            if t < 0.0:
+                t += np.pi
+            if t > 0.5 * np.pi:
+                continue
+        c, sn = np.cos(t), np.sin(t)
+        best = max(best, min(a[0] * c + b[0] * sn, a[1] * c + b[1] * sn, a[2] * c + b[2] * sn))
+    return best
+
+
+@nb.njit(cache=True)
+def _cell_sep3(w, gx, gy, gz, nrm, ax, hu, hv, need):
+    """``min over triangle w (3, 3) of max(|h|, |a| - hu, |b| - hv)``, ``(h, a, b)`` a point's
+    coordinates from ``g`` along the cell's normal ``nrm`` and unit edges ``ax (2, 3)``: a
+    lower bound of the triangle's distance from the cell (the rectangle ``|a| <= hu, |b| <=
+    hv`` of the face) and 1-Lipschitz in the triangle's motion. Exact, by separating axes:
+    the points where that max is at most ``t`` are the box of half-edges ``(t, hu + t, hv +
+    t)``, which an axis ``v`` separates from the triangle while ``t`` is below the gap at 0
+    over ``|v|_1``; the 13 axes of a box and a triangle. Stops once past ``need``."""
+    p = np.empty((3, 3))
+    for k in range(3):
+        x, y, z = w[k, 0] - gx, w[k, 1] - gy, w[k, 2] - gz
+        p[k, 0] = nrm[0] * x + nrm[1] * y + nrm[2] * z
+        p[k, 1] = ax[0, 0] * x + ax[0, 1] * y + ax[0, 2] * z
+        p[k, 2] = ax[1, 0] * x + ax[1, 1] * y + ax[1, 2] * z
+    ext0, ext1, ext2 = 0.0, hu, hv
+    best = -np.inf
+    for c in range(3):  # the box's axes
+        lo = min(p[0, c], p[1, c], p[2, c])
+        hi = max(p[0, c], p[1, c], p[2, c])
+        e = ext0 if c == 0 else (ext1 if c == 1 else ext2)
+        best = max(best, max(lo, -hi) - e)
+    if best >= need:
+        return best
+    e0 = np.empty((3, 3))  # the triangle's edges
+    for k in range(3):
+        for c in range(3):
+            e0[k, c] = p[(k + 1) % 3, c] - p[k, c]
+    for t in range(4):  # its normal, then each box axis crossed with each edge
+        for k in range(3 if t > 0 else 1):
+            if t == 0:
+                v0 = e0[0, 1] * e0[1, 2] - e0[0, 2] * e0[1, 1]
+                v1 = e0[0, 2] * e0[1, 0] - e0[0, 0] * e0[1, 2]
+                v2 = e0[0, 0] * e0[1, 1] - e0[0, 1] * e0[1, 0]
+            elif t == 1:  # (1, 0, 0) x e
+                v0, v1, v2 = 0.0, -e0[k, 2], e0[k, 1]
+            elif t == 2:  # (0, 1, 0) x e
+                v0, v1, v2 = e0[k, 2], 0.0, -e0[k, 0]
+            else:  # (0, 0, 1) x e
+                v0, v1, v2 = -e0[k, 1], e0[k, 0], 0.0
+            norm1 = abs(v0) + abs(v1) + abs(v2)
+            if norm1 < 1e-15:
+                continue
+            q0 = v0 * p[0, 0] + v1 * p[0, 1] + v2 * p[0, 2]
+            q1 = v0 * p[1, 0] + v1 * p[1, 1] + v2 * p[1, 2]
+            q2 = v0 * p[2, 0] + v1 * p[2, 1] + v2 * p[2, 2]
+            rad = abs(v1) * ext1 + abs(v2) * ext2
+            gap = max(min(q0, q1, q2), -max(q0, q1, q2)) - rad
+            best = max(best, gap / norm1)
+            if best >= need:
+                return best
+    return best
+
+
 @nb.njit(cache=True)
 def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, mesh, world):
     """The mesh under sphere ``k`` (link frame ``f``, centre ``c`` placed, radius ``r``)
-    against the points that carry supporting normals (``mesh``: ``observe._mesh_arrays``): a
-    certificate that it keeps ``mm`` clear of the obstacles, capped at ``look`` (> 0: clear).
+    against the points that carry their surface patches (``mesh``: ``observe._mesh_arrays``;
+    :class:`~cdmp.geometry.sampling3d.SurfacePatches`): a certificate that it keeps ``mm``
+    clear of the obstacles, capped at ``look`` (> 0: clear).
 
-    Every surface point ``y`` of an obstacle lies within ``rho`` of a point ``g`` whose
-    plane ``n . (x - g) = 0`` supports the (convex) obstacle. A part ``P`` of the mesh is
-    ``mm`` clear of what ``g`` covers if ``P`` lies beyond that plane by more than ``mm``
-    (then it is beyond the whole obstacle), or more than ``rho + mm`` from ``g``. So the
-    pair ``(P, g)`` gets ``max(n . (x - g) - mm`` least over ``P``, ``|x - g| - rho - mm``
-    least over ``P)``, with ``P`` the sphere itself, else the hull of the vertices of the
-    triangles the sphere holds (beyond the plane; its distance at least its extent along
-    ``c - g``), else each of those triangles (the
-    spheres cover the mesh, so a part of the mesh within ``mm`` of an obstacle lies in a
-    sphere within ``r + rho + mm`` of some ``g``: the pairs looked at). Each term moves at
-    most as fast as the mesh does (1-Lipschitz), so the least of them is a clearance that
-    conservative advancement can spend; points farther than ``r + rho + mm + look`` give
-    more than ``look``. ``world``: buffers for the hull vertices and triangles placed."""
-    normals, tris, t_start, t_index, rho, hull, h_start, t_ball = mesh
+    Every surface point of an obstacle lies in the patch of some point ``g``: its flat
+    face's cell (a rectangle around ``g``), else the surface within ``rho`` of ``g``; and
+    ``g``'s plane ``n . (x - g) = 0`` supports the (convex) obstacle (on a rim, each plane of
+    the arc from one face's normal to the other's: the obstacle lies in their wedge). A part
+    ``P`` of the mesh is ``mm`` clear of ``g``'s patch if it lies beyond such a plane by more
+    than ``mm`` (then beyond the whole obstacle), or more than ``rho + mm`` from ``g``, or,
+    for a cell, more than ``mm`` from it (:func:`_cell_sep3`: a bound of that distance). So
+    the pair ``(P, g)`` gets the best of those bounds less ``mm``, with ``P`` the sphere
+    itself, else the hull of the vertices of the triangles the sphere holds, else each of
+    those triangles (the spheres cover the mesh, so a part of the mesh within ``mm`` of an
+    obstacle lies in a sphere within ``r + rho + mm`` of some ``g``: the pairs looked at).
+    Each bound is of a distance that moves at most as fast as the mesh does, so the least
+    of them is a clearance that conservative advancement can spend; points farther than ``r
+    + rho + mm + look`` give more than ``look``. (That is about the surfaces: the mesh is
+    never wholly inside an obstacle on a path certified from a free start.) ``world``:
+    buffers for the hull vertices and triangles placed."""
+    normals, kind, axes, half, tris, t_start, t_index, rho, hull, h_start, t_ball = mesh
     w_hull, w_tri, w_ball = world
     reach = r + rho + mm + look
     best = look
@@ -311,14 +414,27 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
             base = (i * dims[1] + j) * dims[2]
             for c in range(base + k0, base + k1 + 1):
                 for p in range(start[c], start[c + 1]):
+                    kd = kind[p]
+                    if kd == 3:  # an edge its faces' cells cover
+                        continue
                     gx, gy, gz = points[p, 0], points[p, 1], points[p, 2]
                     dx, dy, dz = cx - gx, cy - gy, cz - gz
                     d = np.sqrt(dx * dx + dy * dy + dz * dz)
                     if d >= reach:
                         continue
-                    nx, ny, nz = normals[p, 0], normals[p, 1], normals[p, 2]
-                    ball = d - r - rho - mm
-                    v = max(nx * dx + ny * dy + nz * dz - r - mm, ball)
+                    n0, ax = normals[p], axes[p]
+                    hu, hv = half[p, 0], half[p, 1]
+                    hn = n0[0] * dx + n0[1] * dy + n0[2] * dz
+                    if kd == 1:  # the sphere from the cell
+                        ha = abs(ax[0, 0] * dx + ax[0, 1] * dy + ax[0, 2] * dz) - hu
+                        hb = abs(ax[1, 0] * dx + ax[1, 1] * dy + ax[1, 2] * dz) - hv
+                        v = max(abs(hn), ha, hb) - r - mm
+                    elif kd == 2:  # beyond the best plane of the arc
+                        v = _arc_best(ax[0, 0] * dx + ax[0, 1] * dy + ax[0, 2] * dz,
+                                      ax[1, 0] * dx + ax[1, 1] * dy + ax[1, 2] * dz) - r - mm
+                    else:
+                        v = hn - r - mm
+                    v = max(v, d - r - rho - mm)
                     if v >= best:
                         continue
                     if not hull_placed:
@@ -326,11 +442,30 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
                             hx, hy, hz = _placed(f, hull[h_start[k] + m])
                             w_hull[m, 0], w_hull[m, 1], w_hull[m, 2] = hx, hy, hz
                         hull_placed = True
-                    pl = np.inf  # the hull beyond the plane
-                    for m in range(n_h):
-                        pl = min(pl, nx * (w_hull[m, 0] - gx) + ny * (w_hull[m, 1] - gy)
-                                 + nz * (w_hull[m, 2] - gz))  # fmt: skip
-                    v = max(v, pl - mm)
+                    if kd == 1:  # the hull along the cell's three axes
+                        for q in range(3):
+                            e = n0 if q == 0 else ax[q - 1]
+                            ext = 0.0 if q == 0 else (hu if q == 1 else hv)
+                            plo, phi = np.inf, -np.inf
+                            for m in range(n_h):
+                                t = (e[0] * (w_hull[m, 0] - gx) + e[1] * (w_hull[m, 1] - gy)
+                                     + e[2] * (w_hull[m, 2] - gz))  # fmt: skip
+                                plo, phi = min(plo, t), max(phi, t)
+                            v = max(v, max(plo, -phi) - ext - mm)
+                    else:
+                        for q in range(ARC.shape[0] if kd == 2 else 1):  # beyond a plane
+                            if kd == 2:
+                                ct, st = np.cos(ARC[q]), np.sin(ARC[q])
+                                nx = ct * ax[0, 0] + st * ax[1, 0]
+                                ny = ct * ax[0, 1] + st * ax[1, 1]
+                                nz = ct * ax[0, 2] + st * ax[1, 2]
+                            else:
+                                nx, ny, nz = n0[0], n0[1], n0[2]
+                            pl = np.inf
+                            for m in range(n_h):
+                                pl = min(pl, nx * (w_hull[m, 0] - gx) + ny * (w_hull[m, 1] - gy)
+                                         + nz * (w_hull[m, 2] - gz))  # fmt: skip
+                            v = max(v, pl - mm)
                     if v >= best:
                         continue
                     # the hull's distance from g, at least its extent along g -> c
@@ -355,15 +490,23 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
                     for m in range(n_t):
                         bx, by, bz = w_ball[m, 0] - gx, w_ball[m, 1] - gy, w_ball[m, 2] - gz
                         far = np.sqrt(bx * bx + by * by + bz * bz) - w_ball[m, 3] - rho - mm
-                        if far >= min(best, low):
+                        top = min(best, low)
+                        if far >= top:
                             continue  # its bounding ball is far enough: so is the triangle
                         w = w_tri[m]
-                        tp = min(nx * (w[0, 0] - gx) + ny * (w[0, 1] - gy) + nz * (w[0, 2] - gz),
-                                 nx * (w[1, 0] - gx) + ny * (w[1, 1] - gy) + nz * (w[1, 2] - gz),
-                                 nx * (w[2, 0] - gx) + ny * (w[2, 1] - gy)
-                                 + nz * (w[2, 2] - gz))  # fmt: skip
+                        if kd == 1:
+                            tp = _cell_sep3(w, gx, gy, gz, n0, ax, hu, hv, top + mm)
+                        elif kd == 2:  # beyond the best plane of the arc
+                            tp = _arc_sep3(w, gx, gy, gz, ax[0], ax[1])
+                        else:
+                            tp = min(n0[0] * (w[0, 0] - gx) + n0[1] * (w[0, 1] - gy)
+                                     + n0[2] * (w[0, 2] - gz),
+                                     n0[0] * (w[1, 0] - gx) + n0[1] * (w[1, 1] - gy)
+                                     + n0[2] * (w[1, 2] - gz),
+                                     n0[0] * (w[2, 0] - gx) + n0[1] * (w[2, 1] - gy)
+                                     + n0[2] * (w[2, 2] - gz))  # fmt: skip
                         tp -= mm
-                        if tp >= min(best, low):
+                        if tp >= top:
                             continue
                         tv = max(tp, np.sqrt(_tri_point_dist2(w, gx, gy, gz)) - rho - mm)
                         if tv < low:

@@ -20,7 +20,9 @@ from cdmp.geometry.sampling3d import (
     GridCover,
     scene_points,
     scene_points_rows,
-    surface_grid_normals,
+    PLAIN,
+    SurfacePatches,
+    surface_grid_patches,
 )
 from cdmp.types import Obstacle, Problem
 
@@ -370,8 +372,10 @@ class CloudChecker:
     ):
         """``ends (E, 7)``: the problem's start and goal (free by contract, and perhaps
         nearer a surface than the margin): at one a sphere asks only for half the clearance
-        it has there, and for its whole margin from :attr:`NEAR` away on. ``normals (M,
-        3)``: each point's supporting normal (:func:`check_points_normals`), with a
+        it has there, and for its whole margin from :attr:`NEAR` away on. ``normals``: each
+        point's supporting normal ``(M, 3)``, or what each stands for (a
+        :class:`~cdmp.geometry.sampling3d.SurfacePatches`: :func:`check_points_normals`),
+        with a
         ``cover``: a robot whose spheres cover its meshes (MoveIt's Panda) then has what its
         spheres flag settled by the mesh triangles they hold (the mesh layer,
         :func:`~cdmp.learned.cloud_kernels._mesh_value`), each keeping ``margin`` clear."""
@@ -648,8 +652,10 @@ class CloudChecker:
 
 def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarray, grid,
                  rho: float) -> tuple:  # fmt: skip
-    """The kernels' mesh layer for the ``moving`` spheres: ``((normals (M, 3) in the grid's
-    order, triangles (T, 3, 3) link frames, start (S + 1,), index (K,), rho, hull vertices
+    """The kernels' mesh layer for the ``moving`` spheres: ``((normals (M, 3), kinds (M,),
+    axes (M, 2, 3), half-edges (M, 2)`` of the points' patches in the grid's order
+    (:class:`~cdmp.geometry.sampling3d.SurfacePatches`; bare normals ``(M, 3)``: plain
+    points), ``triangles (T, 3, 3) link frames, start (S + 1,), index (K,), rho, hull vertices
     (H, 3) link frames, hull start (S + 1,), triangles' bounding balls (T, 4)), buffers)``:
     each sphere's triangles (:attr:`PandaModel.sphere_triangles`) and the vertices of their
     convex hull (the robot's part made once per model: 60 ms)."""
@@ -658,10 +664,16 @@ def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarra
     if key not in cache:
         cache[key] = _mesh_model_arrays(model, moving)
     tris, t_start, t_index, hull, h_start, ball = cache[key]
-    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)[keep][grid.order]
+    if not isinstance(normals, SurfacePatches):  # bare normals: each point's plane alone
+        nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        normals = SurfacePatches(nrm, np.full(len(nrm), PLAIN, np.int64),
+                                 np.zeros((len(nrm), 2, 3)), np.zeros((len(nrm), 2)))
+    pat = normals.take(np.nonzero(keep)[0][grid.order])
     longest = max(1, int(np.diff(t_start).max(initial=0)))
     widest = max(1, int(np.diff(h_start).max(initial=0)))
-    return ((np.ascontiguousarray(nrm), tris, t_start, t_index, float(rho), hull, h_start, ball),
+    return ((np.ascontiguousarray(pat.normal), np.ascontiguousarray(pat.kind, np.int64),
+             np.ascontiguousarray(pat.axes), np.ascontiguousarray(pat.half), tris, t_start,
+             t_index, float(rho), hull, h_start, ball),
             (np.empty((widest, 3)), np.empty((longest, 3, 3)), np.empty((longest, 4))))  # fmt: skip
 
 
@@ -694,7 +706,8 @@ def _mesh_model_arrays(model, moving: np.ndarray) -> tuple:
 def _no_mesh(n_spheres: int) -> tuple:
     """:func:`_mesh_arrays` of no layer (the kernels skip it)."""
     none = np.zeros(n_spheres + 1, np.int64)
-    return ((np.zeros((0, 3)), np.zeros((0, 3, 3)), none, np.zeros(0, np.int64), 0.0,
+    return ((np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2, 3)), np.zeros((0, 2)),
+             np.zeros((0, 3, 3)), none, np.zeros(0, np.int64), 0.0,
              np.zeros((0, 3)), none, np.zeros((0, 4))),
             (np.empty((1, 3)), np.empty((1, 3, 3)), np.empty((1, 4))))  # fmt: skip
 
@@ -715,19 +728,20 @@ def check_points(obs: np.ndarray, problem: Problem | None, spacing: float) -> np
 
 def check_points_normals(
     obs: np.ndarray, problem: Problem | None, spacing: float
-) -> tuple[np.ndarray, np.ndarray | None]:
+) -> tuple[np.ndarray, SurfacePatches | None]:
     """The obstacle points ``(M, 3)`` a point-cloud check is made on: a problem's own cloud
     whole (the network sees a resampled ``n_scene_points`` of it), else for ``spacing`` > 0
     an even grid of that spacing on the scene's surfaces (the sensor looked at more closely
     than the network's input: 4,096 random points over a 3 x 3 m floor leave gaps of 3 cm
     and more, room for a finger to slip through; the grid leaves none wider than
-    ``spacing / sqrt(2)``), else the network's observation ``obs``. With each point's
-    supporting normal ``(M, 3)`` for the grid (a depth camera's normals; what the mesh layer
-    of :class:`CloudChecker` needs), None for a cloud (its normals are not known)."""
+    ``spacing / sqrt(2)``), else the network's observation ``obs``. With what each point of
+    the grid stands for (:class:`~cdmp.geometry.sampling3d.SurfacePatches`: its supporting
+    normal, as a depth camera gives, and its face's cell: what the mesh layer of
+    :class:`CloudChecker` needs), None for a cloud (its normals are not known)."""
     if problem is not None and problem.pointcloud is not None:
         return obstacle_points(problem.pointcloud), None
     if spacing > 0 and problem is not None:
-        return surface_grid_normals(problem.obstacles, spacing)
+        return surface_grid_patches(problem.obstacles, spacing)
     return obstacle_points(obs), None
 
 
