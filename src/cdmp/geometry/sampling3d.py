@@ -87,9 +87,9 @@ class SurfacePatches:
 
 def _patches(normal, kind, axes=None, half=None) -> SurfacePatches:
     n = len(normal)
-    return SurfacePatches(np.asarray(normal, np.float64), np.full(n, kind, np.int64),
-                          np.zeros((n, 2, 3)) if axes is None else np.asarray(axes, np.float64),
-                          np.zeros((n, 2)) if half is None else np.asarray(half, np.float64))  # fmt: skip
+    axes = np.zeros((n, 2, 3)) if axes is None else np.asarray(axes, np.float64)
+    half = np.zeros((n, 2)) if half is None else np.asarray(half, np.float64)
+    return SurfacePatches(np.asarray(normal, np.float64), np.full(n, kind, np.int64), axes, half)
 
 
 def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatches]:
@@ -126,8 +126,14 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
                 loc.append(f)
                 n = np.zeros(3)
                 n[axis] = sign
-                parts.append(_patches(np.tile(n, (len(uv), 1)), CELL,
-                                      np.tile(edge, (len(uv), 1, 1)), np.tile(half, (len(uv), 1))))
+                parts.append(
+                    _patches(
+                        np.tile(n, (len(uv), 1)),
+                        CELL,
+                        np.tile(edge, (len(uv), 1, 1)),
+                        np.tile(half, (len(uv), 1)),
+                    )
+                )
         h = np.asarray(o.size, dtype=np.float64) / 2
         for axis in range(3):  # the 12 edges, each from corner to corner
             for su in (1.0, -1.0):
@@ -159,10 +165,10 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
         for z in (h / 2, -h / 2):
             up = np.array([0.0, 0.0, np.sign(z)])
             loc.append(np.c_[cap, np.full(len(cap), z)])
-            k = np.where(inside, CELL, PLAIN)
-            parts.append(SurfacePatches(np.tile(up, (len(cap), 1)), k.astype(np.int64),
-                                        np.tile(edge, (len(cap), 1, 1)) * inside[:, None, None],
-                                        np.full((len(cap), 2), half) * inside[:, None]))  # fmt: skip
+            k = np.where(inside, CELL, PLAIN).astype(np.int64)
+            axes = np.tile(edge, (len(cap), 1, 1)) * inside[:, None, None]
+            halves = np.full((len(cap), 2), half) * inside[:, None]
+            parts.append(SurfacePatches(np.tile(up, (len(cap), 1)), k, axes, halves))
             loc.append(np.c_[rad * np.cos(ph), rad * np.sin(ph), np.full(n_rim, z)])  # the rim
             side_n = np.c_[np.cos(ph), np.sin(ph), np.zeros(n_rim)]
             faces = np.stack([side_n, np.tile(up, (n_rim, 1))], axis=1)

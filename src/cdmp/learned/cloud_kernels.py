@@ -430,8 +430,14 @@ def _mesh_value(f, k, cx, cy, cz, r, mm, look, points, start, lo, dims, cell, me
                         hb = abs(ax[1, 0] * dx + ax[1, 1] * dy + ax[1, 2] * dz) - hv
                         v = max(abs(hn), ha, hb) - r - mm
                     elif kd == 2:  # beyond the best plane of the arc
-                        v = _arc_best(ax[0, 0] * dx + ax[0, 1] * dy + ax[0, 2] * dz,
-                                      ax[1, 0] * dx + ax[1, 1] * dy + ax[1, 2] * dz) - r - mm
+                        v = (
+                            _arc_best(
+                                ax[0, 0] * dx + ax[0, 1] * dy + ax[0, 2] * dz,
+                                ax[1, 0] * dx + ax[1, 1] * dy + ax[1, 2] * dz,
+                            )
+                            - r
+                            - mm
+                        )
                     else:
                         v = hn - r - mm
                     v = max(v, d - r - rho - mm)

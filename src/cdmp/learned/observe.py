@@ -17,11 +17,11 @@ import numpy as np
 
 from cdmp.geometry import Scene2D, render_occupancy
 from cdmp.geometry.sampling3d import (
+    PLAIN,
     GridCover,
+    SurfacePatches,
     scene_points,
     scene_points_rows,
-    PLAIN,
-    SurfacePatches,
     surface_grid_patches,
 )
 from cdmp.types import Obstacle, Problem
@@ -666,8 +666,12 @@ def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarra
     tris, t_start, t_index, hull, h_start, ball = cache[key]
     if not isinstance(normals, SurfacePatches):  # bare normals: each point's plane alone
         nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-        normals = SurfacePatches(nrm, np.full(len(nrm), PLAIN, np.int64),
-                                 np.zeros((len(nrm), 2, 3)), np.zeros((len(nrm), 2)))
+        normals = SurfacePatches(
+            nrm,
+            np.full(len(nrm), PLAIN, np.int64),
+            np.zeros((len(nrm), 2, 3)),
+            np.zeros((len(nrm), 2)),
+        )
     pat = normals.take(np.nonzero(keep)[0][grid.order])
     longest = max(1, int(np.diff(t_start).max(initial=0)))
     widest = max(1, int(np.diff(h_start).max(initial=0)))
