@@ -168,10 +168,14 @@ def test_seeded_fallback_replans_only_the_invalid_run():
     assert bad.any()
     out, how = seeded_fallback(straight, seen, robot, time_limit=1.0)
     assert how == "segments"
-    assert out.shape == straight.shape
-    # the states that were valid (and not next to the run) are kept as they were
-    keep = ~np.convolve(bad, np.ones(3), "same").astype(bool)
-    np.testing.assert_array_equal(out[keep], straight[keep])
+    # the run's re-plan spliced in with at least as many states as it had
+    assert out.shape[1] == 2 and len(out) >= len(straight)
+    # the states that were valid (up to the run's anchors) are kept as they were
+    a = int(np.argmax(bad)) - 1
+    b = len(bad) - int(np.argmax(bad[::-1]))
+    np.testing.assert_array_equal(out[: a + 1], straight[: a + 1])
+    np.testing.assert_array_equal(out[len(out) - (len(straight) - b) :], straight[b:])
+    assert not violations(seen, out).any()
     assert score_trajectory(robot, p, out).success  # against the true obstacles
 
 

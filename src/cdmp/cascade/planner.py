@@ -413,15 +413,18 @@ def seeded_fallback(
     traj: np.ndarray, checker, robot, time_limit: float
 ) -> tuple[np.ndarray | None, str]:
     """Classical re-planning seeded by a learned plan ``traj (H, D)``: each run of states left
-    invalid under ``checker`` is re-planned by RRT-Connect (shortcut, smoothed) between the
-    valid states around it and resampled to the same number of states (a tenth of the budget
-    each); when a local plan fails, one RRT-Connect plan from start to goal replaces the
-    whole. Every result is validated against ``checker`` (what the robot observes).
+    invalid under ``checker`` is re-planned by RRT-Connect (shortcut) between the valid
+    states around it, a tenth of the budget each, and spliced in with as many states as it
+    needs (at least the run's: its vertices kept, the rest on its straight motions); when a
+    local plan fails, one RRT-Connect plan from start to goal (shortcut, then spread over at
+    least ``H`` states the same way) replaces the whole. Every plan is validated against
+    ``checker`` (what the robot observes); the states added on a validated plan's straight
+    motions lie on motions already certified. The result may have more than ``H`` states.
     -> ``(trajectory or None, how)``: ``"segments"``, ``"whole"`` or ``"failed"``."""
     import time
 
     from cdmp.cascade.repair import repair_windows
-    from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert
+    from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert, resample_keep_vertices
     from cdmp.robots.base import path_valid
 
     t_end = time.perf_counter() + min(time_limit, FALLBACK_CAP_S)
@@ -429,25 +432,31 @@ def seeded_fallback(
     # the robot's own longest edge, as the rrt-connect baseline grows (the Panda: 0.5 rad,
     # 2.7x the plans/s of OMPL's default range)
     reach = getattr(robot, "planner_range", None)
-    out = traj.copy()
-    ok = True
+
+    def plan(a: np.ndarray, b: np.ndarray, budget: float, n: int) -> np.ndarray | None:
+        # shortcut, not smoothed or resampled: each of those is one more certification of
+        # the whole path (the bulk of a plan's time against the observed check)
+        cfg = ExpertConfig("rrt-connect", budget, smooth=False, n_states=None, range=reach)
+        out, _ = OMPLExpert(robot, cfg).plan_checked(checker, a, b)
+        return None if out is None else resample_keep_vertices(out, max(n, len(out)))
+
+    pieces, last, ok = [], 0, True
     for a, b in repair_windows(violations(checker, traj), min_len=2):
         # a local problem may have no solution (an anchor in a dead end): spend little on it
         left = min(t_end - time.perf_counter(), 0.1 * time_limit)
-        cfg = ExpertConfig("rrt-connect", max(left, 1e-3), n_states=b - a + 1, range=reach)
-        expert = OMPLExpert(robot, cfg)
-        seg, _ = expert.plan_checked(checker, out[a], out[b]) if left > 0 else (None, {})
+        seg = plan(traj[a], traj[b], left, b - a + 1) if left > 0 else None
         if seg is None:
             ok = False
             break
-        out[a : b + 1] = seg
-    if ok and path_valid(checker, out):
-        return out, "segments"
+        pieces += [traj[last:a], seg]
+        last = b + 1
+    if ok:
+        out = np.concatenate(pieces + [traj[last:]])
+        if path_valid(checker, out):
+            return out, "segments"
     left = t_end - time.perf_counter()
     if left > 0:
-        expert = OMPLExpert(robot, ExpertConfig("rrt-connect", left, n_states=len(traj),
-                                                range=reach))  # fmt: skip
-        whole, _ = expert.plan_checked(checker, traj[0], traj[-1])
+        whole = plan(traj[0], traj[-1], left, len(traj))
         if whole is not None:
             return whole, "whole"
     return traj, "failed"
