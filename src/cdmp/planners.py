@@ -55,13 +55,14 @@ REGISTRY.update(
         "cascade": _diffusion("cascade"),
         "cascade-norepair": _diffusion("cascade-norepair", repair=False),
         # beyond the paper: refined where no candidate passes the check, then what repair
-        # leaves invalid is re-planned by RRT-Connect locally
+        # leaves invalid is re-planned by RRT-Connect locally; the plan shortcut
         "cascade-fallback": _diffusion(
-            "cascade-fallback", fallback=True, refine=True, refine_valid=False
+            "cascade-fallback", fallback=True, refine=True, refine_valid=False, shortcut=True
         ),
         # beyond the paper: every candidate refined by a short trajectory optimisation
-        # against the observation's distance field before the best is chosen
-        "cascade-opt": _diffusion("cascade-opt", refine=True),
+        # against the observation's distance field before the best is chosen; the plan
+        # that passes shortcut
+        "cascade-opt": _diffusion("cascade-opt", refine=True, shortcut=True),
         # the paper's Table III: no guide at all (the observation's, on by default for
         # images, off too), the true geometry's, or that with strong noise
         "cascade-unguided": _diffusion("cascade-unguided", guidance="none"),

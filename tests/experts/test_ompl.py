@@ -68,6 +68,11 @@ def test_resampling():
     assert k.shape == (9, 2)
     assert any(np.allclose(r, [1.0, 0.0]) for r in k)  # the corner survives
     assert resample_keep_vertices(path, 2) is None
+    # every vertex exactly, the last included (an end at a joint limit stays within it)
+    odd = np.array([[0.1, 0.7], [0.3, -2.7541588563828316], [2.9671, 2.9671]])
+    k = resample_keep_vertices(odd, 10)
+    assert all((k == v).all(axis=1).any() for v in odd)
+    np.testing.assert_array_equal(k[-1], odd[-1])
 
 
 def test_hybrid_spline_lowers_jerk_and_stays_valid():

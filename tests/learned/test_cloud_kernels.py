@@ -481,3 +481,42 @@ def test_the_wedge_bound_is_the_best_plane_of_the_arc():
 
         if got > 0:
             assert got <= _brute_min(tri, wedge_dist) + 1e-12
+
+
+def test_an_end_microns_from_contact_lets_no_colliding_motion_through():
+    """An end of the problem a few microns from an obstacle (a grasp): with the mesh layer,
+    tiny motions from it toward the obstacle are refused (the spheres are not relieved there,
+    its mesh decides, with half its clearance); some of those motions truly collide."""
+    from cdmp.learned.observe import check_cover, check_points_normals
+
+    g = np.random.default_rng(8)
+    panda = Panda()
+    p = make_domain("panda-mixed").sample(33, 1)
+    truth = panda.bind(p.obstacles)
+    # an end microns from contact: along a direction from the start that collides
+    for _ in range(50):
+        dv = g.normal(size=7)
+        far = p.start + 0.3 * dv / np.linalg.norm(dv)
+        if not truth.states_valid(far[None])[0]:
+            break
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        lo, hi = (
+            (mid, hi)
+            if truth.states_valid((p.start + mid * (far - p.start))[None])[0]
+            else (lo, mid)
+        )
+    end = p.start + lo * (far - p.start)
+    assert truth.states_valid(end[None])[0]
+    assert not truth.with_margin(1e-4).states_valid(end[None])[0]  # within 0.1 mm
+    pts, pat = check_points_normals(None, p, 0.02)
+    c = CloudChecker(pts, panda, 0.001, np.stack([end, p.goal]), check_cover(p, 0.02, pts), pat)
+    assert c.mesh_layer
+    dv = g.normal(size=(300, 7))
+    qb = end + g.uniform(2e-5, 5e-4, (300, 1)) * dv / np.linalg.norm(dv, axis=1, keepdims=True)
+    path = end + np.linspace(0, 1, 30)[None, :, None] * (qb - end)[:, None]
+    hits = ~truth.states_valid(path.reshape(-1, 7)).reshape(300, 30).all(axis=1)
+    assert hits.sum() >= 5  # the test can fail: some of them collide
+    cert = c.motions_valid(np.repeat(end[None], 300, axis=0), qb)
+    assert not (cert & hits).any(), int((cert & hits).sum())

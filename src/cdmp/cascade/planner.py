@@ -42,7 +42,9 @@ class CascadeVariant:
     re-planning of what is left invalid; ``refine``: every candidate optimised against the
     observation's distance field before the best is chosen (:mod:`cdmp.cascade.refine`);
     ``refine_valid``: refine them also when one already passes the check (for its path; off:
-    refinement only where it is needed to pass, for speed)."""
+    refinement only where it is needed to pass, for speed); ``shortcut``: the plan that
+    passes, shortened by OMPL's shortcutting against the same check while time is left (kept
+    only if it passes that check)."""
 
     family: str = "cascade"
     repair: bool = True
@@ -51,6 +53,7 @@ class CascadeVariant:
     fallback: bool = False
     refine: bool = False
     refine_valid: bool = True
+    shortcut: bool = False
 
 
 class CascadePlanner:
@@ -252,6 +255,13 @@ class CascadePlanner:
                     best_traj, rec.fallback = seeded_fallback(
                         best_traj, checker, robot, deadline.left()
                     )
+        passed = rec.violations_after == 0 or rec.fallback == "segments"
+        if self.variant.shortcut and passed and not deadline.passed():
+            with rec.stage("shortcut"):
+                short = shorten_plan(best_traj, checker, robot)
+            if short is not None:
+                best_traj = short
+                rec.detail["shortcut"] = True
         if frame is not None:
             best_traj = plan_back(frame, best_traj, original)
         return PlanResult(best_traj, record=rec)
@@ -407,6 +417,15 @@ def warm_up_problem(robot) -> Problem | None:
 REFINE_NEEDS = 2.0
 FALLBACK_SHARE = 0.5  # of the time budget, kept for the classical fallback
 FALLBACK_CAP_S = 60.0  # the fallback's budget when the planner has none (time_limit inf)
+
+
+def shorten_plan(traj: np.ndarray, checker, robot) -> np.ndarray | None:
+    """``traj (H, D)``, valid under ``checker``, shortened by OMPL's shortcutting against it
+    (:meth:`~cdmp.experts.ompl_planner.OMPLExpert.shorten`), or None where that is no
+    shorter or fails the check."""
+    from cdmp.experts.ompl_planner import ExpertConfig, OMPLExpert
+
+    return OMPLExpert(robot, ExpertConfig("rrt-connect")).shorten(checker, traj)
 
 
 def seeded_fallback(

@@ -131,8 +131,9 @@ def resample_uniform(path: np.ndarray, n: int) -> np.ndarray:
 
 
 def resample_keep_vertices(path: np.ndarray, n: int) -> np.ndarray | None:
-    """``path (M, D)`` -> ``(n, D)`` keeping every vertex (so every motion stays on the
-    validated polyline); points are spread over segments by length. ``None`` if ``M > n``."""
+    """``path (M, D)`` -> ``(n, D)`` keeping every vertex exactly (so every motion stays on
+    the validated polyline, and an end at a joint limit stays within it); points are spread
+    over segments by length. ``None`` if ``M > n``."""
     path = np.asarray(path, dtype=np.float64)
     m = len(path)
     if m > n:
@@ -148,8 +149,9 @@ def resample_keep_vertices(path: np.ndarray, n: int) -> np.ndarray | None:
     k[np.argsort(-(share - k))[:rest]] += 1
     out = [path[:1]]
     for i in range(m - 1):
-        t = np.linspace(0, 1, k[i] + 2)[1:, None]
+        t = np.linspace(0, 1, k[i] + 2)[1:-1, None]
         out.append(path[i] + t * (path[i + 1] - path[i]))
+        out.append(path[i + 1 : i + 2])  # the vertex itself (a + (b - a) may miss b by an ulp)
     return np.concatenate(out, axis=0)
 
 
@@ -330,6 +332,30 @@ class OMPLExpert:
             for j in range(d):
                 out[i, j] = st[j]
         return out
+
+    def shorten(self, checker, traj: np.ndarray) -> np.ndarray | None:
+        """A valid plan ``traj (H, D)`` shortened by OMPL's shortcutting (vertex reduction,
+        partial shortcuts) against ``checker``'s cheaper search test where it has one, then
+        certified by ``checker`` once -> the shorter plan, its vertices kept and at least
+        ``H`` states spread over its straight motions; ``None`` where it is no shorter or
+        fails the certification (the caller keeps ``traj``)."""
+        _, og, _ = _ompl()
+        traj = np.asarray(traj, dtype=np.float64)
+        search = checker.for_search() if hasattr(checker, "for_search") else checker
+        _, si, _ = self._setup(search, traj[0], traj[-1])
+        path = self._path(si, traj)
+        ps = og.PathSimplifier(si)
+        ps.reduceVertices(path)
+        ps.partialShortcutPath(path)
+        ps.reduceVertices(path)
+        short = self._states(path, traj.shape[1])
+        short[0], short[-1] = traj[0], traj[-1]
+        length = np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()
+        if np.linalg.norm(np.diff(short, axis=0), axis=1).sum() >= length - 1e-9:
+            return None
+        if not path_valid(checker, short):
+            return None
+        return resample_keep_vertices(short, max(len(traj), len(short)))
 
     def plan(
         self, obstacles, start: np.ndarray, goal: np.ndarray, time_limit: float | None = None

@@ -438,6 +438,10 @@ class CloudChecker:
             mesh = mesh.reshape(len(self.ends), len(s_link))
             mesh = np.where(mesh >= 0.0, 0.5 * mesh, mesh - self.END_SLACK)
             mesh_relief = np.clip(mesh, -(radii + rho + margin), mesh_margin)
+            # and the spheres are not relieved: a sphere let into the points near an end
+            # (MoveIt's, around a grasp) would pass its mesh there unasked, and that mesh
+            # may be microns from the obstacle (so its mesh decides, with the relief above)
+            self.relief = np.tile(self.margins, (len(self.ends), 1))
         self._args = (kin, s_link, s_local, m.link_ball,
                       np.concatenate([self.margins, mesh_margin]), grid, len(m.origin),
                       self.ends, np.ascontiguousarray(np.concatenate([self.relief, mesh_relief],
