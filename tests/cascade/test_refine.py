@@ -115,3 +115,36 @@ def test_the_fallback_refines_first_only_where_its_sampling_says_so():
     from cdmp.planning import bundled_checkpoint
 
     assert read_configs(bundled_checkpoint("panda"))[1].fallback_refine is False
+
+
+def test_the_fallback_repairs_first_only_where_its_sampling_says_so():
+    """``fallback_repair``: with it (nav2d's default) cascade-fallback repairs a draw that
+    fails the check before falling back; without it (the bundled Panda checkpoint) it falls
+    back at once; ``cascade`` repairs either way. A bad value is refused."""
+    import pytest
+
+    import cdmp
+    from cdmp.cascade.model import SamplingConfig, read_configs
+    from cdmp.planning import bundled_checkpoint
+
+    trap = [cdmp.Box2D((0.3, 0.0), (0.05, 0.8), 0.0), cdmp.Box2D((0.1, 0.4), (0.45, 0.05), 0.0),
+            cdmp.Box2D((0.1, -0.4), (0.45, 0.05), 0.0)]  # fmt: skip
+    stages = {}
+    for name, flag in (("cascade-fallback", True), ("cascade-fallback", False),
+                       ("cascade", False)):  # fmt: skip
+        planner = cdmp.load_planner(name, robot="disk2d", seed=3, time_limit=math.inf,
+                                    sampling={"candidates": 1, "top_candidates": 1,
+                                              "attempts": 1, "replan_rounds": 0,
+                                              "quick_top_candidates": 0,
+                                              "fallback_refine": False,
+                                              "fallback_repair": flag})  # fmt: skip
+        r = planner.plan([-0.7, 0.0], [0.7, 0.0], obstacles=trap)  # the same first draw
+        assert r.record.violations > 0, name
+        stages[name, flag] = set(r.record.stages)
+    assert "repair" in stages["cascade-fallback", True]
+    assert "repair" not in stages["cascade-fallback", False]
+    assert "fallback" in stages["cascade-fallback", False]
+    assert "repair" in stages["cascade", False]
+    with pytest.raises(ValueError, match="fallback_repair"):
+        SamplingConfig().override({"fallback_repair": "no"})
+    assert read_configs(bundled_checkpoint("panda"))[1].fallback_repair is False

@@ -167,6 +167,10 @@ class SamplingConfig:
     # cascade-fallback: refine the candidates (when none passes) before falling back; off
     # where the fallback does more with that time (the Panda's: measured on validation)
     fallback_refine: bool = True
+    # cascade-fallback: repair the drawn plan before falling back; off where the fallback
+    # re-plans what is left invalid at once (the Panda's: repair fixed none of the 57 plans
+    # it was tried on in the validation split, for 54 ms of each)
+    fallback_repair: bool = True
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -193,9 +197,10 @@ class SamplingConfig:
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip
-        if not isinstance(self.fallback_refine, bool):
-            raise ValueError(f"sampling fallback_refine must be true or false, got "
-                             f"{self.fallback_refine!r}")  # fmt: skip
+        for name in ("fallback_refine", "fallback_repair"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"sampling {name} must be true or false, got "
+                                 f"{getattr(self, name)!r}")  # fmt: skip
         for name in ("observed_guidance", "guidance_clearance", "check_margin", "check_spacing"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"sampling {name} must be >= 0, got {getattr(self, name)!r}")

@@ -351,7 +351,7 @@ class CascadePlanner:
         if deadline.passed():
             draw.out_of_time = draw.out_of_time or "repair"
             return traj, draw
-        if sp.repair_rounds > 0:
+        if sp.repair_rounds > 0 and (sp.fallback_repair or not self.variant.fallback):
             with rec.stage("repair"):
                 traj, rinfo = repair(
                     c, traj, checker, feats[1], gen, sp.repair_samples, sp.repair_rounds
