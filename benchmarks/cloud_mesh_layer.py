@@ -1,4 +1,6 @@
-"""The Panda's cloud check with and without its mesh layer, against the exact check.
+"""The Panda's cloud check with and without its mesh layer, against the exact check:
+the spheres alone, the layer with each grid point's plane alone ("planes"), the layer with
+what each point stands for (its face's cell: "mesh").
 
 States and short motions near each problem's start and goal (where contact is close by
 design), MoveIt's Panda, the check's grid (spacing 0.02, margin 0.001, the problem's ends
@@ -31,7 +33,7 @@ def main(argv=None) -> None:
     robot = Panda()
     rows = {k: dict(collide_free=0, free_refused=0, free=0, colliding=0, m_collide_free=0,
                     m_free_refused=0, m_free=0, m_colliding=0, t_state=0.0, t_sampled=0.0,
-                    t_cert=0.0, n_state=0, n_motion=0) for k in ("spheres", "mesh")}  # fmt: skip
+                    t_cert=0.0, n_state=0, n_motion=0) for k in ("spheres", "planes", "mesh")}  # fmt: skip
     for p in load_problems(a.problems).problems[: a.num]:
         pts, nrm = check_points_normals(None, p, 0.02)
         cover = check_cover(p, 0.02, pts)
@@ -41,7 +43,7 @@ def main(argv=None) -> None:
         qb = q + g.normal(0, 0.08, q.shape)
         want = truth.states_valid(q)
         ok = truth.motions_valid(q, qb)
-        for name, normals in (("spheres", None), ("mesh", nrm)):
+        for name, normals in (("spheres", None), ("planes", nrm.normal), ("mesh", nrm)):
             c = CloudChecker(pts, robot, 0.001, ends, cover, normals)
             c.states_valid(q[:2])
             c.for_search().motions_valid(q[:2], qb[:2])
