@@ -31,9 +31,10 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     g = np.random.default_rng(a.seed)
     robot = Panda()
+    checks = ("spheres", "planes", "mesh")
     rows = {k: dict(collide_free=0, free_refused=0, free=0, colliding=0, m_collide_free=0,
                     m_free_refused=0, m_free=0, m_colliding=0, t_state=0.0, t_sampled=0.0,
-                    t_cert=0.0, n_state=0, n_motion=0) for k in ("spheres", "planes", "mesh")}  # fmt: skip
+                    t_cert=0.0, n_state=0, n_motion=0) for k in checks}  # fmt: skip
     for p in load_problems(a.problems).problems[: a.num]:
         pts, nrm = check_points_normals(None, p, 0.02)
         cover = check_cover(p, 0.02, pts)

@@ -113,40 +113,35 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
     r = quat_to_matrix(o.quaternion)
     loc, parts = [], []
     if isinstance(o, Cuboid):
+        size = np.asarray(o.size, dtype=np.float64)
         for axis, (u, v) in enumerate(((1, 2), (0, 2), (0, 1))):
-            uv = _grid(o.size[u], o.size[v], spacing)
-            half = [o.size[u] / (2 * _cells(o.size[u], spacing)),
-                    o.size[v] / (2 * _cells(o.size[v], spacing))]  # fmt: skip
+            uv = _grid(size[u], size[v], spacing)
+            m = len(uv)
+            half = np.array([size[u] / (2 * _cells(size[u], spacing)),
+                             size[v] / (2 * _cells(size[v], spacing))])  # fmt: skip
             edge = np.zeros((2, 3))
             edge[0, u], edge[1, v] = 1.0, 1.0
-            for sign in (1.0, -1.0):
-                f = np.zeros((len(uv), 3))
-                f[:, u], f[:, v] = uv[:, 0], uv[:, 1]
-                f[:, axis] = sign * o.size[axis] / 2
-                loc.append(f)
-                n = np.zeros(3)
-                n[axis] = sign
-                parts.append(
-                    _patches(
-                        np.tile(n, (len(uv), 1)),
-                        CELL,
-                        np.tile(edge, (len(uv), 1, 1)),
-                        np.tile(half, (len(uv), 1)),
-                    )
-                )
-        h = np.asarray(o.size, dtype=np.float64) / 2
-        for axis in range(3):  # the 12 edges, each from corner to corner
+            f = np.zeros((2 * m, 3))  # the face at +size/2, then at -size/2
+            f[:, u], f[:, v] = np.tile(uv[:, 0], 2), np.tile(uv[:, 1], 2)
+            f[:m, axis], f[m:, axis] = size[axis] / 2, -size[axis] / 2
+            n = np.zeros((2 * m, 3))
+            n[:m, axis], n[m:, axis] = 1.0, -1.0
+            loc.append(f)
+            parts.append(SurfacePatches(n, np.full(2 * m, CELL, np.int64),
+                                        np.broadcast_to(edge, (2 * m, 2, 3)),
+                                        np.broadcast_to(half, (2 * m, 2))))  # fmt: skip
+        h = size / 2
+        for axis in range(3):  # the 12 edges, each from corner to corner, 4 at a time
+            u, v = [k for k in range(3) if k != axis]
+            t = np.linspace(-1.0, 1.0, _cells(size[axis], spacing) + 1)
             for su in (1.0, -1.0):
                 for sv in (1.0, -1.0):
-                    a = np.zeros(3)
-                    u, v = [k for k in range(3) if k != axis]
-                    a[u], a[v] = su * h[u], sv * h[v]
-                    b = a.copy()
-                    a[axis], b[axis] = -h[axis], h[axis]
-                    loc.append(_segment(a, b, spacing))
+                    e = np.zeros((len(t), 3))
+                    e[:, axis], e[:, u], e[:, v] = t * h[axis], su * h[u], sv * h[v]
+                    loc.append(e)
                     n = np.zeros(3)
                     n[u], n[v] = su / np.sqrt(2.0), sv / np.sqrt(2.0)
-                    parts.append(_patches(np.tile(n, (len(loc[-1]), 1)), COVERED))
+                    parts.append(_patches(np.broadcast_to(n, (len(t), 3)), COVERED))
     else:  # cylinder: the side unrolled, and each cap's square cells, those past the rim on it
         rad, h = o.radius, o.height
         side = _grid(2 * np.pi * rad, h, spacing)

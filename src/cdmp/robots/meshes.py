@@ -125,6 +125,32 @@ def _tf(t: np.ndarray):
     return fcl.Transform(t[:3, :3], t[:3, 3])
 
 
+def _robot_part(desc: ArmDescription) -> tuple:
+    """What :class:`MeshCollision` needs of the arm alone: ``(parts [(link, FCL geometry,
+    link -> geometry (4, 4))], verts (V, 3) every link's mesh vertices in its frame,
+    vstart (L + 1,) verts[vstart[l]:vstart[l + 1]], self_pairs [(part i, part j)])``."""
+    parts = []
+    for li, geoms in enumerate(desc.geometry):
+        for g in geoms:
+            parts.append((li, _fcl_geometry(g), g.origin))
+    per = [[] for _ in desc.links]
+    for li, geoms in enumerate(desc.geometry):
+        for g in geoms:
+            v = geometry_triangles(g)[0]
+            per[li].append(v @ g.origin[:3, :3].T + g.origin[:3, 3])
+    counts = [sum(len(v) for v in vs) for vs in per]
+    vstart = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    verts = np.concatenate([v for vs in per for v in vs] or [np.zeros((0, 3))])
+    checked = set(desc.self_pairs)
+    self_pairs = [
+        (i, j)
+        for i in range(len(parts))
+        for j in range(i + 1, len(parts))
+        if (min(parts[i][0], parts[j][0]), max(parts[i][0], parts[j][0])) in checked
+    ]
+    return parts, verts, vstart, self_pairs
+
+
 class MeshCollision:
     """An arm's meshes against a scene and itself, exactly (FCL).
 
@@ -136,31 +162,16 @@ class MeshCollision:
 
         self.fcl = fcl
         self.desc = desc
-        self.parts: list[tuple[int, object, np.ndarray]] = []  # (link, geometry, link -> geom)
-        for li, geoms in enumerate(desc.geometry):
-            for g in geoms:
-                self.parts.append((li, _fcl_geometry(g), g.origin))
+        # the arm's part is the same for every scene: made once per description (its mesh
+        # files read and their BVHs built: 14 ms for the Panda), the geometries shared
+        cache = desc.__dict__.setdefault("_mesh_collision_robot", [])
+        if not cache:
+            cache.append(_robot_part(desc))
+        self.parts, self.verts, self.vstart, self.self_pairs = cache[0]
         self.objects = [fcl.CollisionObject(geom) for _, geom, _ in self.parts]
         self._part_link = np.array([li for li, _, _ in self.parts], dtype=np.int64)
         self._part_rot = np.array([o[:3, :3] for _, _, o in self.parts]).reshape(-1, 3, 3)
         self._part_pos = np.array([o[:3, 3] for _, _, o in self.parts]).reshape(-1, 3)
-        # every link's mesh vertices in its frame, concatenated: verts[vstart[l]:vstart[l + 1]]
-        per = [[] for _ in desc.links]
-        for li, geoms in enumerate(desc.geometry):
-            for g in geoms:
-                v = geometry_triangles(g)[0]
-                per[li].append(v @ g.origin[:3, :3].T + g.origin[:3, 3])
-        counts = [sum(len(v) for v in vs) for vs in per]
-        self.vstart = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self.verts = np.concatenate([v for vs in per for v in vs] or [np.zeros((0, 3))])
-        checked = set(desc.self_pairs)
-        self.self_pairs = [
-            (i, j)
-            for i in range(len(self.parts))
-            for j in range(i + 1, len(self.parts))
-            if (min(self.parts[i][0], self.parts[j][0]), max(self.parts[i][0], self.parts[j][0]))
-            in checked
-        ]
         self.set_scene(obstacles)
 
     def set_scene(self, obstacles: Sequence[Obstacle]) -> None:
