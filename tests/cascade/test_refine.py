@@ -148,3 +148,24 @@ def test_the_fallback_repairs_first_only_where_its_sampling_says_so():
     with pytest.raises(ValueError, match="fallback_repair"):
         SamplingConfig().override({"fallback_repair": "no"})
     assert read_configs(bundled_checkpoint("panda"))[1].fallback_repair is False
+
+
+def test_the_fallback_and_opt_planners_shortcut_the_plan_that_passes():
+    """``cascade-fallback`` and ``cascade-opt`` shorten the plan that passes their check by
+    shortcutting (stage ``shortcut``), and keep it valid; ``cascade`` (the paper's) does
+    not."""
+    import cdmp
+    from cdmp.evaluation.metrics import score_trajectory
+    from cdmp.robots import Disk2D
+    from cdmp.types import Problem
+
+    rocks = [cdmp.Circle((0.0, 0.25), 0.15), cdmp.Circle((0.1, -0.3), 0.15)]
+    p = Problem("x", rocks, np.array([-0.7, 0.0]), np.array([0.7, 0.0]))
+    lengths = {}
+    for name in ("cascade", "cascade-fallback", "cascade-opt"):
+        planner = cdmp.load_planner(name, robot="disk2d", seed=5, time_limit=math.inf)
+        r = planner.plan(p.start, p.goal, obstacles=rocks)
+        assert score_trajectory(Disk2D(0.03), p, r.trajectory).success, name
+        assert ("shortcut" in r.record.stages) == (name != "cascade"), name
+        lengths[name] = np.linalg.norm(np.diff(r.trajectory, axis=0), axis=1).sum()
+    assert lengths["cascade-fallback"] <= lengths["cascade"] + 1e-9

@@ -156,3 +156,42 @@ def test_a_search_that_ends_early_is_made_again_while_time_is_left(monkeypatch):
     counted = ExpertConfig(time_limit=5.0, iterations=2000)
     traj, info = OMPLExpert(robot, counted).plan(p.obstacles, p.start, p.goal)
     assert traj is None and calls["n"] == 1 and info["error"].startswith("no valid")
+
+
+def test_shorten_keeps_a_plan_valid_its_ends_and_its_states_and_makes_it_shorter():
+    """``OMPLExpert.shorten``: a valid zig-zag around a box comes back shorter, still valid
+    (every motion), its ends exact and at least as many states; a straight plan (nothing to
+    shorten) and a plan the check refuses once shortcut come back None."""
+    from cdmp.experts.ompl_planner import seed_ompl
+
+    seed_ompl(0)
+    robot = Disk2D(0.03)
+    wall = [Box2D((0.0, 0.0), (0.1, 0.8), 0.0)]
+    truth = robot.bind(wall)
+    t = np.linspace(0, 1, 33)
+    around = np.c_[-0.8 + 1.6 * t, 0.6 * np.sin(np.pi * t) + 0.1 * np.sin(9 * np.pi * t)]
+    assert path_valid(truth, around)
+    expert = OMPLExpert(robot, ExpertConfig("rrt-connect"))
+    short = expert.shorten(truth, around)
+    assert short is not None and len(short) >= len(around)
+    np.testing.assert_array_equal(short[[0, -1]], around[[0, -1]])
+    assert path_valid(truth, short)
+    length = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1).sum()  # noqa: E731
+    assert length(short) < 0.9 * length(around)
+    straight = np.linspace([-0.8, 0.6], [0.8, 0.6], 17)
+    assert path_valid(truth, straight) and expert.shorten(truth, straight) is None
+
+    class Refuses:  # the search test passes everything, the certification nothing
+        def __init__(self, inner):
+            self.inner = inner
+
+        def for_search(self):
+            return self.inner
+
+        def states_valid(self, q):
+            return self.inner.states_valid(q)
+
+        def motions_valid(self, qa, qb):
+            return np.zeros(len(qa), bool)
+
+    assert expert.shorten(Refuses(truth), around) is None
