@@ -151,3 +151,20 @@ def test_a_checkpoint_or_dataset_of_another_robot_model_is_refused(tmp_path, pan
     (d / "manifest.json").write_text(json.dumps(man))
     with pytest.raises(InputError, match="robot model"):
         ExpertDataset(d).check_robot_model()
+
+
+def test_the_arm_s_exact_part_is_made_once_and_a_robot_still_pickles():
+    """The exact check's FCL part of the arm is made once per description and shared by
+    every scene's check; it stays behind when the robot is pickled (for a worker: FCL's
+    objects do not pickle), and a worker's copy makes its own."""
+    import pickle
+
+    from cdmp.robots.panda.robot import Panda
+
+    panda = Panda()
+    a, b = panda.bind([]), panda.bind([])
+    assert a.mesh.parts is b.mesh.parts  # shared, not rebuilt
+    copy = pickle.loads(pickle.dumps(panda))
+    assert "_mesh_collision_robot" not in copy.model.description.__dict__
+    q = (panda.lower + panda.upper) / 2
+    assert copy.bind([]).states_valid(q[None])[0] == a.states_valid(q[None])[0]

@@ -39,12 +39,6 @@ def _grid(a: float, b: float, spacing: float) -> np.ndarray:
     return np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
 
 
-def _segment(a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray:
-    """Points ``(n, 3)`` from ``a`` to ``b``, both included, no more than ``spacing`` apart."""
-    n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
-    return a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
-
-
 # what a grid point of :func:`surface_grid_patches` stands for (``SurfacePatches.kind``)
 PLAIN = 0  # the surface within rho of it (a curved surface's point)
 CELL = 1  # its flat face's cell: the rectangle of half-edges ``axes`` around it

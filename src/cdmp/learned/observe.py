@@ -375,10 +375,11 @@ class CloudChecker:
         it has there, and for its whole margin from :attr:`NEAR` away on. ``normals``: each
         point's supporting normal ``(M, 3)``, or what each stands for (a
         :class:`~cdmp.geometry.sampling3d.SurfacePatches`: :func:`check_points_normals`),
-        with a
-        ``cover``: a robot whose spheres cover its meshes (MoveIt's Panda) then has what its
-        spheres flag settled by the mesh triangles they hold (the mesh layer,
-        :func:`~cdmp.learned.cloud_kernels._mesh_value`), each keeping ``margin`` clear."""
+        with a ``cover``: a robot whose spheres cover its meshes (MoveIt's Panda) then has
+        what its spheres flag settled by the mesh triangles they hold (the mesh layer,
+        :func:`~cdmp.learned.cloud_kernels._mesh_value`), each keeping ``margin`` clear; with
+        the layer the ends relieve the meshes that way, not the spheres (a sphere let into
+        the points at a grasp would pass a mesh microns from the obstacle unasked)."""
         from cdmp.learned.cloud_kernels import (
             PointGrid,
             mesh_clearances_nb,

@@ -73,6 +73,11 @@ class ArmDescription:
     def dof(self) -> int:
         return len(self.joints)
 
+    def __getstate__(self) -> dict:
+        # what is made from the description and kept on it (the exact check's FCL geometry:
+        # not picklable) stays behind; a worker makes its own
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
     def fingerprint(self) -> str:
         """A short hash of everything that decides kinematics, limits and self-collision."""
         h = hashlib.sha256()
