@@ -323,6 +323,15 @@ class OMPLExpert:
             p.append(st)  # copied into the path (these bindings cannot free a state)
         return p
 
+    @classmethod
+    def _shortcut(cls, ps, path, d: int) -> np.ndarray:
+        """OMPL's shortcutting of ``path`` in place (vertex reduction, partial shortcuts,
+        vertex reduction: tested by ``ps``'s motion validator) -> its states ``(M, d)``."""
+        ps.reduceVertices(path)
+        ps.partialShortcutPath(path)
+        ps.reduceVertices(path)
+        return cls._states(path, d)
+
     @staticmethod
     def _states(path, d: int) -> np.ndarray:
         n = path.getStateCount()
@@ -343,12 +352,7 @@ class OMPLExpert:
         traj = np.asarray(traj, dtype=np.float64)
         search = checker.for_search() if hasattr(checker, "for_search") else checker
         _, si, _ = self._setup(search, traj[0], traj[-1])
-        path = self._path(si, traj)
-        ps = og.PathSimplifier(si)
-        ps.reduceVertices(path)
-        ps.partialShortcutPath(path)
-        ps.reduceVertices(path)
-        short = self._states(path, traj.shape[1])
+        short = self._shortcut(og.PathSimplifier(si), self._path(si, traj), traj.shape[1])
         short[0], short[-1] = traj[0], traj[-1]
         length = np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()
         if np.linalg.norm(np.diff(short, axis=0), axis=1).sum() >= length - 1e-9:
@@ -417,10 +421,7 @@ class OMPLExpert:
         # past a time budget the path is returned as found (and resampled where asked)
         spent = cfg.iterations is None and time.perf_counter() - t0 > cfg.time_limit
         if cfg.simplify and not spent:
-            ps.reduceVertices(path)
-            ps.partialShortcutPath(path)
-            ps.reduceVertices(path)
-            cand = self._states(path, d)
+            cand = self._shortcut(ps, path, d)
             if path_valid(truth, cand):
                 best = cand
         if cfg.smooth and not spent:

@@ -66,6 +66,16 @@ class SurfacePatches:
     def __len__(self) -> int:
         return len(self.kind)
 
+    @staticmethod
+    def of(normal, kind: int, axes=None, half=None) -> SurfacePatches:
+        """Points of one ``kind`` with their ``normal (n, 3)`` (``axes``, ``half``: zeros
+        where not given)."""
+        n = len(normal)
+        axes = np.zeros((n, 2, 3)) if axes is None else np.asarray(axes, np.float64)
+        half = np.zeros((n, 2)) if half is None else np.asarray(half, np.float64)
+        return SurfacePatches(np.asarray(normal, np.float64), np.full(n, kind, np.int64), axes,
+                              half)  # fmt: skip
+
     def take(self, idx) -> SurfacePatches:
         """The patches of the points ``idx`` (an index or a mask)."""
         return SurfacePatches(self.normal[idx], self.kind[idx], self.axes[idx], self.half[idx])
@@ -77,13 +87,6 @@ class SurfacePatches:
                                   np.zeros((0, 2)))  # fmt: skip
         return SurfacePatches(*(np.concatenate([getattr(p, k) for p in parts])
                                 for k in ("normal", "kind", "axes", "half")))  # fmt: skip
-
-
-def _patches(normal, kind, axes=None, half=None) -> SurfacePatches:
-    n = len(normal)
-    axes = np.zeros((n, 2, 3)) if axes is None else np.asarray(axes, np.float64)
-    half = np.zeros((n, 2)) if half is None else np.asarray(half, np.float64)
-    return SurfacePatches(np.asarray(normal, np.float64), np.full(n, kind, np.int64), axes, half)
 
 
 def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatches]:
@@ -103,7 +106,7 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
             pts.append(np.c_[np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph),
                              np.full(ring, np.cos(th))])  # fmt: skip
         unit = np.concatenate(pts)
-        return np.asarray(o.center) + o.radius * unit, _patches(unit, PLAIN)
+        return np.asarray(o.center) + o.radius * unit, SurfacePatches.of(unit, PLAIN)
     r = quat_to_matrix(o.quaternion)
     loc, parts = [], []
     if isinstance(o, Cuboid):
@@ -135,13 +138,13 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
                     loc.append(e)
                     n = np.zeros(3)
                     n[u], n[v] = su / np.sqrt(2.0), sv / np.sqrt(2.0)
-                    parts.append(_patches(np.broadcast_to(n, (len(t), 3)), COVERED))
+                    parts.append(SurfacePatches.of(np.broadcast_to(n, (len(t), 3)), COVERED))
     else:  # cylinder: the side unrolled, and each cap's square cells, those past the rim on it
         rad, h = o.radius, o.height
         side = _grid(2 * np.pi * rad, h, spacing)
         th = side[:, 0] / rad
         loc.append(np.c_[rad * np.cos(th), rad * np.sin(th), side[:, 1]])
-        parts.append(_patches(np.c_[np.cos(th), np.sin(th), np.zeros(len(th))], PLAIN))
+        parts.append(SurfacePatches.of(np.c_[np.cos(th), np.sin(th), np.zeros(len(th))], PLAIN))
         cap = _grid(2 * rad, 2 * rad, spacing)
         half = 2 * rad / (2 * _cells(2 * rad, spacing))
         cap = cap[np.linalg.norm(cap, axis=1) < rad + spacing]
@@ -161,7 +164,7 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
             loc.append(np.c_[rad * np.cos(ph), rad * np.sin(ph), np.full(n_rim, z)])  # the rim
             side_n = np.c_[np.cos(ph), np.sin(ph), np.zeros(n_rim)]
             faces = np.stack([side_n, np.tile(up, (n_rim, 1))], axis=1)
-            parts.append(_patches((side_n + up) / np.sqrt(2.0), WEDGE, faces))
+            parts.append(SurfacePatches.of((side_n + up) / np.sqrt(2.0), WEDGE, faces))
     pt = SurfacePatches.concat(parts)
     out = SurfacePatches(pt.normal @ r.T, pt.kind, pt.axes @ r.T, pt.half)
     return np.concatenate(loc) @ r.T + np.asarray(o.center), out
@@ -176,7 +179,7 @@ def surface_grid(obstacles: Sequence[Obstacle], spacing: float) -> np.ndarray:
     """An even grid on every obstacle's surface, edges and corners -> ``(M, 3)``: each point
     of every surface lies within ``spacing / sqrt(2)`` of a grid point; what that promises a
     sphere check: :class:`GridCover`."""
-    return surface_grid_normals(obstacles, spacing)[0]
+    return surface_grid_patches(obstacles, spacing)[0]
 
 
 def surface_grid_normals(

@@ -419,16 +419,20 @@ class CloudChecker:
                                      if self.mesh_layer else _no_mesh(len(s_link)))  # fmt: skip
         ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64)
         self.ends = ends.reshape(-1, 7)
-        cap = float(self.margins.max(initial=0.0))
-        relief = np.array([sphere_clearances_nb(e, kin, s_link, s_local, cap, grid,
-                                                len(m.origin)) for e in self.ends])  # fmt: skip
-        # half the clearance there: the end stays clear, with room to leave it certified. A
-        # sphere that already reaches into the points at an end (a robot whose spheres cover
-        # meshes: MoveIt's Panda at a grasp, its mesh free, its sphere not) may reach in no
-        # deeper near that end than it does there
-        clear = relief.reshape(len(self.ends), len(s_link))
-        relief = np.where(clear >= 0.0, 0.5 * clear, clear - self.END_SLACK)
-        self.relief = np.clip(relief, -0.9 * radii, self.margins)
+        # with the mesh layer the spheres are not relieved: a sphere let into the points near
+        # an end (MoveIt's, around a grasp) would pass its mesh there unasked, and that mesh
+        # may be microns from the obstacle (so its mesh decides, with its relief below)
+        self.relief = np.tile(self.margins, (len(self.ends), 1))
+        if not self.mesh_layer:
+            cap = float(self.margins.max(initial=0.0))
+            relief = np.array([sphere_clearances_nb(e, kin, s_link, s_local, cap, grid,
+                                                    len(m.origin)) for e in self.ends])  # fmt: skip
+            # half the clearance there: the end stays clear, with room to leave it certified.
+            # A sphere that already reaches into the points at an end may reach in no deeper
+            # near that end than it does there
+            clear = relief.reshape(len(self.ends), len(s_link))
+            relief = np.where(clear >= 0.0, 0.5 * clear, clear - self.END_SLACK)
+            self.relief = np.clip(relief, -0.9 * radii, self.margins)
         # the mesh layer's margin (each sphere's mesh keeps ``margin`` clear), relieved at
         # the ends the same way from its certificate there
         mesh_margin = np.full(len(s_link), float(margin))
@@ -439,10 +443,6 @@ class CloudChecker:
             mesh = mesh.reshape(len(self.ends), len(s_link))
             mesh = np.where(mesh >= 0.0, 0.5 * mesh, mesh - self.END_SLACK)
             mesh_relief = np.clip(mesh, -(radii + rho + margin), mesh_margin)
-            # and the spheres are not relieved: a sphere let into the points near an end
-            # (MoveIt's, around a grasp) would pass its mesh there unasked, and that mesh
-            # may be microns from the obstacle (so its mesh decides, with the relief above)
-            self.relief = np.tile(self.margins, (len(self.ends), 1))
         self._args = (kin, s_link, s_local, m.link_ball,
                       np.concatenate([self.margins, mesh_margin]), grid, len(m.origin),
                       self.ends, np.ascontiguousarray(np.concatenate([self.relief, mesh_relief],
@@ -670,13 +670,7 @@ def _mesh_arrays(model, moving: np.ndarray, normals: np.ndarray, keep: np.ndarra
         cache[key] = _mesh_model_arrays(model, moving)
     tris, t_start, t_index, hull, h_start, ball = cache[key]
     if not isinstance(normals, SurfacePatches):  # bare normals: each point's plane alone
-        nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-        normals = SurfacePatches(
-            nrm,
-            np.full(len(nrm), PLAIN, np.int64),
-            np.zeros((len(nrm), 2, 3)),
-            np.zeros((len(nrm), 2)),
-        )
+        normals = SurfacePatches.of(np.asarray(normals, dtype=np.float64).reshape(-1, 3), PLAIN)
     pat = normals.take(np.nonzero(keep)[0][grid.order])
     longest = max(1, int(np.diff(t_start).max(initial=0)))
     widest = max(1, int(np.diff(h_start).max(initial=0)))
