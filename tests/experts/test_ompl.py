@@ -195,3 +195,46 @@ def test_shorten_keeps_a_plan_valid_its_ends_and_its_states_and_makes_it_shorter
             return np.zeros(len(qa), bool)
 
     assert expert.shorten(Refuses(truth), around) is None
+
+
+def test_a_searched_path_is_shortcut_before_it_is_certified():
+    """A path found with the cheaper search check is shortcut against it first, and only
+    the shortcut is certified (its motions alone are asked of the certifying check), when it
+    passes; the plan is valid, its ends exact. A certification that refuses the shortcut
+    leaves the search's own path to be certified, as found."""
+    from cdmp.experts.ompl_planner import seed_ompl
+
+    seed_ompl(1)
+    robot = Disk2D(0.03)
+    wall = [Box2D((0.0, 0.0), (0.1, 1.2), 0.0)]
+    truth = robot.bind(wall)
+
+    class Counting:  # certifies as the truth does, and counts the motions it is asked
+        def __init__(self, inner, refuse_short=False):
+            self.inner, self.asked, self.refuse_short = inner, [], refuse_short
+
+        def for_search(self):
+            return self.inner
+
+        def states_valid(self, q):
+            return self.inner.states_valid(q)
+
+        def motions_valid(self, qa, qb):
+            self.asked.append(len(qa))
+            ok = self.inner.motions_valid(qa, qb)
+            if self.refuse_short and len(self.asked) == 1:
+                return np.zeros(len(qa), bool)  # the first path asked: the shortcut
+            return ok
+
+    start, goal = np.array([-0.8, -0.2]), np.array([0.8, 0.1])
+    cfg = ExpertConfig("rrt-connect", 2.0, smooth=False, n_states=None)
+    check = Counting(truth)
+    traj, info = OMPLExpert(robot, cfg).plan_checked(check, start, goal)
+    assert traj is not None and path_valid(truth, traj)
+    np.testing.assert_array_equal(traj[[0, -1]], np.stack([start, goal]))
+    assert check.asked == [len(traj) - 1]  # the shortcut plan's motions, once
+    refusing = Counting(truth, refuse_short=True)
+    traj, info = OMPLExpert(robot, cfg).plan_checked(refusing, start, goal)
+    assert traj is not None and path_valid(truth, traj)
+    assert len(refusing.asked) == 2 and refusing.asked[1] == len(traj) - 1
+    assert refusing.asked[1] >= refusing.asked[0]  # the search's path: no fewer motions

@@ -253,9 +253,13 @@ class OMPLExpert:
 
     def _find(self, truth, planning, search, start, goal, cfg, t0: float, info: dict):
         """A path valid under ``truth``: ``(setup, space information, OMPL path, states
-        (M, D))``, or None (``info["error"]`` set). Searched with ``search`` (when it is
-        cheaper than ``planning``: its path certified and each rejected motion mended), up to
-        :data:`SAMPLED_ROUNDS` times, then with ``planning`` itself, within one budget."""
+        (M, D), shortcut)``, or None (``info["error"]`` set). Searched with ``search`` (when
+        it is cheaper than ``planning``: its path certified and each rejected motion mended),
+        up to :data:`SAMPLED_ROUNDS` times, then with ``planning`` itself, within one budget.
+        With ``cfg.simplify``, a path the cheaper check found is shortcut against it before
+        it is certified, and the shortcut is certified first (fewer, shorter motions than
+        the search's: ``shortcut`` is then True and the path needs no other)."""
+        _, og, _ = _ompl()
         rounds = [search] * (SAMPLED_ROUNDS if search is not planning else 0) + [planning]
         for k, which in enumerate(rounds):
             left = cfg.time_limit - (time.perf_counter() - t0)
@@ -269,12 +273,18 @@ class OMPLExpert:
             )
             if best is None:
                 return None
+            spent = cfg.iterations is None and time.perf_counter() - t0 > cfg.time_limit
+            if which is not planning and cfg.simplify and not spent:
+                short = self._shortcut(og.PathSimplifier(si), path, self.robot.dof)
+                if path_valid(truth, short):
+                    return ss, si, path, short, True
+                path = self._path(si, best)  # the search's own path, as it was found
             if path_valid(truth, best):
-                return ss, si, path, best
+                return ss, si, path, best, which is not planning and cfg.simplify and not spent
             if which is not planning:
                 mended = self._mend(planning, best, cfg, t0, info, search)
                 if mended is not None and path_valid(truth, mended):
-                    return ss, si, self._path(si, mended), mended
+                    return ss, si, self._path(si, mended), mended, False
         info["error"] = "planner path invalid under the true model"
         return None
 
@@ -415,12 +425,12 @@ class OMPLExpert:
         info["plan_time_s"] = time.perf_counter() - t0
         if found is None:
             return None
-        ss, si, path, best = found
+        ss, si, path, best, shortcut = found
         _, og, _ = _ompl()
         ps = og.PathSimplifier(si)
         # past a time budget the path is returned as found (and resampled where asked)
         spent = cfg.iterations is None and time.perf_counter() - t0 > cfg.time_limit
-        if cfg.simplify and not spent:
+        if cfg.simplify and not spent and not shortcut:
             cand = self._shortcut(ps, path, d)
             if path_valid(truth, cand):
                 best = cand
