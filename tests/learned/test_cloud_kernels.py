@@ -520,3 +520,34 @@ def test_an_end_microns_from_contact_lets_no_colliding_motion_through():
     assert hits.sum() >= 5  # the test can fail: some of them collide
     cert = c.motions_valid(np.repeat(end[None], 300, axis=0), qb)
     assert not (cert & hits).any(), int((cert & hits).sum())
+
+
+def test_the_check_accepts_its_own_ends_where_the_mesh_reaches_into_the_points():
+    """Problems whose goal grasps between boards (seed 1234, problems 233 and 293 of
+    panda-mixed): the hand's mesh certificate there is below 0, and the check must still
+    pass the goal it relieves (it refused it before: its bounds with the relieved margin
+    fell short of the certificate less the margin), while no motion out of the goal that
+    collides is certified."""
+    from cdmp.learned.observe import check_cover, check_points_normals
+
+    g = np.random.default_rng(3)
+    panda = Panda()
+    d = make_domain("panda-mixed")
+    for k in (233, 293):
+        p = d.sample(1234, k)
+        truth = panda.bind(p.obstacles)
+        pts, pat = check_points_normals(None, p, 0.02)
+        ends = np.stack([p.start, p.goal])
+        c = CloudChecker(pts, panda, 0.001, ends, check_cover(p, 0.02, pts), pat)
+        s = len(c.margins)
+        assert (c._args[8][1, s:] < 0).any()  # the goal's mesh is relieved below 0
+        assert c.states_valid(ends).all()
+        n = 300
+        dv = g.normal(size=(n, 7))
+        dv /= np.abs(dv).max(axis=1, keepdims=True)
+        qb = p.goal + dv * np.exp(g.uniform(np.log(1e-5), np.log(0.05), n))[:, None]
+        qb = np.clip(qb, panda.lower, panda.upper)
+        qa = np.repeat(p.goal[None], n, axis=0)
+        free = truth.motions_valid(qa, qb)
+        assert (~free).sum() >= 5  # the test can fail: some of them collide
+        assert not (c.motions_valid(qa, qb) & ~free).any()

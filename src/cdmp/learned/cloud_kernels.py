@@ -593,18 +593,26 @@ def sphere_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
 def mesh_clearances_nb(q, kin, s_link, s_local, cap, grid, n_links):
     """``q (dof,)`` -> each sphere's mesh certificate ``(S,)`` (:func:`_mesh_value` with no
     margin), at most ``cap``; ``cap`` for every sphere when the grid has no mesh layer."""
+    return mesh_values_nb(q, kin, s_link, s_local, np.zeros(s_link.shape[0]), cap, grid,
+                          n_links)  # fmt: skip
+
+
+@nb.njit(cache=True)
+def mesh_values_nb(q, kin, s_link, s_local, mm, look, grid, n_links):
+    """``q (dof,)`` -> each sphere's :func:`_mesh_value` ``(S,)`` with its own margin ``mm
+    (S,)``, at most ``look``; ``look`` for every sphere when the grid has no mesh layer."""
     origin, parent, joint, kind, axis, scale, offset = kin
     points, start, lo, dims, cell, clear, mesh, world = grid
     frames = np.empty((n_links, 3, 4))
     link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
-    out = np.full(s_link.shape[0], cap)
+    out = np.full(s_link.shape[0], look)
     if mesh[0].shape[0] == 0:
         return out
     for s in range(s_link.shape[0]):
         f = frames[s_link[s]]
         cx, cy, cz = _placed(f, s_local[s])
-        out[s] = min(cap, _mesh_value(f, s, cx, cy, cz, s_local[s, 3], 0.0, cap, points,
-                                      start, lo, dims, cell, mesh, world))  # fmt: skip
+        out[s] = min(look, _mesh_value(f, s, cx, cy, cz, s_local[s, 3], mm[s], look, points,
+                                       start, lo, dims, cell, mesh, world))  # fmt: skip
     return out
 
 

@@ -360,6 +360,7 @@ class CloudChecker:
     NEAR = 0.1  # rad (max joint distance): how near an end its spheres' relief holds
     END_SLACK = 1e-4  # m: how much deeper than at an end a sphere in the points may be there
     KEEP = 100_000  # certified motions remembered (then forgotten at once)
+    END_TRIES = 8  # times an end's mesh margins are lowered to clear the end (_end_clear)
 
     def __init__(
         self,
@@ -443,6 +444,9 @@ class CloudChecker:
             mesh = mesh.reshape(len(self.ends), len(s_link))
             mesh = np.where(mesh >= 0.0, 0.5 * mesh, mesh - self.END_SLACK)
             mesh_relief = np.clip(mesh, -(radii + rho + margin), mesh_margin)
+            for e, q in enumerate(self.ends):
+                mesh_relief[e] = self._end_clear(q, mesh_relief[e], -(radii + rho + margin),
+                                                 kin, s_link, s_local, grid, len(m.origin))
         self._args = (kin, s_link, s_local, m.link_ball,
                       np.concatenate([self.margins, mesh_margin]), grid, len(m.origin),
                       self.ends, np.ascontiguousarray(np.concatenate([self.relief, mesh_relief],
@@ -453,6 +457,25 @@ class CloudChecker:
         # a cheaper check a tree search may use instead (its path certified by this one)
         self.search: CloudChecker | None = None
         self._known: dict[bytes, bool] = {}  # motion (its two states' bytes) -> valid
+
+    def _end_clear(self, q, mm, floor, kin, s_link, s_local, grid, n_links) -> np.ndarray:
+        """The mesh layer's margins ``mm (S,)`` at an end ``q``, lowered (no lower than
+        ``floor (S,)``) where the end itself would not pass with them: a sphere whose mesh
+        reaches into the points there is given :attr:`END_SLACK` more than its certificate,
+        but the layer's bounds are not exactly the certificate less the margin (a larger or
+        smaller margin changes which of its stages decides), so that may not clear the end
+        it relieves. Each such margin is lowered by what its value there lacks of
+        ``END_SLACK``, a few times at most: ``(S,)``."""
+        from cdmp.learned.cloud_kernels import mesh_values_nb
+
+        mm = np.array(mm, dtype=np.float64)
+        for _ in range(self.END_TRIES):
+            v = mesh_values_nb(q, kin, s_link, s_local, mm, self.END_SLACK, grid, n_links)
+            short = (v <= 0.0) & (mm > floor)
+            if not short.any():
+                break
+            mm[short] = np.maximum(mm[short] - (self.END_SLACK - v[short]), floor[short])
+        return mm
 
     def states_valid(self, q: np.ndarray) -> np.ndarray:
         from cdmp.learned.cloud_kernels import cloud_states_clear_nb
