@@ -446,7 +446,8 @@ class CloudChecker:
             mesh_relief = np.clip(mesh, -(radii + rho + margin), mesh_margin)
             for e, q in enumerate(self.ends):
                 mesh_relief[e] = self._end_clear(q, mesh_relief[e], -(radii + rho + margin),
-                                                 kin, s_link, s_local, grid, len(m.origin))
+                                                 kin, s_link, s_local, grid,
+                                                 len(m.origin))  # fmt: skip
         self._args = (kin, s_link, s_local, m.link_ball,
                       np.concatenate([self.margins, mesh_margin]), grid, len(m.origin),
                       self.ends, np.ascontiguousarray(np.concatenate([self.relief, mesh_relief],
