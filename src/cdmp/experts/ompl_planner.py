@@ -258,7 +258,8 @@ class OMPLExpert:
         up to :data:`SAMPLED_ROUNDS` times, then with ``planning`` itself, within one budget.
         With ``cfg.simplify``, a path the cheaper check found is shortcut against it before
         it is certified, and the shortcut is certified first (fewer, shorter motions than
-        the search's: ``shortcut`` is then True and the path needs no other)."""
+        the search's); the search's own path is certified only when that is refused.
+        ``shortcut``: whether that was tried (the path then needs no other shortcut)."""
         _, og, _ = _ompl()
         rounds = [search] * (SAMPLED_ROUNDS if search is not planning else 0) + [planning]
         for k, which in enumerate(rounds):
