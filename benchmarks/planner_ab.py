@@ -18,9 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-
-import numpy as np
 
 
 def parse_variant(spec: str) -> tuple[str, str, float, dict]:
@@ -39,9 +36,19 @@ def parse_variant(spec: str) -> tuple[str, str, float, dict]:
     return name, planner, limit, sampling
 
 
+class _Planned:
+    """A planner already prepared: its ``plan`` alone (``run_planner`` prepares a planner
+    each time it is given one, a learned one's warm-up plan included)."""
+
+    def __init__(self, planner):
+        self.plan = planner.plan
+
+
 def main(argv=None) -> None:
-    from cdmp.evaluation.metrics import score_trajectory
-    from cdmp.io import load_problems
+    import dataclasses
+
+    from cdmp.evaluation.bench import run_planner, summarize
+    from cdmp.io import atomic_write_text, load_problems
     from cdmp.planners import make_planner
     from cdmp.planning import PlannerOptions
     from cdmp.robots import make_robot
@@ -61,37 +68,23 @@ def main(argv=None) -> None:
         p = make_planner(planner, PlannerOptions(time_limit=limit, sampling=sampling))
         if hasattr(p, "prepare"):
             p.prepare(robot)
-        variants.append((name, p))
+        variants.append((name, _Planned(p)))
     rows: dict[str, list[dict]] = {name: [] for name, _ in variants}
     for k, problem in enumerate(ps.problems[: a.num]):
+        one = dataclasses.replace(ps, problems=[problem])
         for name, planner in variants if k % 2 == 0 else variants[::-1]:
-            # the stream of `cdmp bench`: problem k's own, whatever came before
-            rng = np.random.default_rng(np.random.SeedSequence([a.seed, k]))
-            t0 = time.perf_counter()
-            result = planner.plan(problem, robot, rng)
-            elapsed = time.perf_counter() - t0
-            score = score_trajectory(robot, problem, result.trajectory)
-            rec = result.record.to_dict()
-            rows[name].append({"id": problem.id, "success": bool(score.success),
-                               "time_s": elapsed, "path_length": score.path_length,
-                               "fallback": rec.get("fallback"),
-                               "stages": rec.get("stages") or {}})  # fmt: skip
+            # as `cdmp bench` plans and scores it (problem k's own stream: offset k)
+            rows[name] += run_planner(planner, one, a.seed, robot=robot, offset=k)[0]
     for name, rr in rows.items():
-        stages: dict[str, float] = {}
-        for r in rr:
-            for s, v in r["stages"].items():
-                stages[s] = stages.get(s, 0.0) + v
-        paths = [r["path_length"] for r in rr if r["success"]]
-        means = ", ".join(f"{s} {1000 * v / len(rr):.1f}" for s, v in stages.items())
-        print(f"{name}: success {np.mean([r['success'] for r in rr]):.3f}, "
-              f"median {1000 * np.median([r['time_s'] for r in rr]):.0f} ms, "
-              f"mean {1000 * np.mean([r['time_s'] for r in rr]):.0f} ms, "
-              f"path {np.median(paths) if paths else float('nan'):.2f}, "
-              f"fallback on {sum(r['fallback'] is not None for r in rr)}; "
+        s = summarize(rr)
+        fallback = sum((r.get("record") or {}).get("fallback") is not None for r in rr)
+        means = ", ".join(f"{k} {1000 * v:.1f}" for k, v in s["mean_stage_s"].items())
+        path = s["median_path_length"]
+        print(f"{name}: success {s['success_rate']:.3f}, median {1000 * s['median_time_s']:.0f}"
+              f" ms, mean {1000 * s['mean_time_s']:.0f} ms, path "
+              f"{float('nan') if path is None else path:.2f}, fallback on {fallback}; "
               f"mean ms per stage: {means}")  # fmt: skip
     if a.out:
-        from cdmp.io import atomic_write_text
-
         atomic_write_text(a.out, json.dumps(rows))
 
 

@@ -130,12 +130,10 @@ def _robot_part(desc: ArmDescription) -> tuple:
     link -> geometry (4, 4))], verts (V, 3) every link's mesh vertices in its frame,
     vstart (L + 1,) verts[vstart[l]:vstart[l + 1]], self_pairs [(part i, part j)])``."""
     parts = []
-    for li, geoms in enumerate(desc.geometry):
-        for g in geoms:
-            parts.append((li, _fcl_geometry(g), g.origin))
     per = [[] for _ in desc.links]
     for li, geoms in enumerate(desc.geometry):
         for g in geoms:
+            parts.append((li, _fcl_geometry(g), g.origin))
             v = geometry_triangles(g)[0]
             per[li].append(v @ g.origin[:3, :3].T + g.origin[:3, 3])
     counts = [sum(len(v) for v in vs) for vs in per]
