@@ -199,6 +199,7 @@ SAMPLING_OPTIONS = (
     "check_spacing",
     "check_mesh",
     "search_spheres",
+    "fallback_looks",
 )
 
 
@@ -624,6 +625,14 @@ def _learned_options(s) -> None:
         help="cascade: after repair, re-plan what is still invalid with the whole cascade "
         "between the valid states around it, on windows that widen each round "
         "(default: the checkpoint's setting)",
+    )
+    g.add_argument(
+        "--fallback-looks",
+        type=int,
+        default=None,
+        help="cascade-fallback, 2D: the looks at the scene (the check's image, then each "
+        "twice as fine) its grid search may take when the local re-plans fail; 0: none, "
+        "RRT-Connect only (default: the checkpoint's setting, 3)",
     )
     g.add_argument(
         "--attempts",

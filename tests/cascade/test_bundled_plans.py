@@ -193,3 +193,19 @@ def test_the_warm_up_problem_is_valid_for_every_robot_and_leaves_the_planner_as_
     planner.prepare(Disk2D(0.03))
     assert planner.options.time_limit == 0.5
     assert planner.cascade_for("disk2d").sampling.candidates == 4
+
+
+@pytest.mark.parametrize("checkpoint", [None, "disk2d-cascade-mixed"])
+def test_the_warm_up_runs_every_step_of_the_plan_whatever_the_model(checkpoint):
+    """The warm-up draws with one denoising step, so even a model that solves the made-up
+    problem (the mixture's did, and its first real refinement then paid 1.3 s of imports
+    out of a 1 s budget) fails there and refinement, repair, re-planning and the fallback
+    all run once in ``prepare``."""
+    from cdmp.robots import Disk2D
+
+    planner = make_planner(
+        "cascade-fallback", PlannerOptions(time_limit=1.0, checkpoint=checkpoint)
+    )
+    planner.prepare(Disk2D(0.03))
+    ran = set(planner.warm_up_record.stages)
+    assert {"refine", "repair", "replan", "fallback"} <= ran, ran

@@ -171,6 +171,10 @@ class SamplingConfig:
     # re-plans what is left invalid at once (the Panda's: repair fixed none of the 57 plans
     # it was tried on in the validation split, for 54 ms of each)
     fallback_repair: bool = True
+    # cascade-fallback on a disk's image check: the looks at the scene its grid search may
+    # take when the local re-plans fail (1: the check's own image; each one more: an image
+    # twice as fine, the margin halved with the pixel; 0: no grid search, RRT-Connect only)
+    fallback_looks: int = 3
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -186,6 +190,7 @@ class SamplingConfig:
             "repair_samples": 1,
             "replan_rounds": 0,
             "attempts": 1,
+            "fallback_looks": 0,
         }
         for name, low in at_least.items():
             v = getattr(self, name)

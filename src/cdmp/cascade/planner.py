@@ -76,6 +76,7 @@ class CascadePlanner:
         self.guide = guide_factory(kind) if kind and not self.unguided else None
         self._cascades: dict[str, Cascade] = {}
         self._field_s = 0.0  # what the last distance field took to make (refinement's budget)
+        self.warm_up_record: PlanRecord | None = None  # what ``prepare``'s made-up plan ran
 
     def cascade_for(self, robot_name: str) -> Cascade:
         """The checkpoint's cascade with the options' sampling overrides applied (once)."""
@@ -106,17 +107,21 @@ class CascadePlanner:
 
     def _warm_up(self, robot, path) -> None:
         """One plan of a made-up problem (:func:`warm_up_problem`), with no time budget, by a
-        sibling planner that samples a single candidate (so that its draws fail and every
-        step runs: refinement, repair, re-planning, the fallback), thrown away: what a
-        process's first plan compiles or loads (numba's kernels, torch's first calls, the
-        refinement's field) is paid here, once, not out of the first real problem's budget
-        (measured: 2.7-3.3 s for the first 2D plan of a process, 0.07 s for the next)."""
+        sibling planner that samples a single candidate with one denoising step per level
+        (so that its draws fail and every step runs: refinement, repair, re-planning, the
+        fallback; a model trained well enough solves the problem with its own steps),
+        thrown away: what a process's first plan compiles or loads (numba's kernels, torch's
+        first calls, the optimiser's imports, the refinement's field) is paid here, once,
+        not out of the first real problem's budget (measured: 2.7-3.3 s for the first 2D
+        plan of a process, 0.07 s for the next; 1.3 s for the first refinement, which
+        imports ``torch._dynamo``). Its record is kept in ``warm_up_record``."""
         import dataclasses
 
         problem = warm_up_problem(robot)
         if problem is None:
             return
-        few = {"candidates": 1, "top_candidates": 1, "quick_top_candidates": 0, "attempts": 1}
+        few = {"candidates": 1, "top_candidates": 1, "quick_top_candidates": 0, "attempts": 1,
+               "sample_steps": 1, "lower_steps": 1}  # fmt: skip
         options = dataclasses.replace(
             self.options, time_limit=math.inf, sampling={**self.options.sampling, **few}
         )
@@ -125,7 +130,11 @@ class CascadePlanner:
         # and the few
         c = self._cascades[path]
         sibling._cascades[path] = c.with_sampling(c.sampling.override(few))
-        sibling.plan(problem, robot, np.random.default_rng(0))
+        self.warm_up_record = sibling.plan(problem, robot, np.random.default_rng(0)).record
+        if c.cfg.obs == "image" and self.variant.fallback:  # the fallback's grid search
+            from cdmp.experts import grid2d
+
+            grid2d.warm_up()
 
     @staticmethod
     def _frame(c: Cascade, robot):
@@ -253,8 +262,9 @@ class CascadePlanner:
             else:
                 with rec.stage("fallback"):
                     best_traj, rec.fallback = seeded_fallback(
-                        best_traj, checker, robot, deadline.left()
-                    )
+                        best_traj, checker, robot, deadline.left(), rec.detail,
+                        sp.fallback_looks,
+                    )  # fmt: skip
         passed = rec.violations_after == 0 or rec.fallback == "segments"
         if self.variant.shortcut and passed and not deadline.passed():
             with rec.stage("shortcut"):
@@ -429,16 +439,22 @@ def shorten_plan(traj: np.ndarray, checker, robot) -> np.ndarray | None:
 
 
 def seeded_fallback(
-    traj: np.ndarray, checker, robot, time_limit: float
-) -> tuple[np.ndarray | None, str]:
+    traj: np.ndarray, checker, robot, time_limit: float, detail: dict | None = None,
+    looks: int = 3,
+) -> tuple[np.ndarray | None, str]:  # fmt: skip
     """Classical re-planning seeded by a learned plan ``traj (H, D)``: each run of states left
     invalid under ``checker`` is re-planned by RRT-Connect (shortcut) between the valid
     states around it, a tenth of the budget each, and spliced in with as many states as it
     needs (at least the run's: its vertices kept, the rest on its straight motions); when a
     local plan fails, one RRT-Connect plan from start to goal (shortcut, then spread over at
-    least ``H`` states the same way) replaces the whole. Every plan is validated against
-    ``checker`` (what the robot observes); the states added on a validated plan's straight
-    motions lie on motions already certified. The result may have more than ``H`` states.
+    least ``H`` states the same way) replaces the whole; for a disk's image check a grid
+    search comes first (:mod:`cdmp.experts.grid2d`: finds a passage a pixel wider than the
+    disk that the tree search leaves to luck, on finer looks at the scene where the image's
+    margin closes it). Every plan is validated against ``checker`` (what the robot
+    observes) or, a grid search's, against the finer look it passes; the states added on
+    a validated plan's straight motions lie on motions already certified. The result may
+    have more than ``H`` states. ``detail`` (the plan's record's) gets what the grid search
+    used; ``looks``: how many looks it may take (0: no grid search).
     -> ``(trajectory or None, how)``: ``"segments"``, ``"whole"`` or ``"failed"``."""
     import time
 
@@ -473,9 +489,37 @@ def seeded_fallback(
         out = np.concatenate(pieces + [traj[last:]])
         if path_valid(checker, out):
             return out, "segments"
+    if looks > 0 and hasattr(checker, "clearance"):  # a disk's image check: a grid search
+        found = _grid_whole(checker, robot, traj, t_end, detail, looks)
+        if found is not None:
+            return found, "whole"
     left = t_end - time.perf_counter()
     if left > 0:
         whole = plan(traj[0], traj[-1], left, len(traj))
         if whole is not None:
             return whole, "whole"
     return traj, "failed"
+
+
+def _grid_whole(
+    checker, robot, traj: np.ndarray, t_end: float, detail: dict | None, looks: int
+) -> np.ndarray | None:
+    """The start-to-goal plan of :func:`cdmp.experts.grid2d.grid_fallback` (on the image check
+    and its finer looks), shortcut against the look it passes and spread over at least
+    ``H`` states; None where none is found in time. ``detail["fallback_look"]``: the image
+    size of that look."""
+    from cdmp.experts.grid2d import grid_fallback
+    from cdmp.experts.ompl_planner import resample_keep_vertices
+    from cdmp.robots.base import path_valid
+
+    path, look, size = grid_fallback(checker, traj[0], traj[-1], t_end, looks)
+    if path is None:
+        return None
+    short = shorten_plan(path, look, robot) if len(path) > 2 else None
+    out = resample_keep_vertices(path if short is None else short,
+                                 max(len(traj), len(path if short is None else short)))  # fmt: skip
+    if out is None or not path_valid(look, out):
+        return None
+    if detail is not None:
+        detail["fallback_look"] = size
+    return out

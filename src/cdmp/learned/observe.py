@@ -9,8 +9,8 @@ filled), so a user's sensor data replaces cdmp's rendering.
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
@@ -70,6 +70,9 @@ class ImageChecker:
     pixel: float
     k: int = 12
     step: float = 0.0  # motions are sampled this far apart (0: a quarter pixel)
+    # () -> the same check on a finer image of the scene, where the scene can be drawn again
+    # (a problem's obstacles, not a user's points); None otherwise
+    finer: Callable[[], ImageChecker] | None = field(default=None, repr=False, compare=False)
 
     @staticmethod
     def from_image(
@@ -114,6 +117,19 @@ class ImageChecker:
         inside = np.all((q >= lo + r) & (q <= hi - r), axis=1)
         return inside & image_clear_nb(q, self.grid, lo, hi, r + self.margin)
 
+    def clearance(self, q: np.ndarray, cap: float) -> np.ndarray:
+        """By how much each state of ``q (N, 2)`` passes the check, capped at ``cap``: the
+        image estimate's excess over ``radius + margin``, or the disk's distance inside the
+        workspace's walls, the smaller (> 0 where :meth:`states_valid` accepts, but for
+        states exactly on the walls' limit). 1-Lipschitz in the state, so a straight motion
+        of length ``L`` between states of clearance ``a`` and ``b`` stays valid wherever
+        ``a + b > L`` (used by :mod:`cdmp.experts.grid2d`)."""
+        q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 2))
+        lo, hi = self.bounds
+        walls = np.minimum(q - lo, hi - q).min(axis=1) - self.radius
+        img = image_values_nb(q, self.grid, lo, hi, self.radius + self.margin, cap)
+        return np.minimum(np.minimum(img, walls), cap)
+
     def motion_sampling(self) -> tuple[float, str]:
         """How :meth:`motions_valid` samples a motion: (step, metric)."""
         return self.step or 0.25 * self.pixel, "l2"
@@ -153,6 +169,50 @@ def image_clear_nb(
                     break
             if not out[i]:
                 break
+    return out
+
+
+@nb.njit(cache=True)
+def image_value_nb(
+    x: float, y: float, grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float,
+    cap: float,
+) -> float:  # fmt: skip
+    """``min(cap, min_c |p - c| + grid[c] - thresh)`` at the point ``p = (x, y)``: by how
+    much :func:`image_clear_nb`'s estimate clears ``thresh`` there (<= 0: refused). A min of
+    1-Lipschitz functions, so 1-Lipschitz itself; only the pixels within ``thresh + cap``
+    plus the largest offset are visited."""
+    s = grid.shape[0]
+    px, py = (hi[0] - lo[0]) / s, (hi[1] - lo[1]) / s
+    reach = thresh + cap + 0.5 * max(px, py)
+    c0 = max(0, int(np.floor((x - reach - lo[0]) / px - 0.5)))
+    c1 = min(s - 1, int(np.ceil((x + reach - lo[0]) / px - 0.5)))
+    r0 = max(0, int(np.floor((hi[1] - y - reach) / py - 0.5)))
+    r1 = min(s - 1, int(np.ceil((hi[1] - y + reach) / py - 0.5)))
+    best = cap
+    for r in range(r0, r1 + 1):
+        dy = hi[1] - (r + 0.5) * py - y
+        for c in range(c0, c1 + 1):
+            off = grid[r, c]
+            if off == np.inf:
+                continue
+            dx = lo[0] + (c + 0.5) * px - x
+            v = np.sqrt(dx * dx + dy * dy) + off - thresh
+            if v < best:
+                best = v
+                if best <= 0.0:
+                    return best
+    return best
+
+
+@nb.njit(cache=True)
+def image_values_nb(
+    q: np.ndarray, grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float,
+    cap: float,
+) -> np.ndarray:  # fmt: skip
+    """:func:`image_value_nb` at every point of ``q (N, 2)`` -> ``(N,)``."""
+    out = np.empty(q.shape[0])
+    for i in range(q.shape[0]):
+        out[i] = image_value_nb(q[i, 0], q[i, 1], grid, lo, hi, thresh, cap)
     return out
 
 
@@ -790,6 +850,18 @@ def check_cover(
     return GridCover.of(problem.obstacles, spacing)
 
 
+def drawn_image_check(problem: Problem, robot, size: int, margin: float, step: float):
+    """The image check of ``problem``'s scene drawn at ``size`` pixels a side, with its
+    ``finer`` look: the scene drawn at twice the size, the margin and the motions' sampling
+    step halved with the pixel (the same safety in pixels, so as conservative)."""
+    img = observe_image(problem, robot.bounds, size)
+    checker = ImageChecker.from_image(img, robot.bounds, float(robot.radius), margin, step)
+    checker.finer = functools.partial(
+        drawn_image_check, problem, robot, 2 * size, 0.5 * margin, 0.5 * step
+    )
+    return checker
+
+
 def observed_checker(
     obs: np.ndarray, robot, cfg, margin: float, problem: Problem | None = None, image: int = 0,
     points: np.ndarray | None = None, cover: GridCover | None = None,
@@ -812,7 +884,7 @@ def observed_checker(
             # motions sampled as on the network's image (a quarter of its pixel): the margin
             # of the finer image covers what the disk sweeps between the samples
             step = 0.25 * float(np.mean((robot.upper - robot.lower) / obs.shape[0]))
-            obs = observe_image(problem, robot.bounds, image)
+            return drawn_image_check(problem, robot, image, margin, step)
         return ImageChecker.from_image(obs, robot.bounds, radius, margin, step)
     ends = None if problem is None else np.stack([problem.start, problem.goal])
     pts = obs if points is None else points
