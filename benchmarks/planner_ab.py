@@ -57,6 +57,7 @@ def main(argv=None) -> None:
     ap.add_argument("--problems", required=True)
     ap.add_argument("--num", type=int, default=None, help="the first N problems (all)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--checkpoint", default=None, help="the learned planners' (default: bundled)")
     ap.add_argument("--out", default=None, help="a JSON file of every variant's rows")
     ap.add_argument("variants", nargs="+", help="NAME=PLANNER[:JSON]")
     a = ap.parse_args(argv)
@@ -65,7 +66,8 @@ def main(argv=None) -> None:
     variants = []
     for spec in a.variants:
         name, planner, limit, sampling = parse_variant(spec)
-        p = make_planner(planner, PlannerOptions(time_limit=limit, sampling=sampling))
+        p = make_planner(planner, PlannerOptions(time_limit=limit, sampling=sampling,
+                                                   checkpoint=a.checkpoint))  # fmt: skip
         if hasattr(p, "prepare"):
             p.prepare(robot)
         variants.append((name, _Planned(p)))

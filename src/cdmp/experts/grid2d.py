@@ -192,9 +192,10 @@ def looks(checker):
         checker = finer() if finer is not None else None
 
 
-# cells expanded per second on a 256-pixel image (2 cores, measured 1.3-2.1 M/s); a finer
-# image visits more pixels per cell: the rate scales with its pixel
-EXPAND_RATE_256 = 2.0e6
+# cells expanded per second on a 256-pixel image (2 cores, measured 1.3-2.1 M/s; taken low:
+# the arrays of a finer look's grid take time to make too); a finer image visits more
+# pixels per cell: the rate scales with its pixel
+EXPAND_RATE_256 = 1.5e6
 
 
 def grid_fallback(
