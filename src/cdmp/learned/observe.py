@@ -147,28 +147,10 @@ def image_clear_nb(
     centres ``c`` of ``grid (S, S)`` (row 0 at the top; ``inf`` where empty). Only centres
     within ``thresh`` plus the largest offset can reach the threshold, so only the pixels
     around each point are visited."""
-    s = grid.shape[0]
-    px, py = (hi[0] - lo[0]) / s, (hi[1] - lo[1]) / s
-    reach = thresh + 0.5 * max(px, py)
-    out = np.ones(q.shape[0], dtype=np.bool_)
+    out = np.empty(q.shape[0], dtype=np.bool_)
     for i in range(q.shape[0]):
-        x, y = q[i, 0], q[i, 1]
-        c0 = max(0, int(np.floor((x - reach - lo[0]) / px - 0.5)))
-        c1 = min(s - 1, int(np.ceil((x + reach - lo[0]) / px - 0.5)))
-        r0 = max(0, int(np.floor((hi[1] - y - reach) / py - 0.5)))
-        r1 = min(s - 1, int(np.ceil((hi[1] - y + reach) / py - 0.5)))
-        for r in range(r0, r1 + 1):
-            dy = hi[1] - (r + 0.5) * py - y
-            for c in range(c0, c1 + 1):
-                off = grid[r, c]
-                if off == np.inf:
-                    continue
-                dx = lo[0] + (c + 0.5) * px - x
-                if np.sqrt(dx * dx + dy * dy) + off <= thresh:
-                    out[i] = False
-                    break
-            if not out[i]:
-                break
+        # cap: any positive value (the estimate's excess is only compared with 0)
+        out[i] = image_value_nb(q[i, 0], q[i, 1], grid, lo, hi, thresh, 1e-12) > 0.0
     return out
 
 
