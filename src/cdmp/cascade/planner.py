@@ -132,7 +132,7 @@ class CascadePlanner:
         sibling._cascades[path] = c.with_sampling(c.sampling.override(few))
         self.warm_up_record = sibling.plan(problem, robot, np.random.default_rng(0)).record
         if c.cfg.obs == "image" and self.variant.fallback:  # the fallback's grid search
-            from cdmp.experts import grid2d
+            from cdmp.learned import grid2d
 
             grid2d.warm_up()
 
@@ -448,7 +448,7 @@ def seeded_fallback(
     needs (at least the run's: its vertices kept, the rest on its straight motions); when a
     local plan fails, one RRT-Connect plan from start to goal (shortcut, then spread over at
     least ``H`` states the same way) replaces the whole; for a disk's image check a grid
-    search comes first (:mod:`cdmp.experts.grid2d`: finds a passage a pixel wider than the
+    search comes first (:mod:`cdmp.learned.grid2d`: finds a passage a pixel wider than the
     disk that the tree search leaves to luck, on finer looks at the scene where the image's
     margin closes it). Every plan is validated against ``checker`` (what the robot
     observes) or, a grid search's, against the finer look it passes; the states added on
@@ -504,12 +504,12 @@ def seeded_fallback(
 def _grid_whole(
     checker, robot, traj: np.ndarray, t_end: float, detail: dict | None, looks: int
 ) -> np.ndarray | None:
-    """The start-to-goal plan of :func:`cdmp.experts.grid2d.grid_fallback` (on the image check
+    """The start-to-goal plan of :func:`cdmp.learned.grid2d.grid_fallback` (on the image check
     and its finer looks), shortcut against the look it passes and spread over at least
     ``H`` states; None where none is found in time. ``detail["fallback_look"]``: the image
     size of that look."""
-    from cdmp.experts.grid2d import grid_fallback
     from cdmp.experts.ompl_planner import resample_keep_vertices
+    from cdmp.learned.grid2d import grid_fallback
     from cdmp.robots.base import path_valid
 
     path, look, size = grid_fallback(checker, traj[0], traj[-1], t_end, looks)

@@ -123,7 +123,7 @@ class ImageChecker:
         workspace's walls, the smaller (> 0 where :meth:`states_valid` accepts, but for
         states exactly on the walls' limit). 1-Lipschitz in the state, so a straight motion
         of length ``L`` between states of clearance ``a`` and ``b`` stays valid wherever
-        ``a + b > L`` (used by :mod:`cdmp.experts.grid2d`)."""
+        ``a + b > L`` (used by :mod:`cdmp.learned.grid2d`)."""
         q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 2))
         lo, hi = self.bounds
         walls = np.minimum(q - lo, hi - q).min(axis=1) - self.radius

@@ -1,10 +1,10 @@
-"""The disk's grid search against its image check (:mod:`cdmp.experts.grid2d`)."""
+"""The disk's grid search against its image check (:mod:`cdmp.learned.grid2d`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from cdmp.experts.grid2d import grid_fallback, grid_plan
+from cdmp.learned.grid2d import grid_fallback, grid_plan
 from cdmp.learned.observe import ImageChecker, drawn_image_check, observe_image
 from cdmp.robots import Disk2D
 from cdmp.robots.base import path_valid
