@@ -448,13 +448,13 @@ def seeded_fallback(
     needs (at least the run's: its vertices kept, the rest on its straight motions); when a
     local plan fails, one RRT-Connect plan from start to goal (shortcut, then spread over at
     least ``H`` states the same way) replaces the whole; for a disk's image check a grid
-    search comes first (:mod:`cdmp.learned.grid2d`: finds a passage a pixel wider than the
-    disk that the tree search leaves to luck, on finer looks at the scene where the image's
-    margin closes it). Every plan is validated against ``checker`` (what the robot
-    observes) or, a grid search's, against the finer look it passes; the states added on
-    a validated plan's straight motions lie on motions already certified. The result may
-    have more than ``H`` states. ``detail`` (the plan's record's) gets what the grid search
-    used; ``looks``: how many looks it may take (0: no grid search).
+    search comes before that whole plan (:mod:`cdmp.learned.grid2d`: it finds a passage a
+    pixel wider than the disk that the tree search leaves to luck, on finer looks at the
+    scene where the image's margin closes it). Every plan is validated against ``checker``
+    (what the robot observes) or, a grid search's, against the finer look it passes; the
+    states added on a validated plan's straight motions lie on motions already certified.
+    The result may have more than ``H`` states. ``detail`` (the plan's record's) gets what
+    the grid search used; ``looks``: how many looks it may take (0: no grid search).
     -> ``(trajectory or None, how)``: ``"segments"``, ``"whole"`` or ``"failed"``."""
     import time
 
@@ -516,8 +516,8 @@ def _grid_whole(
     if path is None:
         return None
     short = shorten_plan(path, look, robot) if len(path) > 2 else None
-    out = resample_keep_vertices(path if short is None else short,
-                                 max(len(traj), len(path if short is None else short)))  # fmt: skip
+    path = path if short is None else short
+    out = resample_keep_vertices(path, max(len(traj), len(path)))
     if out is None or not path_valid(look, out):
         return None
     if detail is not None:
