@@ -8,7 +8,8 @@ differ by 10-20 % in time between sittings here).
         'now=cascade-fallback'
 
 Each variant is ``NAME=PLANNER[:JSON]``: the JSON object holds sampling overrides (the
-checkpoint's own settings otherwise) and may hold ``time_limit`` (s, default 1). Prints per
+checkpoint's own settings otherwise) and may hold ``time_limit`` (s, default 1) and
+``checkpoint`` (this variant's; default ``--checkpoint``, else the bundled one). Prints per
 variant: success, median and mean time, median path of the successes, how many plans used
 the fallback, and the mean time of each stage (0 where a plan did not run it); ``--out``
 keeps the rows.
@@ -20,8 +21,9 @@ import argparse
 import json
 
 
-def parse_variant(spec: str) -> tuple[str, str, float, dict]:
-    """``NAME=PLANNER[:JSON]`` -> ``(name, planner, time limit, sampling overrides)``."""
+def parse_variant(spec: str) -> tuple[str, str, float, dict, str | None]:
+    """``NAME=PLANNER[:JSON]`` -> ``(name, planner, time limit, sampling overrides,
+    checkpoint or None)``."""
     name, sep, rest = spec.partition("=")
     if not sep or not name or not rest:
         raise SystemExit(f"variant {spec!r}: expected NAME=PLANNER[:JSON]")
@@ -33,7 +35,7 @@ def parse_variant(spec: str) -> tuple[str, str, float, dict]:
     if not isinstance(sampling, dict):
         raise SystemExit(f"variant {name!r}: its settings must be a JSON object")
     limit = float(sampling.pop("time_limit", 1.0))
-    return name, planner, limit, sampling
+    return name, planner, limit, sampling, sampling.pop("checkpoint", None)
 
 
 class _Planned:
@@ -65,9 +67,10 @@ def main(argv=None) -> None:
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
     variants = []
     for spec in a.variants:
-        name, planner, limit, sampling = parse_variant(spec)
-        p = make_planner(planner, PlannerOptions(time_limit=limit, sampling=sampling,
-                                                   checkpoint=a.checkpoint))  # fmt: skip
+        name, planner, limit, sampling, checkpoint = parse_variant(spec)
+        options = PlannerOptions(time_limit=limit, sampling=sampling,
+                                 checkpoint=checkpoint or a.checkpoint)  # fmt: skip
+        p = make_planner(planner, options)
         if hasattr(p, "prepare"):
             p.prepare(robot)
         variants.append((name, _Planned(p)))
