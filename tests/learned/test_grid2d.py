@@ -103,3 +103,30 @@ def test_the_seeded_fallback_solves_a_tight_gap_with_the_grid_search():
     assert how == "whole" and detail["fallback_look"] in (512, 1024)
     assert len(out) >= 64
     assert score_trajectory(robot, p, out).success
+
+
+def test_the_looks_draw_no_image_beyond_the_last_one_asked_for():
+    """Each finer look is an image drawn (2048 pixels a side: ~0.4 s): ``looks`` draws the
+    ones it yields and no more (the first form drew the next before its caller stopped, and
+    a failing 2D fallback overran a 1 s budget by 0.3 s), and none once time is up."""
+    from cdmp.learned.grid2d import looks
+
+    robot = Disk2D(0.03)
+    p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    drawn = []
+
+    def counted(check):
+        finer = check.finer
+
+        def draw():
+            drawn.append(1)
+            return counted(finer())
+
+        check.finer = draw
+        return check
+
+    base = counted(drawn_image_check(p, robot, 64, 0.02, 0.01))
+    assert [c.grid.shape[0] for c in looks(base, 3)] == [64, 128, 256] and len(drawn) == 2
+    drawn.clear()
+    assert [c.grid.shape[0] for c in looks(base, 1)] == [64] and not drawn
+    assert [c.grid.shape[0] for c in looks(base, 3, t_end=0.0)] == [64] and not drawn

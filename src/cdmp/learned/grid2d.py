@@ -184,12 +184,16 @@ def grid_plan(
     return _straight(np.vstack([start, centres, goal]))
 
 
-def looks(checker):
-    """``checker``, then its finer looks (``checker.finer()``, while it has one)."""
-    while checker is not None:
+def looks(checker, most: int, t_end: float = math.inf):
+    """``checker``, then its finer looks (``checker.finer()``, while it has one): at most
+    ``most`` in all, and none drawn once ``time.perf_counter()`` has passed ``t_end`` (a
+    look is an image drawn: 2048 pixels a side take ~0.4 s)."""
+    for n in range(most):
         yield checker
         finer = getattr(checker, "finer", None)
-        checker = finer() if finer is not None else None
+        if finer is None or n + 1 == most or time.perf_counter() >= t_end:
+            return
+        checker = finer()
 
 
 # cells expanded per second on a 256-pixel image (2 cores, measured 1.3-2.1 M/s; taken low:
@@ -206,9 +210,9 @@ def grid_fallback(
     passes ``t_end`` (each search stops after the cells the time left allows at
     :data:`EXPAND_RATE_256`) -> ``(path (M, 2) or None, the checker it passes, the look's
     image size, 0 if none)``."""
-    for n, look in enumerate(looks(checker)):
+    for look in looks(checker, max_looks, t_end):
         left = t_end - time.perf_counter()
-        if n >= max_looks or left <= 0:
+        if left <= 0:
             break
         size = look.grid.shape[0]
         cells = int(left * EXPAND_RATE_256 * 256 / size) + 1
