@@ -25,7 +25,7 @@ import time
 import numba as nb
 import numpy as np
 
-from cdmp.learned.observe import image_value_nb
+from cdmp.learned.observe import image_clearance_nb
 
 # how far (in cells) around the start and the goal the search looks for cells to join
 JOIN_CELLS = 2
@@ -35,25 +35,22 @@ HEURISTIC_WEIGHT = 2.0
 
 
 @nb.njit(cache=True)
-def _cell_value(k, n1, org, h, grid, lo, hi, bl, bh, thresh, radius, cap) -> float:
+def _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap) -> float:
     i, j = k // n1, k % n1
-    x, y = org[0] + (i + 0.5) * h, org[1] + (j + 0.5) * h
-    walls = min(x - bl[0], bh[0] - x, y - bl[1], bh[1] - y) - radius
-    if walls <= 0.0:
-        return walls
-    return min(walls, image_value_nb(x, y, grid, lo, hi, thresh, cap))
+    return image_clearance_nb(org[0] + (i + 0.5) * h, org[1] + (j + 0.5) * h, grid, lo, hi,
+                              radius, thresh, cap)  # fmt: skip
 
 
 @nb.njit(cache=True)
 def astar_nb(
-    grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, bl: np.ndarray, bh: np.ndarray,
-    thresh: float, radius: float, org: np.ndarray, h: float, n0: int, n1: int,
+    grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float, radius: float,
+    org: np.ndarray, h: float, n0: int, n1: int,
     src: np.ndarray, src_cost: np.ndarray, dst: np.ndarray, goal: np.ndarray,
     max_expand: int,
 ) -> tuple[np.ndarray, int]:  # fmt: skip
     """A* over the ``n0 x n1`` cells (centres ``org + (i + 0.5, j + 0.5) * h``) of the image
-    check (``grid``, ``lo``, ``hi``: :class:`ImageChecker`'s; ``bl``, ``bh``: the workspace
-    the disk of ``radius`` stays in; ``thresh``: radius + margin) from the cells ``src (k,)``
+    check (``grid``, ``lo``, ``hi``: :class:`ImageChecker`'s, its bounds the workspace the
+    disk of ``radius`` stays in; ``thresh``: radius + margin) from the cells ``src (k,)``
     (flat indices, reached at ``src_cost``) to any cell of ``dst (m,)``, expanding at most
     ``max_expand`` cells -> ``(the cells of the path, first to last (``(0,)`` when none),
     the cells expanded)``. Values are computed when a cell is first reached."""
@@ -89,7 +86,7 @@ def astar_nb(
             end = k
             break
         if np.isnan(val[k]):
-            val[k] = _cell_value(k, n1, org, h, grid, lo, hi, bl, bh, thresh, radius, cap)
+            val[k] = _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap)
         i, j = k // n1, k % n1
         for di in range(-1, 2):
             for dj in range(-1, 2):
@@ -102,8 +99,7 @@ def astar_nb(
                 if done[m]:
                     continue
                 if np.isnan(val[m]):
-                    val[m] = _cell_value(m, n1, org, h, grid, lo, hi, bl, bh, thresh, radius,
-                                         cap)  # fmt: skip
+                    val[m] = _cell_value(m, n1, org, h, grid, lo, hi, thresh, radius, cap)
                 step = diag if di != 0 and dj != 0 else h
                 if val[m] <= 0.0 or val[k] + val[m] <= step:
                     continue  # a refused cell, or an edge the clearances do not cover
@@ -153,10 +149,10 @@ def grid_plan(
         return None
     if checker.motions_valid(start[None], goal[None])[0]:
         return np.stack([start, goal])
-    bl, bh = np.asarray(checker.bounds[0], np.float64), np.asarray(checker.bounds[1], np.float64)
+    lo, hi = np.asarray(checker.bounds[0], np.float64), np.asarray(checker.bounds[1], np.float64)
     h = float(spacing)
-    n0, n1 = (int(math.ceil((bh[d] - bl[d]) / h)) for d in (0, 1))
-    org = bl.copy()
+    n0, n1 = (int(math.ceil((hi[d] - lo[d]) / h)) for d in (0, 1))
+    org = lo.copy()
 
     def near(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # the cells around p that p reaches by a motion the check passes (and their distance)
@@ -174,8 +170,7 @@ def grid_plan(
     dst, _ = near(goal)
     if not len(src) or not len(dst):
         return None
-    lo, hi = np.asarray(checker.bounds[0], np.float64), np.asarray(checker.bounds[1], np.float64)
-    cells, _ = astar_nb(checker.grid, lo, hi, bl, bh, checker.radius + checker.margin,
+    cells, _ = astar_nb(checker.grid, lo, hi, checker.radius + checker.margin,
                         checker.radius, org, h, n0, n1, src, src_cost, dst, goal,
                         max_expand)  # fmt: skip
     if not len(cells):

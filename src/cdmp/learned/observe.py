@@ -126,9 +126,8 @@ class ImageChecker:
         ``a + b > L`` (used by :mod:`cdmp.learned.grid2d`)."""
         q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 2))
         lo, hi = self.bounds
-        walls = np.minimum(q - lo, hi - q).min(axis=1) - self.radius
-        img = image_values_nb(q, self.grid, lo, hi, self.radius + self.margin, cap)
-        return np.minimum(np.minimum(img, walls), cap)
+        return image_clearances_nb(q, self.grid, lo, hi, self.radius, self.radius + self.margin,
+                                   cap)  # fmt: skip
 
     def motion_sampling(self) -> tuple[float, str]:
         """How :meth:`motions_valid` samples a motion: (step, metric)."""
@@ -187,14 +186,28 @@ def image_value_nb(
 
 
 @nb.njit(cache=True)
-def image_values_nb(
-    q: np.ndarray, grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float,
-    cap: float,
+def image_clearance_nb(
+    x: float, y: float, grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, radius: float,
+    thresh: float, cap: float,
+) -> float:  # fmt: skip
+    """:meth:`ImageChecker.clearance` of the disk's centre at ``(x, y)``: the smaller of its
+    distance inside the workspace ``[lo, hi]`` (less ``radius``) and :func:`image_value_nb`
+    (only where the first is positive)."""
+    walls = min(x - lo[0], hi[0] - x, y - lo[1], hi[1] - y) - radius
+    if walls <= 0.0:
+        return walls
+    return min(walls, image_value_nb(x, y, grid, lo, hi, thresh, cap))
+
+
+@nb.njit(cache=True)
+def image_clearances_nb(
+    q: np.ndarray, grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, radius: float,
+    thresh: float, cap: float,
 ) -> np.ndarray:  # fmt: skip
-    """:func:`image_value_nb` at every point of ``q (N, 2)`` -> ``(N,)``."""
+    """:func:`image_clearance_nb` at every point of ``q (N, 2)`` -> ``(N,)``."""
     out = np.empty(q.shape[0])
     for i in range(q.shape[0]):
-        out[i] = image_value_nb(q[i, 0], q[i, 1], grid, lo, hi, thresh, cap)
+        out[i] = image_clearance_nb(q[i, 0], q[i, 1], grid, lo, hi, radius, thresh, cap)
     return out
 
 
