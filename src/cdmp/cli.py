@@ -839,6 +839,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="steps of the top level (default: --steps); more than a finished run "
         "had extends it from its checkpoint",
     )
+    s.add_argument(
+        "--collision-hinge",
+        default="relative",
+        choices=("relative", "plain"),
+        help="cascade levels: the collision loss asks no more clearance than the expert's "
+        "own plan has at the same point (relative, the default), or radius + margin "
+        "everywhere (plain, as before 2026-12-18)",
+    )
     s.add_argument("--batch-size", type=int, default=256)
     s.add_argument("--lr", type=float, default=5e-4)
     s.add_argument("--limit", type=int, default=None, help="use only the first N trajectories")

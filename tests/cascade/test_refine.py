@@ -41,6 +41,35 @@ def test_point_field_is_the_distance_to_the_points_within_a_cell():
     assert (got[~inside] <= exact[~inside] + 0.02).all()  # beyond the grid: the border's value
 
 
+def test_signed_point_field_is_negative_inside_what_the_points_enclose():
+    """A thick box, a floor slab that leaves the grid and a board thinner than a cell, seen as
+    the check's even surface grid: against the true signed distance, the field's sign is
+    right outside wherever the truth is more than 3 cm from the surface, and inside the box
+    deeper than 3 cells (its inside begins 2 cells in); the slab and the board are too thin
+    to have an inside (unsigned there, never negative outside)."""
+    from cdmp.geometry.sampling3d import surface_grid
+    from cdmp.geometry.shapes3d import Scene3D, sdf_np
+
+    box = Cuboid((0.5, 0.1, 0.3), (0.3, 0.4, 0.25), (0.96, 0.0, 0.0, 0.28))
+    floor = Cuboid((0.0, 0.0, -0.05), (4.0, 4.0, 0.02))
+    board = Cuboid((-0.4, 0.2, 0.4), (0.3, 0.012, 0.5))
+    obstacles = [box, floor, board]
+    pts = surface_grid(obstacles, 0.02)
+    within = np.array([[-1.0, -1.0, -0.5], [1.0, 1.0, 1.0]])
+    f = DistanceField.from_points(pts, within=within, signed=True)
+    unsigned = DistanceField.from_points(pts, within=within)
+    assert f.signed and not unsigned.signed
+    q = np.random.default_rng(3).uniform([-0.8, -0.6, -0.2], [0.8, 0.6, 0.8], (30000, 3))
+    got = f(torch.as_tensor(q, dtype=torch.float32)).numpy()
+    truth = sdf_np(Scene3D.from_obstacles(obstacles), q)
+    in_box = sdf_np(Scene3D.from_obstacles([box]), q) < -0.06
+    assert in_box.sum() > 50 and (got[in_box] < 0).all()
+    outside = truth > 0.03
+    assert (got[outside] > 0).all()
+    np.testing.assert_array_equal(f.values.abs().numpy(), unsigned.values.numpy())
+    assert np.abs(got - truth)[in_box | outside].max() < 2 * 0.02 * np.sqrt(3)
+
+
 def test_refine_moves_a_grazing_2d_plan_clear_and_keeps_its_ends():
     robot = make_robot("disk2d", {"radius": 0.05})
     obstacles = [Circle((0.0, 0.03), 0.2)]
@@ -80,8 +109,10 @@ def test_cascade_opt_refines_every_candidate_and_keeps_none_worse():
     import cdmp
 
     wall = [cdmp.Box2D((0.0, 0.0), (0.1, 1.2), 0.0)]
-    plain = cdmp.load_planner("cascade-norepair", robot="disk2d", seed=3)
-    opt = cdmp.load_planner("cascade-opt", robot="disk2d", seed=3, sampling={"repair_rounds": 0})
+    # no time budget: on a busy machine a 1 s budget may pass before refinement starts
+    plain = cdmp.load_planner("cascade-norepair", robot="disk2d", seed=3, time_limit=math.inf)
+    opt = cdmp.load_planner("cascade-opt", robot="disk2d", seed=3, time_limit=math.inf,
+                            sampling={"repair_rounds": 0})  # fmt: skip
     a = plain.plan([-0.7, 0.0], [0.7, 0.0], obstacles=wall)
     b = opt.plan([-0.7, 0.0], [0.7, 0.0], obstacles=wall)
     assert "refine" in b.record.stages and "refine" not in a.record.stages

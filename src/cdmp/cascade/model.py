@@ -175,6 +175,12 @@ class SamplingConfig:
     # take when the local re-plans fail (1: the check's own image; each one more: an image
     # twice as fine, the margin halved with the pixel; 0: no grid search, RRT-Connect only)
     fallback_looks: int = 3
+    # cascade-opt (and a fallback that refines): Adam steps of refinement, and for a point
+    # cloud whether its distance field is signed where the points close a surface (the
+    # states inside an obstacle pushed out, not left where an unsigned distance points
+    # nowhere useful; an image's field is signed always)
+    refine_steps: int = 30
+    refine_signed: bool = True
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -191,6 +197,7 @@ class SamplingConfig:
             "replan_rounds": 0,
             "attempts": 1,
             "fallback_looks": 0,
+            "refine_steps": 0,
         }
         for name, low in at_least.items():
             v = getattr(self, name)
@@ -202,7 +209,7 @@ class SamplingConfig:
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip
-        for name in ("fallback_refine", "fallback_repair"):
+        for name in ("fallback_refine", "fallback_repair", "refine_signed"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"sampling {name} must be true or false, got "
                                  f"{getattr(self, name)!r}")  # fmt: skip

@@ -28,19 +28,29 @@ class LossConfig:
     collision_weight: float = 0.5
     collision_margin: float = 0.01
     collision_t_frac: float = 0.3  # collision loss only where t < frac * n_train_steps
+    # the hinge asks no more clearance than the expert's own plan has at the same point: an
+    # expert that runs closer than the margin (near contact; or planned against another
+    # model of the robot than the loss's spheres, as the Panda's MoveIt-model data are) is
+    # not a plan to push off. Without it the Panda's levels learned to move their late-step
+    # predictions ~0.2 (normalised) off the expert's (docs/panda.md).
+    collision_relative: bool = True
     ref_noise: float = 0.12  # max std of the noise on reference points (normalised units)
     pool_fraction: float = 0.5  # share of lower-level batches whose reference is from the pool
     per_obs: int = 4  # samples (offsets / windows) per observation in a batch
 
 
 def collision_hinge(
-    x0_norm: torch.Tensor, data: TrainingData, rows: torch.Tensor, radius: float, margin: float
-) -> torch.Tensor:
+    x0_norm: torch.Tensor, data: TrainingData, rows: torch.Tensor, radius: float, margin: float,
+    expert_norm: torch.Tensor | None = None,
+) -> torch.Tensor:  # fmt: skip
     """Mean hinge ``max(0, radius + margin - sdf)`` over states and motion midpoints of
-    ``x0_norm (B, H, D)`` (normalised) against rows' true obstacles -> ``(B,)``; in fp32
-    under autocast too (distances to a few millimetres are lost in bf16)."""
+    ``x0_norm (B, H, D)`` (normalised) against rows' true obstacles -> ``(B,)``; with the
+    expert's plan ``expert_norm (B, H, D)``, never asking more than its clearance at the
+    same point (:meth:`TrainingData.hinge`). In fp32 under autocast too (distances to a few
+    millimetres are lost in bf16)."""
     with torch.autocast(x0_norm.device.type, enabled=False):
-        return data.hinge(data.denorm(x0_norm.float()), rows, radius, margin)
+        expert = None if expert_norm is None else data.denorm(expert_norm.float())
+        return data.hinge(data.denorm(x0_norm.float()), rows, radius, margin, expert)
 
 
 class _LevelObjective:
@@ -88,6 +98,7 @@ class _LevelObjective:
                 batch["rows"][late],
                 self.radius,
                 self.loss_cfg.collision_margin,
+                x0[late] if self.loss_cfg.collision_relative else None,
             )
             coll = hinge.mean()
         else:

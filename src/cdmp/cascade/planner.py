@@ -12,7 +12,7 @@ import torch
 
 from cdmp.cascade.guidance import guide_factory, observed_cloud_guide, observed_guide
 from cdmp.cascade.model import Cascade
-from cdmp.cascade.refine import field_for, refine
+from cdmp.cascade.refine import RefineConfig, field_for, refine
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
 from cdmp.learned.frame import frame_for, into_frame, plan_back
@@ -213,7 +213,8 @@ class CascadePlanner:
                 if not made:
                     t0 = time.perf_counter()
                     with rec.stage("observe"):
-                        made.append(field_for(obs if seen is None else seen, robot, c.cfg))
+                        made.append(field_for(obs if seen is None else seen, robot, c.cfg,
+                                               sp.refine_signed))  # fmt: skip
                     self._field_s = time.perf_counter() - t0
                 return made[0]
 
@@ -331,7 +332,8 @@ class CascadePlanner:
         elif wanted:
             f = field()  # counted under "observe"
             with rec.stage("refine"):  # as many steps as the deadline leaves
-                better = self._clip(refine(cands, f, robot, stop=deadline.passed), robot)
+                rcfg = RefineConfig(iterations=sp.refine_steps)
+                better = self._clip(refine(cands, f, robot, rcfg, deadline.passed), robot)
                 better[:, 0], better[:, -1] = problem.start, problem.goal
             if deadline.passed():
                 cut = "refine"

@@ -23,7 +23,8 @@ import torch
 class RefineConfig:
     """``iterations`` Adam steps of size ``lr`` (a share of each joint's range); ``clearance``
     asked of the field (m, or the workspace's units); ``between``: points checked inside each
-    motion; weights of the collision, smoothness and length terms."""
+    motion; weights of the collision, smoothness and length terms; ``step_out``: see
+    :func:`_tunnel_guard`."""
 
     iterations: int = 30
     lr: float = 0.003
@@ -32,6 +33,9 @@ class RefineConfig:
     w_collision: float = 100.0
     w_smooth: float = 1.0
     w_length: float = 0.2
+    # on a signed field, a sphere inside an obstacle is not held to the tunnelling guard's
+    # half-clearance steps (it would creep towards the surface and never leave)
+    step_out: bool = True
 
 
 @dataclass
@@ -44,6 +48,7 @@ class DistanceField:
     values: torch.Tensor
     lo: np.ndarray
     h: float
+    signed: bool = False  # negative inside the obstacles (else a distance to their surface)
 
     @staticmethod
     def from_image(img: np.ndarray, bounds: np.ndarray) -> DistanceField:
@@ -58,18 +63,26 @@ class DistanceField:
         out = image_distance_field(img, h).numpy()
         xy = np.flipud(out).T.copy()  # (x, y): column -> x, row from the bottom -> y
         lo = bounds[0] + 0.5 * h
-        return DistanceField(torch.as_tensor(xy, dtype=torch.float32), lo, h)
+        return DistanceField(torch.as_tensor(xy, dtype=torch.float32), lo, h, True)
 
     @staticmethod
     def from_points(
-        points: np.ndarray, h: float = 0.02, pad: float = 0.2, within: np.ndarray | None = None
-    ) -> DistanceField:
+        points: np.ndarray, h: float = 0.02, pad: float = 0.2, within: np.ndarray | None = None,
+        signed: bool = False,
+    ) -> DistanceField:  # fmt: skip
         """Distance to the nearest observed point ``points (N, 3)``, on a grid of spacing
         ``h`` over their bounding box grown by ``pad`` and cut to ``within (2, 3)`` (where
         the robot can be): each grid point's nearest occupied cell by a Euclidean distance
         transform, then the exact distance to a point of that cell (within about a cell of
-        the nearest point's)."""
-        from scipy.ndimage import distance_transform_edt
+        the nearest point's). ``signed``: negative inside the obstacles, where an unsigned
+        distance points nowhere useful. Inside is what the points enclose: the grid points
+        at least :data:`SHELL` cells from every occupied cell that no path through such grid
+        points joins to the grid's border (the occupied cells' neighbours close the gaps
+        between cells that touch only at an edge or a corner; a slab a few cells thin, a
+        floor that leaves the grid, is a wall, not a way in; a gap that narrow closes too, and
+        what lies behind it counts as inside). Where the points close no surface (a
+        camera's one-sided view) there is no inside, and the field is the unsigned one."""
+        from scipy.ndimage import binary_fill_holes, distance_transform_edt
 
         pts = np.asarray(points, dtype=np.float64)
         lo, hi = pts.min(0, initial=np.inf) - pad, pts.max(0, initial=-np.inf) + pad
@@ -79,16 +92,18 @@ class DistanceField:
             return DistanceField(torch.full((2, 2, 2), 1e3), np.zeros(3), 1e3)
         n = np.ceil((hi - lo) / h).astype(int) + 1
         cell = np.clip(np.rint((pts - lo) / h).astype(int), 0, n - 1)
-        rep = np.zeros((*n, 3))  # one point per occupied cell
-        occ = np.zeros(n, dtype=bool)
-        occ[tuple(cell.T)] = True
-        rep[tuple(cell.T)] = pts
-        _, idx = distance_transform_edt(~occ, return_indices=True)
-        axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
-        near = rep[idx[0], idx[1], idx[2]]
-        d = np.linalg.norm(grid - near, axis=-1)
-        return DistanceField(torch.as_tensor(d, dtype=torch.float32), lo, h)
+        rep = np.full(n, -1, dtype=np.int64)  # one point per occupied cell (its index)
+        rep[tuple(cell.T)] = np.arange(len(pts))
+        cells, idx = distance_transform_edt(rep < 0, return_indices=True)
+        near = pts[rep[idx[0], idx[1], idx[2]]].astype(np.float32)  # (*n, 3)
+        del idx
+        axes = [lo[i] + h * np.arange(n[i], dtype=np.float32) for i in range(3)]
+        d = np.linalg.norm(np.stack(np.meshgrid(*axes, indexing="ij"), -1) - near, axis=-1)
+        if signed:  # what the points enclose, the thin walls (and their insides) closed
+            core = cells >= SHELL
+            inside = binary_fill_holes(~core) & core
+            d[inside] = -d[inside]
+        return DistanceField(torch.as_tensor(d, dtype=torch.float32), lo, h, signed)
 
     def __call__(self, p: torch.Tensor) -> torch.Tensor:
         """``p (..., dim)`` -> ``(...,)``."""
@@ -103,6 +118,9 @@ class DistanceField:
             vol, u, mode="bilinear", padding_mode="border", align_corners=True
         )
         return out.reshape(p.shape[:-1])
+
+
+SHELL = 2.0  # cells from an occupied cell where a signed field's inside may begin
 
 
 def _panda_cost(field: DistanceField, robot, margin: float):
@@ -148,13 +166,15 @@ def _self_pairs(robot) -> np.ndarray:
     return m.pairs[tab_id[la, lb] < 0]
 
 
-def field_for(obs: np.ndarray, robot, cfg) -> DistanceField:
-    """The distance field of an observation (:func:`cdmp.learned.observe.observe`)."""
+def field_for(obs: np.ndarray, robot, cfg, signed: bool = False) -> DistanceField:
+    """The distance field of an observation (:func:`cdmp.learned.observe.observe`); a point
+    cloud's ``signed`` where its points close a surface (:meth:`DistanceField.from_points`),
+    an image's always."""
     if cfg.obs == "image":
         return DistanceField.from_image(obs, robot.bounds)
     from cdmp.learned.observe import obstacle_points
 
-    return DistanceField.from_points(obstacle_points(obs), within=REACH)
+    return DistanceField.from_points(obstacle_points(obs), within=REACH, signed=signed)
 
 
 # where the Panda's spheres can be (base at the origin): a grid beyond this is never asked
@@ -164,18 +184,23 @@ REACH = np.array([[-1.3, -1.3, -0.7], [1.3, 1.3, 1.7]])
 GUARD_FREE = 0.003  # m a sphere may always move per step (less than a thin wall's width)
 
 
-def _tunnel_guard(step, clear, reach, h: int, between: int) -> torch.Tensor:
+def _tunnel_guard(
+    step, clear, reach, h: int, between: int, inside: float | None = None
+) -> torch.Tensor:
     """Per inner state, the share ``(B, H - 2, 1)`` of its step that keeps every sphere
     moving less than half its observed clearance there and at the points beside it (plus
-    :data:`GUARD_FREE`): an
-    optimiser that jumps across a thin surface sees no cost on the other side (the field of
-    a cloud is a distance to points, not a signed one)."""
+    :data:`GUARD_FREE`): an optimiser that jumps across a thin surface sees no cost on the
+    other side (a cloud's field is a distance to its points; signed, it still has no inside
+    in a wall thinner than its cells). With ``inside`` (a signed field), a sphere inside an
+    obstacle may move as far as its depth there plus ``inside``: out, not through."""
     b = clear.shape[0]
     at = clear[:, :h]  # (B, H, S) the states, then the points between them
     mid = clear[:, h:].reshape(b, h - 1, between, -1).amin(2)  # (B, H - 1, S)
     # a point between two states moves half as far as one of them does
     near = torch.minimum(at[:, 1:-1], 2 * torch.minimum(mid[:, :-1], mid[:, 1:]))
     allowed = 0.5 * near.clamp(min=0.0) + GUARD_FREE
+    if inside is not None:
+        allowed = torch.where(near < 0, inside - near, allowed)
     if reach is None:
         moved = step.norm(dim=-1, keepdim=True)  # (B, H - 2, 1)
     else:
@@ -208,6 +233,8 @@ def refine(
         reach = None  # a disk's centre moves as far as its state: |dq|
     else:
         collision, reach = _panda_cost(field, robot, margin)
+    # a signed field: a sphere inside an obstacle may step out as far as the clearance asked
+    inside = margin if field.signed and cfg.step_out else None
     span = upper - lower
     scale = span / span.mean()  # one step size for every joint, in units of its range
     inner = x0[:, 1:-1].clone().requires_grad_(True)
@@ -231,7 +258,8 @@ def refine(
         opt.step()
         with torch.no_grad():
             step = torch.maximum(torch.minimum(inner, upper), lower) - before
-            inner.copy_(before + step * _tunnel_guard(step, clear, reach, h, cfg.between))
+            share = _tunnel_guard(step, clear, reach, h, cfg.between, inside)
+            inner.copy_(before + step * share)
     out = torch.cat([x0[:, :1], inner.detach(), x0[:, -1:]], 1).double().numpy()
     out[:, 0], out[:, -1] = trajs[:, 0], trajs[:, -1]
     return out

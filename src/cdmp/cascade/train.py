@@ -77,6 +77,8 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
         kw["scene_points"], kw["robot_points"] = a.points
     if getattr(a, "pointnet", None):
         kw["pointnet"] = a.pointnet
+    if getattr(a, "collision_hinge", None):
+        kw["loss"] = LossConfig(collision_relative=a.collision_hinge == "relative")
     kw.update(overrides)
     return CascadeTrainConfig(**kw)
 

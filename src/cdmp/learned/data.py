@@ -112,9 +112,29 @@ class TrainingData:
         )
         return torch.tensor(clouds, dtype=torch.float32)
 
-    def hinge(self, x: torch.Tensor, rows: torch.Tensor, radius: float, margin: float):
+    def hinge(
+        self, x: torch.Tensor, rows: torch.Tensor, radius: float, margin: float,
+        expert: torch.Tensor | None = None,
+    ) -> torch.Tensor:  # fmt: skip
         """Mean penetration hinge of states and motion midpoints ``x (B, H, D)`` (world units)
-        against rows' true obstacles -> ``(B,)``."""
+        against rows' true obstacles -> ``(B,)``. With the ``expert``'s plan ``(B, H, D)``
+        of the same rows, no point is asked for more clearance than the expert has there
+        (per sphere): the expert's own plan costs nothing, wherever it runs closer than the
+        margin (near contact, or planned against another model of the robot than this
+        loss's spheres)."""
+        d, need = self._clearance(x, rows, radius, margin)
+        if expert is not None:
+            with torch.no_grad():
+                de, _ = self._clearance(expert, rows, radius, margin)
+            need = torch.minimum(need, de)
+        pen = F.relu(need - d)
+        return pen.mean(dim=1) if self.cfg.obs == "image" else pen.sum(-1).mean(dim=1)
+
+    def _clearance(self, x, rows, radius: float, margin: float):
+        """Distances of the robot to the rows' obstacles at the states and motion midpoints
+        of ``x (B, H, D)`` -> ``(distance, what the hinge asks of it)``: ``(B, M)`` for a
+        disk (its centre's signed distance; radius + margin), ``(B, M, S)`` for the Panda's
+        spheres (their centres'; each radius + margin)."""
         pts = torch.cat([x, (x[:, 1:] + x[:, :-1]) / 2], dim=1)
         if self.cfg.obs == "image":
             d = sdf_torch(
@@ -124,7 +144,7 @@ class TrainingData:
                 self.box_mask[rows],
                 self.circle_mask[rows],
             )
-            return F.relu(radius + margin - d).mean(dim=1)
+            return d, torch.full_like(d, radius + margin)
         from cdmp.geometry.shapes3d import sdf_torch_rows
 
         w = self.spheres.centres(pts.double()).float()  # (B, M, S, 3)
@@ -132,7 +152,7 @@ class TrainingData:
         packed = {k: v[rows] for k, v in self.packed.items()}
         d = sdf_torch_rows(w.reshape(b, m * n_s, 3), packed).reshape(b, m, n_s)
         r = self.spheres.s_local[:, 3].float()
-        return F.relu(r + margin - d).sum(-1).mean(dim=1)
+        return d, (r + margin).expand_as(d)
 
 
 def _images(dataset, size: int) -> np.ndarray:
