@@ -181,6 +181,9 @@ class SamplingConfig:
     # nowhere useful; an image's field is signed always)
     refine_steps: int = 30
     refine_signed: bool = True
+    # refinement on a signed field (an image's; a cloud's with refine_signed): a state inside
+    # an obstacle may step out past the tunnelling guard (RefineConfig.step_out)
+    refine_step_out: bool = True
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -209,7 +212,7 @@ class SamplingConfig:
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip
-        for name in ("fallback_refine", "fallback_repair", "refine_signed"):
+        for name in ("fallback_refine", "fallback_repair", "refine_signed", "refine_step_out"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"sampling {name} must be true or false, got "
                                  f"{getattr(self, name)!r}")  # fmt: skip

@@ -332,7 +332,7 @@ class CascadePlanner:
         elif wanted:
             f = field()  # counted under "observe"
             with rec.stage("refine"):  # as many steps as the deadline leaves
-                rcfg = RefineConfig(iterations=sp.refine_steps)
+                rcfg = RefineConfig(iterations=sp.refine_steps, step_out=sp.refine_step_out)
                 better = self._clip(refine(cands, f, robot, rcfg, deadline.passed), robot)
                 better[:, 0], better[:, -1] = problem.start, problem.goal
             if deadline.passed():
