@@ -182,8 +182,10 @@ class SamplingConfig:
     refine_steps: int = 30
     refine_signed: bool = True
     # refinement on a signed field (an image's; a cloud's with refine_signed): a state inside
-    # an obstacle may step out past the tunnelling guard (RefineConfig.step_out)
-    refine_step_out: bool = True
+    # an obstacle may step out past the tunnelling guard (RefineConfig.step_out); on in the
+    # bundled Panda checkpoint (as measured there), off by default: on nav2d it solved 3 of
+    # 500 fewer (docs/panda.md)
+    refine_step_out: bool = False
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
