@@ -31,8 +31,9 @@ class LossConfig:
     # the hinge asks no more clearance than the expert's own plan has at the same point: an
     # expert that runs closer than the margin (near contact; or planned against another
     # model of the robot than the loss's spheres, as the Panda's MoveIt-model data are) is
-    # not a plan to push off. Without it the Panda's levels learned to move their late-step
-    # predictions ~0.2 (normalised) off the expert's (docs/panda.md).
+    # not a plan to push off. The plain hinge charged the Panda's expert plans, and the
+    # levels trained with it predict twice as far off the expert's plan wherever it acts
+    # (t below collision_t_frac) as elsewhere (docs/panda.md).
     collision_relative: bool = True
     ref_noise: float = 0.12  # max std of the noise on reference points (normalised units)
     pool_fraction: float = 0.5  # share of lower-level batches whose reference is from the pool

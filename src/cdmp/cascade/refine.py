@@ -34,8 +34,9 @@ class RefineConfig:
     w_smooth: float = 1.0
     w_length: float = 0.2
     # on a signed field, a sphere inside an obstacle is not held to the tunnelling guard's
-    # half-clearance steps (it would creep towards the surface and never leave)
-    step_out: bool = True
+    # half-clearance steps (it would creep towards the surface and never leave); the
+    # planner takes it from its sampling (refine_step_out)
+    step_out: bool = False
 
 
 @dataclass
