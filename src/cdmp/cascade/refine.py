@@ -39,6 +39,9 @@ class RefineConfig:
     step_out: bool = False
 
 
+SHELL = 2.0  # cells from an occupied cell where a signed field's inside may begin
+
+
 @dataclass
 class DistanceField:
     """Distance to the observed obstacles on a regular grid, interpolated (bi/trilinear) in
@@ -121,9 +124,6 @@ class DistanceField:
         return out.reshape(p.shape[:-1])
 
 
-SHELL = 2.0  # cells from an occupied cell where a signed field's inside may begin
-
-
 def _panda_cost(field: DistanceField, robot, margin: float):
     """Collision cost of Panda states ``(B, P, 7)`` -> ``(cost (B,), clearance (B, P, S))``:
     squared hinges on each sphere's observed clearance and on the gaps of the self pairs the
@@ -186,22 +186,22 @@ GUARD_FREE = 0.003  # m a sphere may always move per step (less than a thin wall
 
 
 def _tunnel_guard(
-    step, clear, reach, h: int, between: int, inside: float | None = None
+    step, clear, reach, h: int, between: int, out_by: float | None = None
 ) -> torch.Tensor:
     """Per inner state, the share ``(B, H - 2, 1)`` of its step that keeps every sphere
     moving less than half its observed clearance there and at the points beside it (plus
     :data:`GUARD_FREE`): an optimiser that jumps across a thin surface sees no cost on the
     other side (a cloud's field is a distance to its points; signed, it still has no inside
-    in a wall thinner than its cells). With ``inside`` (a signed field), a sphere inside an
-    obstacle may move as far as its depth there plus ``inside``: out, not through."""
+    in a wall thinner than its cells). With ``out_by`` (a signed field), a sphere inside an
+    obstacle may move as far as its depth there plus ``out_by``: out, not through."""
     b = clear.shape[0]
     at = clear[:, :h]  # (B, H, S) the states, then the points between them
     mid = clear[:, h:].reshape(b, h - 1, between, -1).amin(2)  # (B, H - 1, S)
     # a point between two states moves half as far as one of them does
     near = torch.minimum(at[:, 1:-1], 2 * torch.minimum(mid[:, :-1], mid[:, 1:]))
     allowed = 0.5 * near.clamp(min=0.0) + GUARD_FREE
-    if inside is not None:
-        allowed = torch.where(near < 0, inside - near, allowed)
+    if out_by is not None:
+        allowed = torch.where(near < 0, out_by - near, allowed)
     if reach is None:
         moved = step.norm(dim=-1, keepdim=True)  # (B, H - 2, 1)
     else:
@@ -235,7 +235,7 @@ def refine(
     else:
         collision, reach = _panda_cost(field, robot, margin)
     # a signed field: a sphere inside an obstacle may step out as far as the clearance asked
-    inside = margin if field.signed and cfg.step_out else None
+    out_by = margin if field.signed and cfg.step_out else None
     span = upper - lower
     scale = span / span.mean()  # one step size for every joint, in units of its range
     inner = x0[:, 1:-1].clone().requires_grad_(True)
@@ -259,7 +259,7 @@ def refine(
         opt.step()
         with torch.no_grad():
             step = torch.maximum(torch.minimum(inner, upper), lower) - before
-            share = _tunnel_guard(step, clear, reach, h, cfg.between, inside)
+            share = _tunnel_guard(step, clear, reach, h, cfg.between, out_by)
             inner.copy_(before + step * share)
     out = torch.cat([x0[:, :1], inner.detach(), x0[:, -1:]], 1).double().numpy()
     out[:, 0], out[:, -1] = trajs[:, 0], trajs[:, -1]
