@@ -186,6 +186,9 @@ class SamplingConfig:
     # bundled Panda checkpoint (as measured there), off by default: on nav2d it solved 3 of
     # 500 fewer (docs/panda.md)
     refine_step_out: bool = False
+    # refinement: the states first spread evenly along each candidate's polyline
+    # (RefineConfig.respace), so that a long motion gets states the optimiser can move
+    refine_respace: bool = False
 
     def __post_init__(self):
         if self.sampler not in SAMPLERS:
@@ -214,7 +217,8 @@ class SamplingConfig:
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip
-        for name in ("fallback_refine", "fallback_repair", "refine_signed", "refine_step_out"):
+        for name in ("fallback_refine", "fallback_repair", "refine_signed", "refine_step_out",
+                     "refine_respace"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"sampling {name} must be true or false, got "
                                  f"{getattr(self, name)!r}")  # fmt: skip

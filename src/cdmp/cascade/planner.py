@@ -332,7 +332,8 @@ class CascadePlanner:
         elif wanted:
             f = field()  # counted under "observe"
             with rec.stage("refine"):  # as many steps as the deadline leaves
-                rcfg = RefineConfig(iterations=sp.refine_steps, step_out=sp.refine_step_out)
+                rcfg = RefineConfig(iterations=sp.refine_steps, step_out=sp.refine_step_out,
+                                    respace=sp.refine_respace)
                 better = self._clip(refine(cands, f, robot, rcfg, deadline.passed), robot)
                 better[:, 0], better[:, -1] = problem.start, problem.goal
             if deadline.passed():

@@ -37,6 +37,12 @@ class RefineConfig:
     # half-clearance steps (it would creep towards the surface and never leave); the
     # planner takes it from its sampling (refine_step_out)
     step_out: bool = False
+    # the states first spread evenly along the plan's own polyline (see :func:`respace`): a
+    # long motion that grazes an obstacle gets states of its own for the optimiser to move
+    respace: bool = False
+    # an arm's collision cost and its gradient by the numba kernel (cdmp.cascade.refine_nb),
+    # else by torch's autograd (the reference it is tested against; several times slower)
+    fast: bool = True
 
 
 SHELL = 2.0  # cells from an occupied cell where a signed field's inside may begin
@@ -124,12 +130,19 @@ class DistanceField:
         return out.reshape(p.shape[:-1])
 
 
-def _panda_cost(field: DistanceField, robot, margin: float):
+def _panda_cost(field: DistanceField, robot, margin: float, fast: bool = False):
     """Collision cost of Panda states ``(B, P, 7)`` -> ``(cost (B,), clearance (B, P, S))``:
     squared hinges on each sphere's observed clearance and on the gaps of the self pairs the
     optimiser watches (only those within 2 cm carry gradients: the rest are far apart); and
-    the spheres' reach ``(S, 7)`` (how far each moves per radian of each joint)."""
+    the spheres' reach ``(S, 7)`` (how far each moves per radian of each joint). ``fast``:
+    the same cost by the numba kernel (:class:`cdmp.cascade.refine_nb.ArmCost`)."""
     sm = robot.model.torch_spheres
+    reach = sm.s_local.new_tensor(robot.model.reach).float()
+    if fast:
+        from cdmp.cascade.refine_nb import ArmCost
+
+        arm = ArmCost(field, robot, margin, _self_pairs(robot))
+        return (lambda q: arm(q, SELF_GAP)), reach
     r = sm.s_local[:, 3].float()
     pairs = torch.as_tensor(_self_pairs(robot))
 
@@ -149,7 +162,7 @@ def _panda_cost(field: DistanceField, robot, margin: float):
                 out = out + torch.zeros_like(out).index_add(0, bi, per)
         return out, clear.detach()
 
-    return cost, sm.s_local.new_tensor(robot.model.reach).float()
+    return cost, reach
 
 
 SELF_GAP = 0.005  # m, kept between the spheres of a watched self pair
@@ -210,6 +223,24 @@ def _tunnel_guard(
     return share.clamp(max=1.0)
 
 
+def respace(trajs: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Plans ``trajs (B, H, D)`` with their states spread evenly by length along each plan's
+    polyline (motions measured in units of ``scale (D,)``), ends kept -> ``(B, H, D)``. Every
+    new state lies on the old polyline; a vertex between two new states is cut off (by at
+    most a new motion's length)."""
+    b, h, d = trajs.shape
+    seg = ((trajs[:, 1:] - trajs[:, :-1]) / scale).norm(dim=-1)  # (B, H - 1)
+    cum = torch.cat([torch.zeros(b, 1, dtype=seg.dtype), seg.cumsum(1)], 1)  # (B, H)
+    at = torch.linspace(0, 1, h, dtype=seg.dtype)[None] * cum[:, -1:]  # (B, H)
+    i = (torch.searchsorted(cum.contiguous(), at.contiguous(), right=True) - 1).clamp(0, h - 2)
+    frac = ((at - cum.gather(1, i)) / seg.gather(1, i).clamp(min=1e-12)).clamp(0, 1)
+    a = trajs.gather(1, i[..., None].expand(b, h, d))
+    z = trajs.gather(1, (i + 1)[..., None].expand(b, h, d))
+    out = a + frac[..., None] * (z - a)
+    out[:, 0], out[:, -1] = trajs[:, 0], trajs[:, -1]
+    return out
+
+
 def refine(
     trajs: np.ndarray, field: DistanceField, robot, cfg: RefineConfig = RefineConfig(),
     stop=None,
@@ -233,11 +264,13 @@ def refine(
 
         reach = None  # a disk's centre moves as far as its state: |dq|
     else:
-        collision, reach = _panda_cost(field, robot, margin)
+        collision, reach = _panda_cost(field, robot, margin, cfg.fast)
     # a signed field: a sphere inside an obstacle may step out as far as the clearance asked
     out_by = margin if field.signed and cfg.step_out else None
     span = upper - lower
     scale = span / span.mean()  # one step size for every joint, in units of its range
+    if cfg.respace:
+        x0 = respace(x0, scale)
     inner = x0[:, 1:-1].clone().requires_grad_(True)
     opt = torch.optim.Adam([inner], lr=cfg.lr * float(span.mean()))
     t = torch.linspace(0, 1, cfg.between + 2)[1:-1]

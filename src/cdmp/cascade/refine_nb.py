@@ -1,0 +1,197 @@
+"""Refinement's collision cost of an arm, and its gradient, in one numba kernel.
+
+The torch form (:func:`cdmp.cascade.refine._panda_cost`: differentiable kinematics, the
+field sampled by ``grid_sample``, autograd) spends most of a refinement step on small
+tensor operations and their backward pass. Here each configuration's link frames, sphere
+centres, field values and gradients are computed in one loop, and the gradient reaches the
+joints through the kinematic chain directly (a revolute joint moves a point ``p`` at
+``axis x (p - origin)`` per radian). The same quantities as the torch form, checked against
+it in ``tests/cascade/test_refine_nb.py``.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+import torch
+
+from cdmp.robots.panda.kinematics import link_frames_nb
+
+
+@nb.njit(cache=True)
+def _field_at(values, lo, h, p, grad):
+    """Trilinear value of ``values (nx, ny, nz)`` (grid points ``lo + index * h``) at
+    ``p (3,)``, clamped to the grid's border like ``grid_sample(padding_mode="border",
+    align_corners=True)``; its gradient written to ``grad (3,)`` (0 along an axis where
+    ``p`` lies beyond the border)."""
+    idx = np.empty(3, np.int64)
+    t = np.empty(3)
+    live = np.empty(3)
+    for a in range(3):
+        n = values.shape[a]
+        x = (p[a] - lo[a]) / h
+        live[a] = 1.0
+        if x <= 0.0:
+            x = 0.0
+            live[a] = 0.0
+        elif x >= n - 1:
+            x = n - 1.0
+            live[a] = 0.0
+        i = min(int(np.floor(x)), n - 2)
+        idx[a] = i
+        t[a] = x - i
+    i, j, k = idx[0], idx[1], idx[2]
+    tx, ty, tz = t[0], t[1], t[2]
+    c000, c100 = values[i, j, k], values[i + 1, j, k]
+    c010, c110 = values[i, j + 1, k], values[i + 1, j + 1, k]
+    c001, c101 = values[i, j, k + 1], values[i + 1, j, k + 1]
+    c011, c111 = values[i, j + 1, k + 1], values[i + 1, j + 1, k + 1]
+    c00 = c000 + tx * (c100 - c000)
+    c10 = c010 + tx * (c110 - c010)
+    c01 = c001 + tx * (c101 - c001)
+    c11 = c011 + tx * (c111 - c011)
+    c0 = c00 + ty * (c10 - c00)
+    c1 = c01 + ty * (c11 - c01)
+    # d/dx, d/dy, d/dz of the trilinear form, per grid unit, then per metre
+    dx0 = (c100 - c000) + ty * ((c110 - c010) - (c100 - c000))
+    dx1 = (c101 - c001) + ty * ((c111 - c011) - (c101 - c001))
+    grad[0] = live[0] * (dx0 + tz * (dx1 - dx0)) / h
+    grad[1] = live[1] * ((c10 - c00) + tz * ((c11 - c01) - (c10 - c00))) / h
+    grad[2] = live[2] * (c1 - c0) / h
+    return c0 + tz * (c1 - c0)
+
+
+@nb.njit(cache=True)
+def arm_cost_nb(
+    q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, below, values, lo, h,
+    margin, pa, pb, gap_kept, cost, grad, clear,
+):  # fmt: skip
+    """For each configuration ``q (N, dof)``: ``cost[n]`` = sum over spheres of
+    ``relu(margin - clearance)^2`` (clearance: the field at the centre less the radius) plus,
+    over the watched self pairs ``(pa[k], pb[k])``, ``relu(gap_kept - gap)^2``; ``grad
+    (N, dof)`` its gradient; ``clear (N, S)`` each sphere's clearance. The chain's arrays as
+    :meth:`cdmp.robots.panda.kinematics.Chain.arrays`; ``s_link (S,)``, ``s_local (S, 4)``
+    (x, y, z, r in the link's frame); ``below (S, L)``: whether link ``l`` moves sphere ``s``
+    (its own link or one before it in the chain)."""
+    n_links = origin.shape[0]
+    n_s = s_link.shape[0]
+    frames = np.empty((n_links, 3, 4))
+    w = np.empty((n_s, 3))
+    gw = np.empty((n_s, 3))
+    g3 = np.empty(3)
+    for n in range(q.shape[0]):
+        link_frames_nb(q[n], origin, parent, joint, kind, axis, scale, offset, frames)
+        c = 0.0
+        for s in range(n_s):
+            f = frames[s_link[s]]
+            for i in range(3):
+                w[s, i] = (f[i, 0] * s_local[s, 0] + f[i, 1] * s_local[s, 1]
+                           + f[i, 2] * s_local[s, 2] + f[i, 3])  # fmt: skip
+            cl = _field_at(values, lo, h, w[s], g3) - s_local[s, 3]
+            clear[n, s] = cl
+            e = margin - cl
+            if e > 0.0:
+                c += e * e
+                for i in range(3):
+                    gw[s, i] = -2.0 * e * g3[i]
+            else:
+                for i in range(3):
+                    gw[s, i] = 0.0
+        for k in range(pa.shape[0]):
+            a, b = pa[k], pb[k]
+            d0, d1, d2 = w[a, 0] - w[b, 0], w[a, 1] - w[b, 1], w[a, 2] - w[b, 2]
+            dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            e = gap_kept - (dist - s_local[a, 3] - s_local[b, 3])
+            if e > 0.0 and dist > 1e-12:
+                c += e * e
+                m = -2.0 * e / dist
+                gw[a, 0] += m * d0
+                gw[a, 1] += m * d1
+                gw[a, 2] += m * d2
+                gw[b, 0] -= m * d0
+                gw[b, 1] -= m * d1
+                gw[b, 2] -= m * d2
+        cost[n] = c
+        for j in range(grad.shape[1]):
+            grad[n, j] = 0.0
+        for li in range(n_links):
+            jn = joint[li]
+            if jn < 0:
+                continue
+            f = frames[li]
+            if kind[li] == 1:  # about the frame's z
+                ax, ay, az = f[0, 2], f[1, 2], f[2, 2]
+            else:  # the axis in the world (a joint's rotation leaves its own axis fixed)
+                ax = f[0, 0] * axis[li, 0] + f[0, 1] * axis[li, 1] + f[0, 2] * axis[li, 2]
+                ay = f[1, 0] * axis[li, 0] + f[1, 1] * axis[li, 1] + f[1, 2] * axis[li, 2]
+                az = f[2, 0] * axis[li, 0] + f[2, 1] * axis[li, 1] + f[2, 2] * axis[li, 2]
+            acc = 0.0
+            for s in range(n_s):
+                if not below[s, li]:
+                    continue
+                if kind[li] == 3:  # prismatic: every point moves along the axis
+                    acc += gw[s, 0] * ax + gw[s, 1] * ay + gw[s, 2] * az
+                    continue
+                rx, ry, rz = w[s, 0] - f[0, 3], w[s, 1] - f[1, 3], w[s, 2] - f[2, 3]
+                acc += (gw[s, 0] * (ay * rz - az * ry) + gw[s, 1] * (az * rx - ax * rz)
+                        + gw[s, 2] * (ax * ry - ay * rx))  # fmt: skip
+            grad[n, jn] += scale[li] * acc
+
+
+class ArmCost:
+    """Refinement's collision cost of an arm's states against a distance field, the same as
+    :func:`cdmp.cascade.refine._panda_cost`'s: called on ``q (B, P, dof)`` (a tensor that may
+    require gradients) -> ``(cost (B,), clearance (B, P, S))``."""
+
+    def __init__(self, field, robot, margin: float, pairs: np.ndarray):
+        m = robot.model
+        self.chain = m.chain.arrays()
+        parent = self.chain[1]
+        n_links = len(parent)
+        moves = np.zeros((n_links, n_links), bool)  # moves[l, k]: link k moves link l
+        for li in range(n_links):
+            k = li
+            while k >= 0:
+                moves[li, k] = True
+                k = parent[k]
+        self.s_local = np.ascontiguousarray(m.s_local, dtype=np.float64)
+        self.s_link = np.ascontiguousarray(m.s_link, dtype=np.int64)
+        self.below = np.ascontiguousarray(moves[self.s_link])
+        self.values = np.ascontiguousarray(field.values.numpy(), dtype=np.float64)
+        if self.values.ndim != 3:
+            raise ValueError(f"an arm's distance field is 3-D, got {self.values.ndim}-D")
+        self.lo = np.asarray(field.lo, dtype=np.float64)
+        self.h = float(field.h)
+        self.margin = float(margin)
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        self.pa, self.pb = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+
+    def numpy(self, q: np.ndarray, gap_kept: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``q (N, dof)`` -> ``(cost (N,), gradient (N, dof), clearance (N, S))``."""
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        cost = np.empty(len(q))
+        grad = np.empty_like(q)
+        clear = np.empty((len(q), len(self.s_link)))
+        arm_cost_nb(q, *self.chain, self.s_link, self.s_local, self.below, self.values,
+                    self.lo, self.h, self.margin, self.pa, self.pb, gap_kept, cost, grad,
+                    clear)  # fmt: skip
+        return cost, grad, clear
+
+    def __call__(self, q: torch.Tensor, gap_kept: float) -> tuple[torch.Tensor, torch.Tensor]:
+        return _ArmCostFn.apply(q, self, gap_kept)
+
+
+class _ArmCostFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, q: torch.Tensor, cost: ArmCost, gap_kept: float):
+        b, p, d = q.shape
+        c, g, cl = cost.numpy(q.detach().reshape(-1, d).numpy(), gap_kept)
+        ctx.save_for_backward(torch.as_tensor(g.reshape(b, p, d), dtype=q.dtype))
+        clear = torch.as_tensor(cl.reshape(b, p, -1), dtype=q.dtype)
+        ctx.mark_non_differentiable(clear)
+        return torch.as_tensor(c.reshape(b, p).sum(1), dtype=q.dtype), clear
+
+    @staticmethod
+    def backward(ctx, g_cost, g_clear):
+        (grad,) = ctx.saved_tensors
+        return g_cost[:, None, None] * grad, None, None
