@@ -200,3 +200,49 @@ def test_the_fallback_and_opt_planners_shortcut_the_plan_that_passes():
         assert ("shortcut" in r.record.stages) == (name != "cascade"), name
         lengths[name] = np.linalg.norm(np.diff(r.trajectory, axis=0), axis=1).sum()
     assert lengths["cascade-fallback"] <= lengths["cascade"] + 1e-9
+
+
+def test_respace_spreads_states_evenly_on_the_same_polyline():
+    from cdmp.cascade.refine import respace
+
+    rng = np.random.default_rng(7)
+    # a straight plan whose first motion is most of its length: evenly spaced after
+    t = np.concatenate([[0.0], np.linspace(0.7, 1.0, 9)])
+    a, b = rng.normal(size=(2, 7))
+    line = torch.as_tensor(a + t[:, None] * (b - a))[None]
+    out = respace(line, torch.ones(7))[0].numpy()
+    np.testing.assert_array_equal(out[[0, -1]], line[0, [0, -1]].numpy())
+    steps = np.linalg.norm(np.diff(out, axis=0), axis=1)
+    np.testing.assert_allclose(steps, steps.mean(), rtol=1e-9)
+    # a bent plan (three vertices): every new state lies on one of its two motions
+    bent = torch.as_tensor(np.stack([a, 0.5 * (a + b) + 1.0, b]))
+    bent = torch.cat([bent[:1], bent[1:2].expand(5, 7), bent[2:]])[None]  # repeated vertex
+    out = respace(bent, torch.ones(7))[0].numpy()
+    assert np.isfinite(out).all()
+    v = bent[0, [0, 1, -1]].numpy()
+
+    def off(p, u, w):  # distance from p to the segment u-w
+        s = np.clip((p - u) @ (w - u) / ((w - u) @ (w - u)), 0, 1)
+        return np.linalg.norm(p - (u + s * (w - u)))
+
+    assert max(min(off(p, v[0], v[1]), off(p, v[1], v[2])) for p in out) < 1e-9
+
+
+def test_refine_stops_where_done_says_and_returns_that_iterate():
+    robot = make_robot("disk2d", {"radius": 0.05})
+    p = Problem("g", [Circle((0.0, 0.03), 0.2)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    field = DistanceField.from_image(observe_image(p, robot.bounds, 64), robot.bounds)
+    line = np.linspace(p.start, p.goal, 17)[None]
+    asked = []
+
+    def done(x):
+        asked.append(x.copy())
+        return len(asked) == 2
+
+    cfg = RefineConfig(iterations=100, check_every=10)
+    out = refine(line, field, robot, cfg, done=done)
+    assert len(asked) == 2
+    np.testing.assert_array_equal(out, asked[1])  # the iterate it was shown, ends exact
+    np.testing.assert_array_equal(out[:, [0, -1]], line[:, [0, -1]])
+    np.testing.assert_allclose(out, refine(line, field, robot, RefineConfig(iterations=20)),
+                               atol=1e-6)  # fmt: skip

@@ -180,6 +180,11 @@ class SamplingConfig:
     # states inside an obstacle pushed out, not left where an unsigned distance points
     # nowhere useful; an image's field is signed always)
     refine_steps: int = 30
+    # ... and where a candidate passes the check before refinement (cascade-opt refines it
+    # for its path); refine_steps is then the most where none passes, and refinement stops
+    # as soon as one does
+    refine_valid_steps: int = 30
+    refine_lr: float = 0.003  # Adam's step, a share of each joint's range (RefineConfig.lr)
     refine_signed: bool = True
     # refinement on a signed field (an image's; a cloud's with refine_signed): a state inside
     # an obstacle may step out past the tunnelling guard (RefineConfig.step_out); on in the
@@ -206,6 +211,7 @@ class SamplingConfig:
             "attempts": 1,
             "fallback_looks": 0,
             "refine_steps": 0,
+            "refine_valid_steps": 0,
         }
         for name, low in at_least.items():
             v = getattr(self, name)
@@ -222,6 +228,8 @@ class SamplingConfig:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"sampling {name} must be true or false, got "
                                  f"{getattr(self, name)!r}")  # fmt: skip
+        if not self.refine_lr > 0:
+            raise ValueError(f"sampling refine_lr must be > 0, got {self.refine_lr!r}")
         for name in ("observed_guidance", "guidance_clearance", "check_margin", "check_spacing"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"sampling {name} must be >= 0, got {getattr(self, name)!r}")

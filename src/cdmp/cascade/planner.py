@@ -319,7 +319,8 @@ class CascadePlanner:
         cut = None
         # refinement, unless only wanted to pass and a candidate passes already, or the
         # checkpoint says its fallback does more with the time
-        wanted = (field is not None and (self.variant.refine_valid or not (counts == 0).any())
+        wanted = (field is not None and (not (counts == 0).any()
+                                         or (self.variant.refine_valid and sp.refine_valid_steps))
                   and (sp.fallback_refine or not self.variant.fallback))  # fmt: skip
         # with a fallback to leave time for, refinement is tried only when what is left can
         # hold the field (as long as it took last time) and some steps; each time it is not,
@@ -332,9 +333,19 @@ class CascadePlanner:
         elif wanted:
             f = field()  # counted under "observe"
             with rec.stage("refine"):  # as many steps as the deadline leaves
-                rcfg = RefineConfig(iterations=sp.refine_steps, step_out=sp.refine_step_out,
-                                    respace=sp.refine_respace)
-                better = self._clip(refine(cands, f, robot, rcfg, deadline.passed), robot)
+                passing = bool((counts == 0).any())  # refined for its path only
+                rcfg = RefineConfig(
+                    iterations=sp.refine_valid_steps if passing else sp.refine_steps,
+                    lr=sp.refine_lr, step_out=sp.refine_step_out, respace=sp.refine_respace,
+                )  # fmt: skip
+
+                def passes(now: np.ndarray) -> bool:  # done once a candidate passes
+                    now = self._clip(now, robot)
+                    return bool((violations_many(rank, now).sum(axis=1) == 0).any())
+
+                better = refine(cands, f, robot, rcfg, deadline.passed,
+                                None if passing else passes)  # fmt: skip
+                better = self._clip(better, robot)
                 better[:, 0], better[:, -1] = problem.start, problem.goal
             if deadline.passed():
                 cut = "refine"

@@ -43,6 +43,8 @@ class RefineConfig:
     # an arm's collision cost and its gradient by the numba kernel (cdmp.cascade.refine_nb),
     # else by torch's autograd (the reference it is tested against; several times slower)
     fast: bool = True
+    # with a ``done`` test (see :func:`refine`), how often (iterations) it is asked
+    check_every: int = 10
 
 
 SHELL = 2.0  # cells from an occupied cell where a signed field's inside may begin
@@ -243,10 +245,13 @@ def respace(trajs: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
 
 def refine(
     trajs: np.ndarray, field: DistanceField, robot, cfg: RefineConfig = RefineConfig(),
-    stop=None,
+    stop=None, done=None,
 ) -> np.ndarray:  # fmt: skip
     """Optimise plans ``trajs (B, H, D)`` (ends fixed) -> ``(B, H, D)`` float64. ``stop``: a
-    callable that says when time is up (the iterate so far is returned)."""
+    callable that says when time is up (the iterate so far is returned). ``done``: a
+    callable given the iterate ``(B, H, D)`` every ``cfg.check_every`` iterations; when it
+    says True that iterate is returned at once (e.g. one of its plans passes the planner's
+    check: the rest of the steps are not needed)."""
     x0 = torch.as_tensor(np.asarray(trajs), dtype=torch.float32)
     b, h, d = x0.shape
     if h < 3 or cfg.iterations <= 0:
@@ -274,13 +279,19 @@ def refine(
     inner = x0[:, 1:-1].clone().requires_grad_(True)
     opt = torch.optim.Adam([inner], lr=cfg.lr * float(span.mean()))
     t = torch.linspace(0, 1, cfg.between + 2)[1:-1]
-    for _ in range(cfg.iterations):
+    ends = np.asarray(trajs, dtype=np.float64)[:, [0, -1]]  # (B, 2, D), exactly as given
+    for it in range(cfg.iterations):
         if stop is not None and stop():
             break
         x = torch.cat([x0[:, :1], inner, x0[:, -1:]], 1)
         mid = x[:, :-1, None] + t[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
         pts = torch.cat([x, mid.reshape(b, -1, d)], 1)
         hinge, clear = collision(pts)
+        if done is not None and it > 0 and it % cfg.check_every == 0:
+            now = x.detach().double().numpy()
+            now[:, 0], now[:, -1] = ends[:, 0], ends[:, 1]
+            if done(now):
+                break
         cost = cfg.w_collision * hinge
         v = (x[:, 1:] - x[:, :-1]) / scale
         acc = v[:, 1:] - v[:, :-1]

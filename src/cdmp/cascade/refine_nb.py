@@ -19,14 +19,11 @@ from cdmp.robots.panda.kinematics import link_frames_nb
 
 
 @nb.njit(cache=True)
-def _field_at(values, lo, h, p, grad):
+def _field_at(values, lo, h, p, grad, idx, t, live):
     """Trilinear value of ``values (nx, ny, nz)`` (grid points ``lo + index * h``) at
     ``p (3,)``, clamped to the grid's border like ``grid_sample(padding_mode="border",
     align_corners=True)``; its gradient written to ``grad (3,)`` (0 along an axis where
-    ``p`` lies beyond the border)."""
-    idx = np.empty(3, np.int64)
-    t = np.empty(3)
-    live = np.empty(3)
+    ``p`` lies beyond the border). ``idx`` (int), ``t``, ``live``: scratch arrays (3,)."""
     for a in range(3):
         n = values.shape[a]
         x = (p[a] - lo[a]) / h
@@ -79,6 +76,7 @@ def arm_cost_nb(
     w = np.empty((n_s, 3))
     gw = np.empty((n_s, 3))
     g3 = np.empty(3)
+    idx, t, live = np.empty(3, np.int64), np.empty(3), np.empty(3)
     for n in range(q.shape[0]):
         link_frames_nb(q[n], origin, parent, joint, kind, axis, scale, offset, frames)
         c = 0.0
@@ -87,7 +85,7 @@ def arm_cost_nb(
             for i in range(3):
                 w[s, i] = (f[i, 0] * s_local[s, 0] + f[i, 1] * s_local[s, 1]
                            + f[i, 2] * s_local[s, 2] + f[i, 3])  # fmt: skip
-            cl = _field_at(values, lo, h, w[s], g3) - s_local[s, 3]
+            cl = _field_at(values, lo, h, w[s], g3, idx, t, live) - s_local[s, 3]
             clear[n, s] = cl
             e = margin - cl
             if e > 0.0:
