@@ -75,3 +75,68 @@ def test_refine_fast_matches_torch(panda):
     fast = refine(tr, field, panda, RefineConfig(iterations=10, fast=True))
     assert np.abs(slow - tr).max() > 1e-3  # it moved
     np.testing.assert_allclose(fast, slow, atol=1e-3)
+
+
+def _occupied(rng, shape, n):
+    occ = np.zeros(shape, bool)
+    occ[tuple(rng.integers(0, shape, (n, 3)).T)] = True
+    occ[2:9, 3:12, 4:6] = True  # a slab, and a closed box with a hollow inside
+    occ[10:20, 5:15, 8:18] = True
+    occ[12:18, 7:13, 10:16] = False
+    return occ
+
+
+def test_nearest_cell_matches_scipy():
+    from scipy.ndimage import distance_transform_edt
+
+    from cdmp.cascade.refine_nb import nearest_cell_nb
+
+    rng = np.random.default_rng(0)
+    occ = _occupied(rng, (23, 17, 29), 30)
+    d2, idx = nearest_cell_nb(occ)
+    ref = distance_transform_edt(~occ)
+    np.testing.assert_allclose(np.sqrt(d2), ref, atol=1e-9)
+    assert occ[idx[0], idx[1], idx[2]].all()  # each index is an occupied cell ...
+    grid = np.indices(occ.shape)
+    np.testing.assert_allclose(((grid - idx) ** 2).sum(0), d2)  # ... at that distance
+    none, _ = nearest_cell_nb(np.zeros((3, 4, 5), bool))
+    assert (none >= 1e29).all()
+
+
+def test_enclosed_matches_scipy():
+    from scipy.ndimage import binary_fill_holes
+
+    from cdmp.cascade.refine_nb import enclosed_nb
+
+    occ = _occupied(np.random.default_rng(1), (23, 17, 29), 10)
+    core = ~occ
+    got = enclosed_nb(core)
+    np.testing.assert_array_equal(got, binary_fill_holes(~core) & core)
+    assert got.sum() == 6 * 6 * 6  # the box's hollow
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_point_field_matches_scipy(signed):
+    """The numba field against scipy's: equal, but where two cells tie as nearest (each
+    kernel may pick its own, and the distance is to a point of that cell: the two differ by
+    less than a cell's diagonal)."""
+    from cdmp.geometry.sampling3d import surface_grid
+    from cdmp.types import Cuboid
+
+    obstacles = [Cuboid((0.5, 0.1, 0.3), (0.3, 0.4, 0.25), (0.96, 0.0, 0.0, 0.28)),
+                 Cuboid((0.0, 0.0, -0.05), (1.6, 1.6, 0.02)),
+                 Cuboid((-0.4, 0.2, 0.4), (0.3, 0.012, 0.5))]  # fmt: skip
+    pts = surface_grid(obstacles, 0.02)
+    pts = pts + np.random.default_rng(2).normal(0, 0.004, pts.shape)  # off the grid's cells
+    within = np.array([[-1.0, -1.0, -0.5], [1.0, 1.0, 1.0]])
+    fast = DistanceField.from_points(pts, within=within, signed=signed)
+    slow = DistanceField.from_points(pts, within=within, signed=signed, fast=False)
+    assert fast.signed == slow.signed == signed
+    np.testing.assert_array_equal(fast.lo, slow.lo)
+    a, b = fast.values.numpy(), slow.values.numpy()
+    assert a.shape == b.shape and a.dtype == b.dtype == np.float32
+    np.testing.assert_array_equal(np.sign(a), np.sign(b))
+    same = np.abs(a - b) < 1e-5
+    assert same.mean() > 0.85
+    assert np.abs(a - b).max() < 0.02 * np.sqrt(3)
+    assert (a < 0).any() == signed

@@ -80,7 +80,7 @@ class DistanceField:
     @staticmethod
     def from_points(
         points: np.ndarray, h: float = 0.02, pad: float = 0.2, within: np.ndarray | None = None,
-        signed: bool = False,
+        signed: bool = False, fast: bool = True,
     ) -> DistanceField:  # fmt: skip
         """Distance to the nearest observed point ``points (N, 3)``, on a grid of spacing
         ``h`` over their bounding box grown by ``pad`` and cut to ``within (2, 3)`` (where
@@ -93,7 +93,10 @@ class DistanceField:
         between cells that touch only at an edge or a corner; a slab a few cells thin, a
         floor that leaves the grid, is a wall, not a way in; a gap that narrow closes too, and
         what lies behind it counts as inside). Where the points close no surface (a
-        camera's one-sided view) there is no inside, and the field is the unsigned one."""
+        camera's one-sided view) there is no inside, and the field is the unsigned one.
+        ``fast``: by the numba kernels (:func:`cdmp.cascade.refine_nb.point_field_nb`), else
+        by scipy's distance transform and hole filling (the reference they are tested
+        against)."""
         from scipy.ndimage import binary_fill_holes, distance_transform_edt
 
         pts = np.asarray(points, dtype=np.float64)
@@ -103,6 +106,11 @@ class DistanceField:
         if not len(pts) or np.any(hi <= lo):
             return DistanceField(torch.full((2, 2, 2), 1e3), np.zeros(3), 1e3)
         n = np.ceil((hi - lo) / h).astype(int) + 1
+        if fast:
+            from cdmp.cascade.refine_nb import point_field_nb
+
+            d = point_field_nb(pts, lo, float(h), n.astype(np.int64), signed, SHELL)
+            return DistanceField(torch.from_numpy(d), lo, h, signed)
         cell = np.clip(np.rint((pts - lo) / h).astype(int), 0, n - 1)
         rep = np.full(n, -1, dtype=np.int64)  # one point per occupied cell (its index)
         rep[tuple(cell.T)] = np.arange(len(pts))

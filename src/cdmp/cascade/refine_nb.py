@@ -193,3 +193,182 @@ class _ArmCostFn(torch.autograd.Function):
     def backward(ctx, g_cost, g_clear):
         (grad,) = ctx.saved_tensors
         return g_cost[:, None, None] * grad, None, None
+
+
+# ---- the distance field of a point cloud (DistanceField.from_points), in numba ----
+
+INF = 1e30
+
+
+@nb.njit(cache=True)
+def _envelope_1d(f, n, v, z, d, arg):
+    """Lower envelope of the parabolas ``(x - q)^2 + f[q]`` over ``q < n`` (Felzenszwalb and
+    Huttenlocher's exact squared distance transform in one dimension; ``f[q] >= INF``: no
+    site): ``d[x]`` its value and ``arg[x]`` the ``q`` that gives it (-1 where no site).
+    ``v`` (int), ``z``: scratch of ``n`` and ``n + 1``."""
+    k = -1
+    for q in range(n):
+        if f[q] >= INF:
+            continue
+        if k < 0:  # the first site
+            k = 0
+            v[0] = q
+            z[0] = -INF
+            z[1] = INF
+            continue
+        while True:  # drop the sites the new one hides (z[0] = -INF stops it at 0)
+            p = v[k]
+            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+            if s > z[k]:
+                break
+            k -= 1
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = INF
+    if k < 0:
+        for x in range(n):
+            d[x] = INF
+            arg[x] = -1
+        return
+    j = 0
+    for x in range(n):
+        while z[j + 1] < x:
+            j += 1
+        q = v[j]
+        d[x] = (x - q) * (x - q) + f[q]
+        arg[x] = q
+
+
+@nb.njit(cache=True)
+def nearest_cell_nb(occupied):
+    """For each cell of the grid ``occupied (nx, ny, nz)`` (bool): the squared distance (in
+    cells) to the nearest occupied cell's centre ``(nx, ny, nz)`` and that cell's index
+    ``(3, nx, ny, nz)`` (all INF and -1 where nothing is occupied), by three separable
+    passes, as ``scipy.ndimage.distance_transform_edt(~occupied, return_indices=True)``
+    (ties may go to another cell at the same distance)."""
+    nx, ny, nz = occupied.shape
+    m = max(nx, ny, nz)
+    f = np.empty(m)
+    d = np.empty(m)
+    arg = np.empty(m, np.int64)
+    v = np.empty(m, np.int64)
+    z = np.empty(m + 1)
+    dist = np.empty((nx, ny, nz))
+    idx = np.empty((3, nx, ny, nz), np.int64)
+    for i in range(nx):  # along z: the nearest occupied cell of each row
+        for j in range(ny):
+            for k in range(nz):
+                f[k] = 0.0 if occupied[i, j, k] else INF
+            _envelope_1d(f, nz, v, z, d, arg)
+            for k in range(nz):
+                dist[i, j, k] = d[k]
+                idx[2, i, j, k] = arg[k]
+    zk = np.empty(m, np.int64)
+    for i in range(nx):  # along y
+        for k in range(nz):
+            for j in range(ny):
+                f[j] = dist[i, j, k]
+            _envelope_1d(f, ny, v, z, d, arg)
+            for j in range(ny):
+                zk[j] = idx[2, i, j, k]
+            for j in range(ny):
+                dist[i, j, k] = d[j]
+                a = arg[j]
+                idx[1, i, j, k] = a
+                idx[2, i, j, k] = zk[a] if a >= 0 else -1
+    yk = np.empty(m, np.int64)
+    for j in range(ny):  # along x
+        for k in range(nz):
+            for i in range(nx):
+                f[i] = dist[i, j, k]
+                zk[i] = idx[2, i, j, k]
+                yk[i] = idx[1, i, j, k]
+            _envelope_1d(f, nx, v, z, d, arg)
+            for i in range(nx):
+                dist[i, j, k] = d[i]
+                a = arg[i]
+                idx[0, i, j, k] = a
+                idx[1, i, j, k] = yk[a] if a >= 0 else -1
+                idx[2, i, j, k] = zk[a] if a >= 0 else -1
+    return dist, idx
+
+
+@nb.njit(cache=True)
+def enclosed_nb(core):
+    """The cells of ``core (nx, ny, nz)`` (bool) that no path of face-adjacent core cells
+    joins to the grid's border, as ``scipy.ndimage.binary_fill_holes(~core) & core``."""
+    nx, ny, nz = core.shape
+    reached = np.zeros(core.shape, np.bool_)
+    stack = np.empty((core.size, 3), np.int64)
+    top = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                on_border = i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1
+                if on_border and core[i, j, k] and not reached[i, j, k]:
+                    reached[i, j, k] = True
+                    stack[top, 0], stack[top, 1], stack[top, 2] = i, j, k
+                    top += 1
+    while top > 0:
+        top -= 1
+        i, j, k = stack[top, 0], stack[top, 1], stack[top, 2]
+        for a in range(6):
+            u, w, y = i, j, k
+            if a == 0:
+                u -= 1
+            elif a == 1:
+                u += 1
+            elif a == 2:
+                w -= 1
+            elif a == 3:
+                w += 1
+            elif a == 4:
+                y -= 1
+            else:
+                y += 1
+            if u < 0 or w < 0 or y < 0 or u >= nx or w >= ny or y >= nz:
+                continue
+            if core[u, w, y] and not reached[u, w, y]:
+                reached[u, w, y] = True
+                stack[top, 0], stack[top, 1], stack[top, 2] = u, w, y
+                top += 1
+    return core & ~reached
+
+
+@nb.njit(cache=True)
+def point_field_nb(pts, lo, h, n, signed, shell):
+    """:meth:`cdmp.cascade.refine.DistanceField.from_points`'s values ``(n[0], n[1], n[2])``
+    (float32) for points ``pts (N, 3)`` on the grid ``lo + index * h``: each grid point's
+    distance to a point of its nearest occupied cell (the last of that cell's points), and
+    with ``signed`` negative at the cells at least ``shell`` cells from every occupied cell
+    that the border cannot reach through such cells."""
+    nx, ny, nz = n[0], n[1], n[2]
+    rep = np.full((nx, ny, nz), -1, np.int64)
+    c = np.empty(3, np.int64)
+    for p in range(pts.shape[0]):
+        for a in range(3):
+            c[a] = min(max(int(np.rint((pts[p, a] - lo[a]) / h)), 0), n[a] - 1)
+        rep[c[0], c[1], c[2]] = p
+    dist, idx = nearest_cell_nb(rep >= 0)
+    out = np.empty((nx, ny, nz), np.float32)
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if idx[0, i, j, k] < 0:
+                    out[i, j, k] = 1e3
+                    continue
+                p = rep[idx[0, i, j, k], idx[1, i, j, k], idx[2, i, j, k]]
+                # as the reference: the grid in float32 steps, the point in float32
+                x0 = (lo[0] + np.float32(h * np.float32(i))) - np.float64(np.float32(pts[p, 0]))
+                x1 = (lo[1] + np.float32(h * np.float32(j))) - np.float64(np.float32(pts[p, 1]))
+                x2 = (lo[2] + np.float32(h * np.float32(k))) - np.float64(np.float32(pts[p, 2]))
+                out[i, j, k] = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if signed:
+        inside = enclosed_nb(dist >= shell * shell)
+        for i in range(nx):
+            for j in range(ny):
+                for k in range(nz):
+                    if inside[i, j, k]:
+                        out[i, j, k] = -out[i, j, k]
+    return out
