@@ -246,3 +246,26 @@ def test_refine_stops_where_done_says_and_returns_that_iterate():
     np.testing.assert_array_equal(out[:, [0, -1]], line[:, [0, -1]])
     np.testing.assert_allclose(out, refine(line, field, robot, RefineConfig(iterations=20)),
                                atol=1e-6)  # fmt: skip
+
+
+def test_cascade_opt_refines_a_passing_draw_only_for_refine_valid_steps():
+    """Open space: the draw passes the check before refinement. ``refine_valid_steps`` 0:
+    nothing refined (and no field made); > 0: refined for its path. A bad value is
+    refused."""
+    import pytest
+
+    import cdmp
+    from cdmp.cascade.model import SamplingConfig
+
+    stages = {}
+    for steps in (0, 5):
+        sampling = {"refine_valid_steps": steps, "refine_respace": True}
+        opt = cdmp.load_planner("cascade-opt", robot="disk2d", seed=3, time_limit=math.inf,
+                                sampling=sampling)  # fmt: skip
+        r = opt.plan([-0.7, 0.0], [0.7, 0.0], obstacles=[])
+        assert r.record.violations == 0
+        stages[steps] = set(r.record.stages)
+    assert "refine" not in stages[0] and "refine" in stages[5]
+    for bad in ({"refine_valid_steps": -1}, {"refine_lr": 0.0}, {"refine_respace": 1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            SamplingConfig().override(bad)

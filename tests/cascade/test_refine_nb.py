@@ -61,7 +61,8 @@ def test_self_pairs_match_torch(panda):
     ca.backward()
     cb.backward()
     np.testing.assert_allclose(float(cb.detach()), float(ca.detach()), rtol=1e-3)
-    np.testing.assert_allclose(b.grad.numpy(), a.grad.numpy(), atol=2e-3 * float(a.grad.abs().max()))
+    scale = float(a.grad.abs().max())
+    np.testing.assert_allclose(b.grad.numpy(), a.grad.numpy(), atol=2e-3 * scale)
 
 
 def test_refine_fast_matches_torch(panda):

@@ -223,8 +223,9 @@ class SamplingConfig:
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip
-        for name in ("fallback_refine", "fallback_repair", "refine_signed", "refine_step_out",
-                     "refine_respace"):
+        flags = ("fallback_refine", "fallback_repair", "refine_signed", "refine_step_out",
+                 "refine_respace")  # fmt: skip
+        for name in flags:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"sampling {name} must be true or false, got "
                                  f"{getattr(self, name)!r}")  # fmt: skip
