@@ -292,14 +292,14 @@ def refine(
         if stop is not None and stop():
             break
         x = torch.cat([x0[:, :1], inner, x0[:, -1:]], 1)
-        mid = x[:, :-1, None] + t[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
-        pts = torch.cat([x, mid.reshape(b, -1, d)], 1)
-        hinge, clear = collision(pts)
         if done is not None and it > 0 and it % cfg.check_every == 0:
             now = x.detach().double().numpy()
             now[:, 0], now[:, -1] = ends[:, 0], ends[:, 1]
             if done(now):
                 break
+        mid = x[:, :-1, None] + t[None, None, :, None] * (x[:, 1:] - x[:, :-1])[:, :, None]
+        pts = torch.cat([x, mid.reshape(b, -1, d)], 1)
+        hinge, clear = collision(pts)
         cost = cfg.w_collision * hinge
         v = (x[:, 1:] - x[:, :-1]) / scale
         acc = v[:, 1:] - v[:, :-1]
