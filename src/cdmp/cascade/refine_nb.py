@@ -15,6 +15,7 @@ import numba as nb
 import numpy as np
 import torch
 
+from cdmp.learned.cloud_kernels import _FAR, _envelope
 from cdmp.robots.panda.kinematics import link_frames_nb
 
 
@@ -197,47 +198,7 @@ class _ArmCostFn(torch.autograd.Function):
 
 # ---- the distance field of a point cloud (DistanceField.from_points), in numba ----
 
-INF = 1e30
-
-
-@nb.njit(cache=True)
-def _envelope_1d(f, n, v, z, d, arg):
-    """Lower envelope of the parabolas ``(x - q)^2 + f[q]`` over ``q < n`` (Felzenszwalb and
-    Huttenlocher's exact squared distance transform in one dimension; ``f[q] >= INF``: no
-    site): ``d[x]`` its value and ``arg[x]`` the ``q`` that gives it (-1 where no site).
-    ``v`` (int), ``z``: scratch of ``n`` and ``n + 1``."""
-    k = -1
-    for q in range(n):
-        if f[q] >= INF:
-            continue
-        if k < 0:  # the first site
-            k = 0
-            v[0] = q
-            z[0] = -INF
-            z[1] = INF
-            continue
-        while True:  # drop the sites the new one hides (z[0] = -INF stops it at 0)
-            p = v[k]
-            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
-            if s > z[k]:
-                break
-            k -= 1
-        k += 1
-        v[k] = q
-        z[k] = s
-        z[k + 1] = INF
-    if k < 0:
-        for x in range(n):
-            d[x] = INF
-            arg[x] = -1
-        return
-    j = 0
-    for x in range(n):
-        while z[j + 1] < x:
-            j += 1
-        q = v[j]
-        d[x] = (x - q) * (x - q) + f[q]
-        arg[x] = q
+INF = _FAR  # no occupied cell (the shared envelope's value for none on a line yet)
 
 
 @nb.njit(cache=True)
@@ -254,13 +215,19 @@ def nearest_cell_nb(occupied):
     arg = np.empty(m, np.int64)
     v = np.empty(m, np.int64)
     z = np.empty(m + 1)
-    dist = np.empty((nx, ny, nz))
-    idx = np.empty((3, nx, ny, nz), np.int64)
+    dist = np.full((nx, ny, nz), INF)
+    idx = np.full((3, nx, ny, nz), -1, np.int64)
+    if not occupied.any():
+        return dist, idx
+    # Felzenszwalb and Huttenlocher's lower envelope of parabolas, one axis at a time (the
+    # cloud check's, cdmp.learned.cloud_kernels._envelope), each pass carrying the nearest
+    # site's index of the passes before; a line with no site yet has values of INF and
+    # sites that a later pass never picks
     for i in range(nx):  # along z: the nearest occupied cell of each row
         for j in range(ny):
             for k in range(nz):
                 f[k] = 0.0 if occupied[i, j, k] else INF
-            _envelope_1d(f, nz, v, z, d, arg)
+            _envelope(f, nz, d, v, z, arg)
             for k in range(nz):
                 dist[i, j, k] = d[k]
                 idx[2, i, j, k] = arg[k]
@@ -269,14 +236,12 @@ def nearest_cell_nb(occupied):
         for k in range(nz):
             for j in range(ny):
                 f[j] = dist[i, j, k]
-            _envelope_1d(f, ny, v, z, d, arg)
-            for j in range(ny):
                 zk[j] = idx[2, i, j, k]
+            _envelope(f, ny, d, v, z, arg)
             for j in range(ny):
                 dist[i, j, k] = d[j]
-                a = arg[j]
-                idx[1, i, j, k] = a
-                idx[2, i, j, k] = zk[a] if a >= 0 else -1
+                idx[1, i, j, k] = arg[j]
+                idx[2, i, j, k] = zk[arg[j]]
     yk = np.empty(m, np.int64)
     for j in range(ny):  # along x
         for k in range(nz):
@@ -284,13 +249,12 @@ def nearest_cell_nb(occupied):
                 f[i] = dist[i, j, k]
                 zk[i] = idx[2, i, j, k]
                 yk[i] = idx[1, i, j, k]
-            _envelope_1d(f, nx, v, z, d, arg)
+            _envelope(f, nx, d, v, z, arg)
             for i in range(nx):
                 dist[i, j, k] = d[i]
-                a = arg[i]
-                idx[0, i, j, k] = a
-                idx[1, i, j, k] = yk[a] if a >= 0 else -1
-                idx[2, i, j, k] = zk[a] if a >= 0 else -1
+                idx[0, i, j, k] = arg[i]
+                idx[1, i, j, k] = yk[arg[i]]
+                idx[2, i, j, k] = zk[arg[i]]
     return dist, idx
 
 

@@ -130,17 +130,18 @@ def _grid_build_nb(pts, cell):
     g = np.empty(longest)
     v = np.empty(longest, np.int64)
     z = np.empty(longest + 1)
+    a = np.empty(longest, np.int64)
     n0, n1, n2 = dims[0], dims[1], dims[2]
     for i in range(n0):  # along the last axis (contiguous)
         for j in range(n1):
             base = (i * n1 + j) * n2
-            _line(d2, base, 1, n2, f, g, v, z)
+            _line(d2, base, 1, n2, f, g, v, z, a)
     for i in range(n0):  # along the middle axis
         for k in range(n2):
-            _line(d2, i * n1 * n2 + k, n2, n1, f, g, v, z)
+            _line(d2, i * n1 * n2 + k, n2, n1, f, g, v, z, a)
     for j in range(n1):  # along the first axis
         for k in range(n2):
-            _line(d2, j * n2 + k, n1 * n2, n0, f, g, v, z)
+            _line(d2, j * n2 + k, n1 * n2, n0, f, g, v, z, a)
     clear = np.empty(cells)
     diag = cell * np.sqrt(3.0)
     for c in range(cells):
@@ -149,18 +150,20 @@ def _grid_build_nb(pts, cell):
 
 
 @nb.njit(cache=True, inline="always")
-def _line(d2, base, step, m, f, g, v, z):
-    """The distance transform of one line of ``d2``: ``m`` cells ``step`` apart from ``base``."""
+def _line(d2, base, step, m, f, g, v, z, a):
+    """The distance transform of one line of ``d2``: ``m`` cells ``step`` apart from ``base``
+    (``a``: scratch for the nearest sites, not wanted here)."""
     for q in range(m):
         f[q] = d2[base + q * step]
-    _envelope(f, m, g, v, z)
+    _envelope(f, m, g, v, z, a)
     for q in range(m):
         d2[base + q * step] = g[q]
 
 
 @nb.njit(cache=True, inline="always")
-def _envelope(f, m, g, v, z):
-    """``g[q] = min_p (q - p)^2 + f[p]`` over ``p < m`` (f finite, _FAR where unset)."""
+def _envelope(f, m, g, v, z, arg):
+    """``g[q] = min_p (q - p)^2 + f[p]`` over ``p < m`` (f finite, _FAR where unset), and
+    ``arg[q]`` that ``p``."""
     k = 0
     v[0] = 0
     z[0] = -np.inf
@@ -182,6 +185,7 @@ def _envelope(f, m, g, v, z):
             k += 1
         p = v[k]
         g[q] = (q - p) * (q - p) + f[p]
+        arg[q] = p
 
 
 @nb.njit(cache=True, inline="always")
