@@ -318,3 +318,26 @@ def test_unguided_variant_leaves_out_the_observed_guide(monkeypatch):
         planner = CascadePlanner("c", variant, PlannerOptions())
         planner.plan(ps.problems[0], robot, np.random.default_rng(0))
         assert len(calls) == expect
+
+
+def test_references_bend_the_way_their_states_gain_clearance_first():
+    """With ``away``, the first half of the bends follow it (each state by its share of the
+    largest, the highest bend as tall as ``scale``), the rest bend as without it; a zero
+    ``away`` changes nothing."""
+    g = torch.Generator().manual_seed(0)
+    ref = torch.linspace(0, 1, 17)[:, None] * torch.linspace(-0.5, 0.5, 7)[None]
+    away = torch.zeros(17, 7)
+    away[:, 2] = 1.0
+    v = reference_variants(ref, 8, 0.4, g, away)
+    assert v.shape == (8, 17, 7)
+    torch.testing.assert_close(v[0], ref)
+    torch.testing.assert_close(v[:, [0, -1]], ref[[0, -1]].expand(8, 2, 7), atol=1e-6, rtol=0)
+    off = v[1:5, 8] - ref[8]  # the four along away, at mid-window
+    torch.testing.assert_close(off[:, 2], torch.tensor([0.1, 0.2, 0.3, 0.4]))
+    torch.testing.assert_close(off[:, [0, 1, 3, 4, 5, 6]], torch.zeros(4, 6))
+    rest = v[5:, 8] - ref[8]
+    chord = (ref[-1] - ref[0]) / (ref[-1] - ref[0]).norm()
+    torch.testing.assert_close(rest @ chord, torch.zeros(3), atol=1e-5, rtol=0)
+    plain = reference_variants(ref, 8, 0.4, torch.Generator().manual_seed(0))
+    zero = reference_variants(ref, 8, 0.4, torch.Generator().manual_seed(0), torch.zeros(17, 7))
+    torch.testing.assert_close(zero, plain)

@@ -269,3 +269,42 @@ def test_cascade_opt_refines_a_passing_draw_only_for_refine_valid_steps():
     for bad in ({"refine_valid_steps": -1}, {"refine_lr": 0.0}, {"refine_respace": 1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             SamplingConfig().override(bad)
+
+
+def test_clearance_descent_points_out_of_the_obstacle_and_is_the_hinges_gradient():
+    """For a disk by a circle: away from its centre, zero where the clearance asked is there;
+    for the Panda: minus the finite-difference gradient of the collision hinge."""
+    from cdmp.cascade.refine import _collision, clearance_descent
+
+    disk = make_robot("disk2d")
+    p = Problem("f", [Circle((0.0, 0.0), 0.3)], np.zeros(2), np.ones(2))
+    f = DistanceField.from_image(observe_image(p, BOUNDS, 128), BOUNDS)
+    q = np.array([[0.32, 0.0], [0.0, -0.31], [0.8, 0.8]])
+    d = clearance_descent(q, f, disk)
+    unit = d[:2] / np.linalg.norm(d[:2], axis=1, keepdims=True)
+    np.testing.assert_allclose(unit, q[:2] / np.linalg.norm(q[:2], axis=1, keepdims=True),
+                               atol=0.1)  # fmt: skip
+    np.testing.assert_array_equal(d[2], 0.0)
+    robot = make_robot("panda")
+    rng = np.random.default_rng(4)
+    box = Cuboid((0.45, 0.0, 0.45), (0.25, 0.25, 0.25))
+    from cdmp.learned.observe import observe_points
+
+    cloud = observe_points([box], np.zeros(7), rng, 2048, 0)[:, :3]
+    field = DistanceField.from_points(cloud)
+    cost, _ = _collision(field, robot, 0.03)
+    many = rng.uniform(robot.lower, robot.upper, (300, 7))
+    c = cost(torch.as_tensor(many[:, None], dtype=torch.float32))[0].detach().numpy()
+    qs = many[c > 0][:4]  # states that come within the clearance asked of the box
+    assert len(qs) == 4
+    d = clearance_descent(qs, field, robot)
+    assert (np.abs(d).max(1) > 0).all()
+    eps = 1e-3
+    for i in range(len(qs)):
+        for j in range(7):
+            e = np.zeros(7)
+            e[j] = eps
+            up = cost(torch.as_tensor((qs[i] + e)[None, None], dtype=torch.float32))[0]
+            dn = cost(torch.as_tensor((qs[i] - e)[None, None], dtype=torch.float32))[0]
+            fd = float(up - dn) / (2 * eps)
+            assert abs(-fd - d[i, j]) < 0.05 * max(1.0, abs(fd)), (i, j, fd, d[i, j])

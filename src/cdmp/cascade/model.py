@@ -132,6 +132,10 @@ class SamplingConfig:
     quick_top_candidates: int = 0
     repair_rounds: int = 1
     repair_samples: int = 8  # lowest-level samples per repaired window
+    # repair's bent references: half of them bent the way each invalid state gains clearance
+    # from what the robot observes (the collision hinge's descent through the kinematics, on
+    # the observation's distance field), the rest in the directions drawn as before
+    repair_away: bool = False
     # after repair: rounds of re-planning the invalid runs with the whole cascade, between
     # the valid states around them (windows widening each round)
     replan_rounds: int = 0
@@ -224,7 +228,7 @@ class SamplingConfig:
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip
         flags = ("fallback_refine", "fallback_repair", "refine_signed", "refine_step_out",
-                 "refine_respace")  # fmt: skip
+                 "refine_respace", "repair_away")  # fmt: skip
         for name in flags:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"sampling {name} must be true or false, got "

@@ -12,7 +12,7 @@ import torch
 
 from cdmp.cascade.guidance import guide_factory, observed_cloud_guide, observed_guide
 from cdmp.cascade.model import Cascade
-from cdmp.cascade.refine import RefineConfig, field_for, refine
+from cdmp.cascade.refine import RefineConfig, clearance_descent, field_for, refine
 from cdmp.cascade.repair import repair, replan
 from cdmp.data.hierarchy import densify
 from cdmp.learned.frame import frame_for, into_frame, plan_back
@@ -206,7 +206,8 @@ class CascadePlanner:
                                            normals if sp.check_mesh else None,
                                            sp.search_spheres)  # fmt: skip
         field = None
-        if self.variant.refine:  # the observation's distance field, made when first needed
+        if self.variant.refine or (sp.repair_away and self.variant.repair):
+            # the observation's distance field, made when first needed
             made: list = []
 
             def field():
@@ -319,8 +320,9 @@ class CascadePlanner:
         cut = None
         # refinement, unless only wanted to pass and a candidate passes already, or the
         # checkpoint says its fallback does more with the time
-        wanted = (field is not None and (not (counts == 0).any()
-                                         or (self.variant.refine_valid and sp.refine_valid_steps))
+        wanted = (self.variant.refine and field is not None
+                  and (not (counts == 0).any()
+                       or (self.variant.refine_valid and sp.refine_valid_steps))
                   and (sp.fallback_refine or not self.variant.fallback))  # fmt: skip
         # with a fallback to leave time for, refinement is tried only when what is left can
         # hold the field (as long as it took last time) and some steps; each time it is not,
@@ -376,10 +378,15 @@ class CascadePlanner:
             draw.out_of_time = draw.out_of_time or "repair"
             return traj, draw
         if sp.repair_rounds > 0 and (sp.fallback_repair or not self.variant.fallback):
+            away = None
+            if sp.repair_away and field is not None:
+
+                def away(states: np.ndarray) -> np.ndarray:
+                    return clearance_descent(states, field(), robot)
+
             with rec.stage("repair"):
-                traj, rinfo = repair(
-                    c, traj, checker, feats[1], gen, sp.repair_samples, sp.repair_rounds
-                )
+                traj, rinfo = repair(c, traj, checker, feats[1], gen, sp.repair_samples,
+                                     sp.repair_rounds, away=away)  # fmt: skip
                 draw.repair_rounds, draw.repaired_windows = rinfo["rounds"], rinfo["windows"]
                 traj = settle(traj)
         rounds = sp.replan_rounds if c.cfg.levels > 1 else 0

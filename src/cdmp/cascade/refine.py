@@ -175,6 +175,36 @@ def _panda_cost(field: DistanceField, robot, margin: float, fast: bool = False):
     return cost, reach
 
 
+def _collision(field: DistanceField, robot, margin: float, fast: bool = True):
+    """The collision cost of states ``(B, P, D)`` -> ``(cost (B,), clearance (B, P, S))``
+    for a disk (its centre's clearance, ``S = 1``) or the Panda (:func:`_panda_cost`), and
+    how far the robot's points move per unit of each coordinate (``(S, D)``; None for a
+    disk: as far as its state)."""
+    if robot.dof != 2:
+        return _panda_cost(field, robot, margin, fast)
+    rad = float(getattr(robot, "radius", 0.0))
+
+    def collision(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        clear = field(q) - rad
+        return torch.relu(margin - clear).pow(2).sum(1), clear.detach()[..., None]
+
+    return collision, None
+
+
+def clearance_descent(
+    states: np.ndarray, field: DistanceField, robot, margin: float = 0.03
+) -> np.ndarray:
+    """The direction ``(M, D)`` in which each of ``states (M, D)`` gains clearance fastest
+    from the observed obstacles (and from itself): minus the gradient of refinement's
+    collision hinge (:class:`RefineConfig`'s ``clearance`` asked), through the robot's
+    kinematics; zero where a state already has that clearance."""
+    q = torch.as_tensor(np.asarray(states), dtype=torch.float32)[None].requires_grad_(True)
+    collision, _ = _collision(field, robot, margin)
+    cost, _ = collision(q)
+    cost.sum().backward()
+    return -q.grad[0].double().numpy()
+
+
 SELF_GAP = 0.005  # m, kept between the spheres of a watched self pair
 
 
@@ -270,14 +300,7 @@ def refine(
     if d == 2:  # a disk: its centre stays its radius inside the workspace box
         rad = float(getattr(robot, "radius", 0.0))
         lower, upper = lower + rad, upper - rad
-
-        def collision(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            clear = field(q) - rad
-            return torch.relu(margin - clear).pow(2).sum(1), clear.detach()[..., None]
-
-        reach = None  # a disk's centre moves as far as its state: |dq|
-    else:
-        collision, reach = _panda_cost(field, robot, margin, cfg.fast)
+    collision, reach = _collision(field, robot, margin, cfg.fast)
     # a signed field: a sphere inside an obstacle may step out as far as the clearance asked
     out_by = margin if field.signed and cfg.step_out else None
     span = upper - lower

@@ -48,16 +48,35 @@ def repair_windows(bad: np.ndarray, min_len: int) -> list[tuple[int, int]]:
 
 
 def reference_variants(
-    ref: torch.Tensor, n: int, scale: float, gen: torch.Generator | None = None
-) -> torch.Tensor:
+    ref: torch.Tensor, n: int, scale: float, gen: torch.Generator | None = None,
+    away: torch.Tensor | None = None,
+) -> torch.Tensor:  # fmt: skip
     """``n`` versions of a window's reference ``(H, D)``: the invalid states themselves first,
     then the same bent by a smooth bump (zero at the ends) of growing height (``scale``
     normalised units at most), to either side of the chord: in 2D along its normal, in more
     dimensions along directions drawn at random (``gen``) square to the chord, each taken
     both ways. The lowest level trusts its reference; bent ones let it find the way around
-    an obstacle that the invalid states run through."""
+    an obstacle that the invalid states run through. ``away (H, D)``: a direction per state
+    in which it gains clearance (:func:`cdmp.cascade.refine.clearance_descent`, normalised
+    units); where it is given and not zero, half of the bends (the first) follow it, each
+    state as far as its share of the largest, at growing heights, and the rest are bent as
+    above."""
     h, d = ref.shape
     out = [ref]
+    if away is not None and float(away.norm(dim=-1).max()) > 1e-12:
+        # the directions smoothed along the window (a neighbour's say), then scaled so that
+        # the state that needs it most moves by the bend's height
+        pad = torch.cat([away[:1], away, away[-1:]])
+        smooth = (pad[:-2] + 2 * pad[1:-1] + pad[2:]) / 4
+        smooth = smooth / smooth.norm(dim=-1).max().clamp(min=1e-12)
+        bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
+        along = n // 2
+        for j in range(1, along + 1):
+            out.append(ref + scale * j / along * bump * smooth.to(ref))
+        if len(out) >= n:
+            return torch.stack(out[:n])
+        rest = reference_variants(ref, n - len(out) + 1, scale, gen)
+        return torch.cat([torch.stack(out), rest[1:]])
     chord = ref[-1] - ref[0]
     length = float(chord.norm())
     bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
@@ -92,13 +111,17 @@ def repair(
     samples: int = 8,
     rounds: int = 1,
     bend: float = 0.5,
+    away=None,
 ) -> tuple[np.ndarray, dict]:
     """Repair ``traj (T + 1, D)`` (world units) -> ``(repaired (T + 1, D), info)``.
 
     ``feat (1, obs_dim)``: the lowest level's observation features of this problem.
     ``samples`` lowest-level samples per window, with references bent by up to ``bend``
     (normalised units); the one with the fewest violations, then the shortest, is spliced in
-    when it has fewer violations than what it replaces.
+    when it has fewer violations than what it replaces. ``away``: a callable that gives the
+    directions ``(M, D)`` in which states ``(M, D)`` (world units) gain clearance
+    (:func:`cdmp.cascade.refine.clearance_descent`); half of the bends follow them (see
+    :func:`reference_variants`).
     """
     h1 = cascade.cfg.horizon(1)
     info = {"rounds": 0, "windows": 0}
@@ -118,7 +141,13 @@ def repair(
             refs.append(resample_index(x[None, a : b + 1], h1)[0])
         first = torch.stack(firsts).repeat_interleave(samples, 0)
         last = torch.stack(lasts).repeat_interleave(samples, 0)
-        ref = torch.cat([reference_variants(r, samples, bend, gen) for r in refs])
+        aways = [None] * len(refs)
+        if away is not None:  # a step along the descent in world units, in normalised ones
+            per = cascade.norm(x.new_ones(x.shape[1])) - cascade.norm(x.new_zeros(x.shape[1]))
+            world = cascade.denorm(torch.cat(refs)).cpu().numpy().astype(np.float64)
+            down = torch.as_tensor(away(world), dtype=x.dtype, device=x.device) * per
+            aways = list(down.split([len(r) for r in refs]))
+        ref = torch.cat([reference_variants(r, samples, bend, gen, w) for r, w in zip(refs, aways)])
         out = cascade.refine_segments(feat.expand(len(first), -1), first, last, ref, gen)
         out = cascade.denorm(out).cpu().numpy().astype(np.float64)
         splice_best(traj, wins, out, samples, checker)
