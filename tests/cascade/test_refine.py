@@ -308,3 +308,34 @@ def test_clearance_descent_points_out_of_the_obstacle_and_is_the_hinges_gradient
             dn = cost(torch.as_tensor((qs[i] - e)[None, None], dtype=torch.float32))[0]
             fd = float(up - dn) / (2 * eps)
             assert abs(-fd - d[i, j]) < 0.05 * max(1.0, abs(fd)), (i, j, fd, d[i, j])
+
+
+def test_repair_away_bends_by_the_observed_clearance_and_refines_nothing(monkeypatch):
+    """``repair_away``: ``cascade`` (no refinement) makes the observation's field for repair,
+    asks the descent of the invalid states, and still refines nothing; off, it asks none."""
+    import cdmp
+    import cdmp.cascade.planner as planner_mod
+    from cdmp.cascade.model import SamplingConfig
+
+    asked = []
+    real = planner_mod.clearance_descent
+
+    def counting(states, field, robot, *a):
+        asked.append(len(states))
+        return real(states, field, robot, *a)
+
+    monkeypatch.setattr(planner_mod, "clearance_descent", counting)
+    trap = [cdmp.Box2D((0.3, 0.0), (0.05, 0.8), 0.0), cdmp.Box2D((0.1, 0.4), (0.45, 0.05), 0.0),
+            cdmp.Box2D((0.1, -0.4), (0.45, 0.05), 0.0)]  # fmt: skip
+    for flag in (False, True):
+        planner = cdmp.load_planner("cascade", robot="disk2d", seed=3, time_limit=math.inf,
+                                    sampling={"candidates": 1, "top_candidates": 1,
+                                              "replan_rounds": 0, "quick_top_candidates": 0,
+                                              "repair_away": flag})  # fmt: skip
+        asked.clear()  # not the warm-up's
+        r = planner.plan([-0.7, 0.0], [0.7, 0.0], obstacles=trap)
+        assert r.record.violations > 0 and "repair" in r.record.stages
+        assert "refine" not in r.record.stages
+        assert bool(asked) == flag
+    with pytest.raises(ValueError, match="repair_away"):
+        SamplingConfig().override({"repair_away": 1})

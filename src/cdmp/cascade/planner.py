@@ -380,9 +380,10 @@ class CascadePlanner:
         if sp.repair_rounds > 0 and (sp.fallback_repair or not self.variant.fallback):
             away = None
             if sp.repair_away and field is not None:
+                made_field = field()  # counted under "observe", not under "repair"
 
                 def away(states: np.ndarray) -> np.ndarray:
-                    return clearance_descent(states, field(), robot)
+                    return clearance_descent(states, made_field, robot)
 
             with rec.stage("repair"):
                 traj, rinfo = repair(c, traj, checker, feats[1], gen, sp.repair_samples,
