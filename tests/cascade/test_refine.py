@@ -330,7 +330,8 @@ def test_repair_away_bends_by_the_observed_clearance_and_refines_nothing(monkeyp
     for flag in (False, True):
         planner = cdmp.load_planner("cascade", robot="disk2d", seed=3, time_limit=math.inf,
                                     sampling={"candidates": 1, "top_candidates": 1,
-                                              "replan_rounds": 0, "quick_top_candidates": 0,
+                                              "attempts": 1, "replan_rounds": 0,
+                                              "quick_top_candidates": 0,
                                               "repair_away": flag})  # fmt: skip
         asked.clear()  # not the warm-up's
         r = planner.plan([-0.7, 0.0], [0.7, 0.0], obstacles=trap)
