@@ -201,6 +201,54 @@ class _ArmCostFn(torch.autograd.Function):
 INF = _FAR  # no occupied cell (the shared envelope's value for none on a line yet)
 
 
+@nb.njit(cache=True, inline="always")
+def _carry_line(d2, site, base, step, m, f, d, v, z, arg, carry):
+    """One pass of the separable transform along one line of the flat grids ``d2`` (squared
+    distances so far) and ``site`` (the flat index of the nearest occupied cell so far):
+    ``m`` cells ``step`` apart from ``base``; the rest scratch of ``m`` (``z``: ``m + 1``)."""
+    for q in range(m):
+        f[q] = d2[base + q * step]
+        carry[q] = site[base + q * step]
+    _envelope(f, m, d, v, z, arg)
+    for q in range(m):
+        d2[base + q * step] = d[q]
+        site[base + q * step] = carry[arg[q]]
+
+
+@nb.njit(cache=True)
+def _nearest_flat(occupied):
+    """:func:`nearest_cell_nb` on the flat grid: ``(squared distance (nx * ny * nz,), flat
+    index of the nearest occupied cell (nx * ny * nz,))``, INF and -1 where none is."""
+    nx, ny, nz = occupied.shape
+    cells = nx * ny * nz
+    d2 = np.full(cells, INF)
+    site = np.full(cells, -1, np.int64)
+    flat = occupied.ravel()
+    if not flat.any():
+        return d2, site
+    for c in range(cells):
+        if flat[c]:
+            d2[c] = 0.0
+            site[c] = c
+    m = max(nx, ny, nz)
+    f, d, z = np.empty(m), np.empty(m), np.empty(m + 1)
+    v, arg, carry = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
+    # Felzenszwalb and Huttenlocher's lower envelope of parabolas, one axis at a time (the
+    # cloud check's, cdmp.learned.cloud_kernels._envelope), each pass carrying the nearest
+    # site of the passes before; a line with no site yet has values of INF or more and
+    # sites that a later pass never picks
+    for i in range(nx):  # along z (contiguous)
+        for j in range(ny):
+            _carry_line(d2, site, (i * ny + j) * nz, 1, nz, f, d, v, z, arg, carry)
+    for i in range(nx):  # along y
+        for k in range(nz):
+            _carry_line(d2, site, i * ny * nz + k, nz, ny, f, d, v, z, arg, carry)
+    for j in range(ny):  # along x
+        for k in range(nz):
+            _carry_line(d2, site, j * nz + k, ny * nz, nx, f, d, v, z, arg, carry)
+    return d2, site
+
+
 @nb.njit(cache=True)
 def nearest_cell_nb(occupied):
     """For each cell of the grid ``occupied (nx, ny, nz)`` (bool): the squared distance (in
@@ -209,53 +257,17 @@ def nearest_cell_nb(occupied):
     passes, as ``scipy.ndimage.distance_transform_edt(~occupied, return_indices=True)``
     (ties may go to another cell at the same distance)."""
     nx, ny, nz = occupied.shape
-    m = max(nx, ny, nz)
-    f = np.empty(m)
-    d = np.empty(m)
-    arg = np.empty(m, np.int64)
-    v = np.empty(m, np.int64)
-    z = np.empty(m + 1)
-    dist = np.full((nx, ny, nz), INF)
-    idx = np.full((3, nx, ny, nz), -1, np.int64)
-    if not occupied.any():
-        return dist, idx
-    # Felzenszwalb and Huttenlocher's lower envelope of parabolas, one axis at a time (the
-    # cloud check's, cdmp.learned.cloud_kernels._envelope), each pass carrying the nearest
-    # site's index of the passes before; a line with no site yet has values of INF and
-    # sites that a later pass never picks
-    for i in range(nx):  # along z: the nearest occupied cell of each row
-        for j in range(ny):
-            for k in range(nz):
-                f[k] = 0.0 if occupied[i, j, k] else INF
-            _envelope(f, nz, d, v, z, arg)
-            for k in range(nz):
-                dist[i, j, k] = d[k]
-                idx[2, i, j, k] = arg[k]
-    zk = np.empty(m, np.int64)
-    for i in range(nx):  # along y
-        for k in range(nz):
-            for j in range(ny):
-                f[j] = dist[i, j, k]
-                zk[j] = idx[2, i, j, k]
-            _envelope(f, ny, d, v, z, arg)
-            for j in range(ny):
-                dist[i, j, k] = d[j]
-                idx[1, i, j, k] = arg[j]
-                idx[2, i, j, k] = zk[arg[j]]
-    yk = np.empty(m, np.int64)
-    for j in range(ny):  # along x
-        for k in range(nz):
-            for i in range(nx):
-                f[i] = dist[i, j, k]
-                zk[i] = idx[2, i, j, k]
-                yk[i] = idx[1, i, j, k]
-            _envelope(f, nx, d, v, z, arg)
-            for i in range(nx):
-                dist[i, j, k] = d[i]
-                idx[0, i, j, k] = arg[i]
-                idx[1, i, j, k] = yk[arg[i]]
-                idx[2, i, j, k] = zk[arg[i]]
-    return dist, idx
+    d2, site = _nearest_flat(occupied)
+    idx = np.empty((3, nx * ny * nz), np.int64)
+    for c in range(nx * ny * nz):
+        s = site[c]
+        if s < 0:
+            idx[0, c] = idx[1, c] = idx[2, c] = -1
+        else:
+            idx[0, c] = s // (ny * nz)
+            idx[1, c] = (s // nz) % ny
+            idx[2, c] = s % nz
+    return d2.reshape((nx, ny, nz)), idx.reshape((3, nx, ny, nz))
 
 
 @nb.njit(cache=True)
@@ -314,22 +326,24 @@ def point_field_nb(pts, lo, h, n, signed, shell):
         for a in range(3):
             c[a] = min(max(int(np.rint((pts[p, a] - lo[a]) / h)), 0), n[a] - 1)
         rep[c[0], c[1], c[2]] = p
-    dist, idx = nearest_cell_nb(rep >= 0)
+    d2, site = _nearest_flat(rep >= 0)
+    reps = rep.ravel()
     out = np.empty((nx, ny, nz), np.float32)
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                if idx[0, i, j, k] < 0:
+                s = site[(i * ny + j) * nz + k]
+                if s < 0:
                     out[i, j, k] = 1e3
                     continue
-                p = rep[idx[0, i, j, k], idx[1, i, j, k], idx[2, i, j, k]]
+                p = reps[s]
                 # as the reference: the grid in float32 steps, the point in float32
                 x0 = (lo[0] + np.float32(h * np.float32(i))) - np.float64(np.float32(pts[p, 0]))
                 x1 = (lo[1] + np.float32(h * np.float32(j))) - np.float64(np.float32(pts[p, 1]))
                 x2 = (lo[2] + np.float32(h * np.float32(k))) - np.float64(np.float32(pts[p, 2]))
                 out[i, j, k] = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     if signed:
-        inside = enclosed_nb(dist >= shell * shell)
+        inside = enclosed_nb(d2.reshape((nx, ny, nz)) >= shell * shell)
         for i in range(nx):
             for j in range(ny):
                 for k in range(nz):
