@@ -63,13 +63,13 @@ def reference_variants(
     above."""
     h, d = ref.shape
     out = [ref]
+    bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
     if away is not None and float(away.norm(dim=-1).max()) > 1e-12:
         # the directions smoothed along the window (a neighbour's say), then scaled so that
         # the state that needs it most moves by the bend's height
         pad = torch.cat([away[:1], away, away[-1:]])
         smooth = (pad[:-2] + 2 * pad[1:-1] + pad[2:]) / 4
         smooth = smooth / smooth.norm(dim=-1).max().clamp(min=1e-12)
-        bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
         along = n // 2
         for j in range(1, along + 1):
             out.append(ref + scale * j / along * bump * smooth.to(ref))
@@ -79,7 +79,6 @@ def reference_variants(
         return torch.cat([torch.stack(out), rest[1:]])
     chord = ref[-1] - ref[0]
     length = float(chord.norm())
-    bump = torch.sin(torch.linspace(0, np.pi, h, dtype=ref.dtype))[:, None]
     fixed = None  # one direction for every bend: 2D, or no generator to draw with
     if d == 2 and length > 1e-9:
         fixed = torch.stack([-chord[1], chord[0]]) / length
