@@ -105,6 +105,8 @@ def cmd_generate(a) -> int:
             expert = replace(expert, iterations=a.expert_iterations)
         if a.hybrid:
             expert = replace(expert, spline=True)
+        if a.certify_each:
+            expert = replace(expert, certify_last=False)
     except ValueError as e:
         raise InputError(None, str(e.args[0]), field="--expert") from None
     cfg = GenerateConfig(
@@ -761,6 +763,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--hybrid",
         action="store_true",
         help="smooth labels: a smoothing spline per joint after resampling (lower jerk)",
+    )
+    s.add_argument(
+        "--certify-each",
+        action="store_true",
+        help="certify every post-processing step of an expert plan, not only the final plan "
+        "(how Panda datasets made before 2026-12-18 were made; 1.8x slower)",
     )
     s.set_defaults(func=cmd_generate)
 

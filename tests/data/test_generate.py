@@ -43,8 +43,28 @@ def test_other_config_in_same_folder_is_refused(tmp_path):
     from cdmp.io import InputError
 
     generate(GenerateConfig(num=10, seed=1, shard_size=10), tmp_path, workers=1)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"\(seed: 1 here, 2 now\)"):
         generate(GenerateConfig(num=10, seed=2, shard_size=10), tmp_path, workers=1)
+
+
+def test_a_refused_folder_names_the_expert_setting_that_differs(tmp_path):
+    """An older manifest lacks an expert option added since (its default then): the
+    refusal names it, and the fingerprint of the older setting is unchanged."""
+    import json
+    from dataclasses import replace
+
+    from cdmp.io import InputError
+
+    cfg = GenerateConfig(num=10, seed=1, shard_size=10)
+    generate(cfg, tmp_path, workers=1)
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    del man["config"]["expert"]["certify_last"]  # as a manifest made before the option
+    (tmp_path / "manifest.json").write_text(json.dumps(man))
+    other = replace(cfg, expert=replace(cfg.expert, certify_last=True))
+    assert other.fingerprint() != cfg.fingerprint()
+    with pytest.raises(InputError, match="expert.certify_last: False here, True now"):
+        generate(other, tmp_path, workers=1)
+    generate(cfg, tmp_path, workers=1)  # the same setting as before: accepted
 
 
 def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path):

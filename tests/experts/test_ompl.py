@@ -238,3 +238,75 @@ def test_a_searched_path_is_shortcut_before_it_is_certified():
     assert traj is not None and path_valid(truth, traj)
     assert len(refusing.asked) == 2 and refusing.asked[1] == len(traj) - 1
     assert refusing.asked[1] >= refusing.asked[0]  # the search's path: no fewer motions
+
+
+def test_certify_last_certifies_the_final_plan_once_and_falls_back_where_refused():
+    """``certify_last``: the post-processing runs against the cheaper search test and the
+    certifying check is asked about the final plan alone (its motions, once), which is
+    valid, of ``n_states`` states, its ends exact. Where that certification refuses it, the
+    found path is certified and post-processed step by step: the very plan that
+    ``certify_last=False`` makes from the same seed."""
+    from dataclasses import replace
+
+    from cdmp.experts.ompl_planner import seed_ompl
+
+    robot = Disk2D(0.03)
+    wall = [Box2D((0.0, 0.0), (0.1, 1.2), 0.0)]
+    truth = robot.bind(wall)
+
+    class Counting:  # certifies as the truth does; may refuse the first path it is asked
+        def __init__(self, inner, refuse_first=False):
+            self.inner, self.asked, self.refuse_first = inner, [], refuse_first
+
+        def for_search(self):
+            return self.inner
+
+        def states_valid(self, q):
+            return self.inner.states_valid(q)
+
+        def motions_valid(self, qa, qb):
+            self.asked.append(len(qa))
+            if self.refuse_first and len(self.asked) == 1:
+                return np.zeros(len(qa), bool)
+            return self.inner.motions_valid(qa, qb)
+
+    start, goal = np.array([-0.8, -0.2]), np.array([0.8, 0.1])
+    last = ExpertConfig("rrt-connect", 2.0, n_states=33, spline=True, certify_last=True)
+    each = replace(last, certify_last=False)
+    plans = {}
+    for name, cfg, check in (("last", last, Counting(truth)), ("each", each, Counting(truth)),
+                             ("refused", last, Counting(truth, refuse_first=True))):  # fmt: skip
+        seed_ompl(3)
+        traj, info = OMPLExpert(robot, cfg).plan_checked(check, start, goal)
+        assert traj is not None and traj.shape == (33, 2) and path_valid(truth, traj)
+        np.testing.assert_array_equal(traj[[0, -1]], np.stack([start, goal]))
+        plans[name] = (traj, info, check.asked)
+    assert plans["last"][2] == [32]  # the final plan's 32 motions, and nothing else
+    assert "certify_last_refused" not in plans["last"][1]
+    assert len(plans["each"][2]) >= 3  # the shortcut, the B-spline, the resampling, ...
+    assert plans["refused"][1]["certify_last_refused"] == 1
+    np.testing.assert_array_equal(plans["refused"][0], plans["each"][0])
+    assert plans["refused"][2][1:] == plans["each"][2]  # then step by step, as without
+
+
+def test_certify_last_panda_plans_are_certified():
+    """The Panda's expert (``certify_last`` on by the domain) returns plans that the
+    certified true check passes, every motion included."""
+    from cdmp.experts.ompl_planner import seed_ompl
+    from cdmp.scenes import make_domain
+
+    domain = make_domain("panda-mixed")
+    cfg = domain.expert_config()
+    assert cfg.certify_last
+    seed_ompl(5)
+    expert = OMPLExpert(domain.robot(), cfg)
+    solved = 0
+    for i in range(3):
+        p = domain.sample(4242, i)
+        traj, info = expert.plan(p.obstacles, p.start, p.goal)
+        if traj is None:
+            continue
+        solved += 1
+        assert traj.shape == (cfg.n_states, 7)
+        assert path_valid(domain.robot().bind(p.obstacles), traj)
+    assert solved >= 2

@@ -32,7 +32,9 @@ from cdmp.scenes import make_domain
 DATASET_FORMAT = "cdmp.dataset/v1"
 
 
-_LATER_EXPERT_DEFAULTS = {"spline": False, "range": None, "iterations": None}
+_LATER_EXPERT_DEFAULTS = {
+    "spline": False, "range": None, "iterations": None, "certify_last": False
+}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -192,6 +194,27 @@ def _manifest(cfg: GenerateConfig, done: list[int]) -> dict:
     }
 
 
+def _differences(old: dict | None, cfg: GenerateConfig) -> str:
+    """The settings in which a manifest's ``config`` and ``cfg`` differ, e.g.
+    ``"expert.certify_last: False here, True now"`` ('' when none can be named)."""
+    if not isinstance(old, dict):
+        return ""
+    new = cfg.to_dict()
+    out = []
+    for key in sorted(set(old) | set(new)):
+        if key == "num":
+            continue
+        a, b = old.get(key), new.get(key)
+        if key == "expert" and isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                va, vb = a.get(k, _LATER_EXPERT_DEFAULTS.get(k)), b.get(k)
+                if va != vb:
+                    out.append(f"expert.{k}: {va} here, {vb} now")
+        elif a != b:
+            out.append(f"{key}: {a} here, {b} now")
+    return "; ".join(out)
+
+
 def _ray_shard(cfg_dict: dict, k: int) -> tuple[int, dict]:
     """A Ray task: shard ``k``'s arrays, made where the task runs (returned to the driver,
     which writes them: no shared file system needed)."""
@@ -237,10 +260,12 @@ def generate(
         except json.JSONDecodeError:
             old = None
         if old is None or old.get("fingerprint") != cfg.fingerprint():
+            differs = _differences(old.get("config") if old else None, cfg)
             raise InputError(
                 man_path,
-                "this folder holds a dataset made with another "
-                "configuration; choose another --out or pass --overwrite",
+                "this folder holds a dataset made with another configuration"
+                + (f" ({differs})" if differs else "")
+                + "; choose another --out or pass --overwrite",
                 field="fingerprint",
             )
         from cdmp.robots import check_model

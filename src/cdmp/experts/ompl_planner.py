@@ -60,6 +60,10 @@ class ExpertConfig:
         spline: fit a smoothing spline to the resampled plan (the smoothest valid of a few
             strengths, ends kept exact); needs ``n_states``.
         range: the planner's range (longest edge), where it has one; None: OMPL's default.
+        certify_last: post-process (smooth, resample, spline) against the true check's
+            cheaper search test (sampled motions, where it has one) and certify only the
+            final plan; where that is refused, post-process again certifying each step (the
+            plan is then what ``False`` gives). Every returned plan is certified either way.
     """
 
     planner: str = "rrt-connect"
@@ -79,6 +83,7 @@ class ExpertConfig:
     # termination checks), so the same seed gives the same plan on any machine under any
     # load (a guard of HANG_GUARD_S seconds stays). None: the wall-clock time_limit.
     iterations: int | None = None
+    certify_last: bool = False
 
     def __post_init__(self):
         if self.planner not in PLANNERS and not self.planner.startswith("ompl:"):
@@ -251,9 +256,12 @@ class OMPLExpert:
         path = ss.getSolutionPath()
         return ss, si, path, self._states(path, self.robot.dof)
 
-    def _find(self, truth, planning, search, start, goal, cfg, t0: float, info: dict):
+    def _find(self, truth, planning, search, start, goal, cfg, t0: float, info: dict,
+              accept=None):  # fmt: skip
         """A path valid under ``truth``: ``(setup, space information, OMPL path, states
-        (M, D), shortcut)``, or None (``info["error"]`` set). Searched with ``search`` (when
+        (M, D), shortcut)``, or None (``info["error"]`` set). ``accept(si, states, shortcut)
+        -> bool``, where given, stands in for ``path_valid(truth, states)`` on the search's
+        path and its shortcut (not on a mended path). Searched with ``search`` (when
         it is cheaper than ``planning``: its path certified and each rejected motion mended),
         up to :data:`SAMPLED_ROUNDS` times, then with ``planning`` itself, within one budget.
         With ``cfg.simplify``, a path the cheaper check found is shortcut against it before
@@ -261,6 +269,11 @@ class OMPLExpert:
         the search's); the search's own path is certified only when that is refused.
         ``shortcut``: whether that was tried (the path then needs no other shortcut)."""
         _, og, _ = _ompl()
+        if accept is None:
+
+            def accept(si, states, shortcut) -> bool:
+                return path_valid(truth, states)
+
         rounds = [search] * (SAMPLED_ROUNDS if search is not planning else 0) + [planning]
         for k, which in enumerate(rounds):
             left = cfg.time_limit - (time.perf_counter() - t0)
@@ -277,11 +290,12 @@ class OMPLExpert:
             spent = cfg.iterations is None and time.perf_counter() - t0 > cfg.time_limit
             if which is not planning and cfg.simplify and not spent:
                 short = self._shortcut(og.PathSimplifier(si), path, self.robot.dof)
-                if path_valid(truth, short):
+                if accept(si, short, True):
                     return ss, si, path, short, True
                 path = self._path(si, best)  # the search's own path, as it was found
-            if path_valid(truth, best):
-                return ss, si, path, best, which is not planning and cfg.simplify and not spent
+            shortcut = which is not planning and cfg.simplify and not spent
+            if accept(si, best, shortcut):
+                return ss, si, path, best, shortcut
             if which is not planning:
                 mended = self._mend(planning, best, cfg, t0, info, search)
                 if mended is not None and path_valid(truth, mended):
@@ -420,13 +434,40 @@ class OMPLExpert:
 
     def _plan_once(self, truth, planning, search, start, goal, cfg, t0: float, info: dict):
         """One search and its post-processing (:meth:`plan_checked`) -> states or None
-        (``info["error"]`` says why)."""
-        d = self.robot.dof
-        found = self._find(truth, planning, search, start, goal, cfg, t0, info)
+        (``info["error"]`` says why). With ``cfg.certify_last``, a found path is
+        post-processed against the cheaper search test and the result certified; where
+        that is refused, the found path itself is certified and post-processed as without."""
+        accept, done = None, {}
+        if cfg.certify_last and hasattr(truth, "for_search"):
+            quick = truth.for_search()
+
+            def accept(si, states, shortcut) -> bool:
+                # each step against the sampled test, one certification at the end: the
+                # steps' own certifications were three quarters of an expert plan's time
+                sub: dict = {}
+                out = self._post(quick, si, self._path(si, states), states.copy(), shortcut,
+                                 start, goal, cfg, t0, sub)  # fmt: skip
+                if out is not None and path_valid(truth, out):
+                    info.update(sub)
+                    done["plan"] = out
+                    return True
+                info["certify_last_refused"] = info.get("certify_last_refused", 0) + 1
+                return path_valid(truth, states)
+
+        found = self._find(truth, planning, search, start, goal, cfg, t0, info, accept)
         info["plan_time_s"] = time.perf_counter() - t0
         if found is None:
             return None
-        ss, si, path, best, shortcut = found
+        if "plan" in done:
+            return done["plan"]
+        _, si, path, best, shortcut = found
+        return self._post(truth, si, path, best, shortcut, start, goal, cfg, t0, info)
+
+    def _post(self, truth, si, path, best, shortcut, start, goal, cfg, t0: float, info: dict):
+        """Post-processing of a found plan ``best (M, D)`` (``path``: the same, as OMPL's,
+        shortened in place), each step's result kept only where ``truth`` passes it ->
+        states or None."""
+        d = self.robot.dof
         _, og, _ = _ompl()
         ps = og.PathSimplifier(si)
         # past a time budget the path is returned as found (and resampled where asked)

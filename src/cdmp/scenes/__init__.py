@@ -124,7 +124,8 @@ class PandaDomain:
         from cdmp.experts.ompl_planner import ExpertConfig
 
         # a 0.5 rad range: 2.7x the plans/s of OMPL's default range here, and shorter paths;
-        # a work budget (80 fresh panda-mixed problems: at most 2,279 iterations when solved)
+        # a work budget (80 fresh panda-mixed problems: at most 2,279 iterations when solved);
+        # post-processed against the sampled test and certified once (1.8x the plans/s)
         return ExpertConfig(
             planner="rrt-connect",
             time_limit=2.0,
@@ -132,6 +133,7 @@ class PandaDomain:
             n_states=self.n_states,
             range=0.5,
             iterations=EXPERT_ITERATIONS,
+            certify_last=True,
         )
 
     # dataset packing: cuboids (P, 10) centre, size, quaternion; cylinders (P, 9) centre,
