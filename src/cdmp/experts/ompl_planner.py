@@ -63,7 +63,8 @@ class ExpertConfig:
         certify_last: post-process (smooth, resample, spline) against the true check's
             cheaper search test (sampled motions, where it has one) and certify only the
             final plan; where that is refused, post-process again certifying each step (the
-            plan is then what ``False`` gives). Every returned plan is certified either way.
+            plan ``False`` gives, unless the first pass drew random shortcuts: a path found
+            by the certified search). Every returned plan is certified either way.
     """
 
     planner: str = "rrt-connect"
