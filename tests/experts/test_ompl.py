@@ -14,6 +14,27 @@ from cdmp.types import Box2D
 pytestmark = pytest.mark.ompl
 
 
+class _Counting:
+    """Certifies as ``inner`` does (its own search test), counts the motions each call asks
+    about, and with ``refuse_first`` refuses the whole first path it is asked."""
+
+    def __init__(self, inner, refuse_first=False):
+        self.inner, self.asked, self.refuse_first = inner, [], refuse_first
+
+    def for_search(self):
+        return self.inner
+
+    def states_valid(self, q):
+        return self.inner.states_valid(q)
+
+    def motions_valid(self, qa, qb):
+        self.asked.append(len(qa))
+        ok = self.inner.motions_valid(qa, qb)
+        if self.refuse_first and len(self.asked) == 1:
+            return np.zeros(len(qa), bool)
+        return ok
+
+
 def test_expert_returns_valid_fixed_length_plans():
     robot = Disk2D(0.03)
     ps = make_problem_set(30, seed=11)
@@ -209,31 +230,14 @@ def test_a_searched_path_is_shortcut_before_it_is_certified():
     wall = [Box2D((0.0, 0.0), (0.1, 1.2), 0.0)]
     truth = robot.bind(wall)
 
-    class Counting:  # certifies as the truth does, and counts the motions it is asked
-        def __init__(self, inner, refuse_short=False):
-            self.inner, self.asked, self.refuse_short = inner, [], refuse_short
-
-        def for_search(self):
-            return self.inner
-
-        def states_valid(self, q):
-            return self.inner.states_valid(q)
-
-        def motions_valid(self, qa, qb):
-            self.asked.append(len(qa))
-            ok = self.inner.motions_valid(qa, qb)
-            if self.refuse_short and len(self.asked) == 1:
-                return np.zeros(len(qa), bool)  # the first path asked: the shortcut
-            return ok
-
     start, goal = np.array([-0.8, -0.2]), np.array([0.8, 0.1])
     cfg = ExpertConfig("rrt-connect", 2.0, smooth=False, n_states=None)
-    check = Counting(truth)
+    check = _Counting(truth)
     traj, info = OMPLExpert(robot, cfg).plan_checked(check, start, goal)
     assert traj is not None and path_valid(truth, traj)
     np.testing.assert_array_equal(traj[[0, -1]], np.stack([start, goal]))
     assert check.asked == [len(traj) - 1]  # the shortcut plan's motions, once
-    refusing = Counting(truth, refuse_short=True)
+    refusing = _Counting(truth, refuse_first=True)  # the first path asked: the shortcut
     traj, info = OMPLExpert(robot, cfg).plan_checked(refusing, start, goal)
     assert traj is not None and path_valid(truth, traj)
     assert len(refusing.asked) == 2 and refusing.asked[1] == len(traj) - 1
@@ -254,28 +258,12 @@ def test_certify_last_certifies_the_final_plan_once_and_falls_back_where_refused
     wall = [Box2D((0.0, 0.0), (0.1, 1.2), 0.0)]
     truth = robot.bind(wall)
 
-    class Counting:  # certifies as the truth does; may refuse the first path it is asked
-        def __init__(self, inner, refuse_first=False):
-            self.inner, self.asked, self.refuse_first = inner, [], refuse_first
-
-        def for_search(self):
-            return self.inner
-
-        def states_valid(self, q):
-            return self.inner.states_valid(q)
-
-        def motions_valid(self, qa, qb):
-            self.asked.append(len(qa))
-            if self.refuse_first and len(self.asked) == 1:
-                return np.zeros(len(qa), bool)
-            return self.inner.motions_valid(qa, qb)
-
     start, goal = np.array([-0.8, -0.2]), np.array([0.8, 0.1])
     last = ExpertConfig("rrt-connect", 2.0, n_states=33, spline=True, certify_last=True)
     each = replace(last, certify_last=False)
     plans = {}
-    for name, cfg, check in (("last", last, Counting(truth)), ("each", each, Counting(truth)),
-                             ("refused", last, Counting(truth, refuse_first=True))):  # fmt: skip
+    for name, cfg, check in (("last", last, _Counting(truth)), ("each", each, _Counting(truth)),
+                             ("refused", last, _Counting(truth, refuse_first=True))):  # fmt: skip
         seed_ompl(3)
         traj, info = OMPLExpert(robot, cfg).plan_checked(check, start, goal)
         assert traj is not None and traj.shape == (33, 2) and path_valid(truth, traj)
