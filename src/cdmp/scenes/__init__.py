@@ -125,7 +125,7 @@ class PandaDomain:
 
         # a 0.5 rad range: 2.7x the plans/s of OMPL's default range here, and shorter paths;
         # a work budget (80 fresh panda-mixed problems: at most 2,279 iterations when solved);
-        # post-processed against the sampled test and certified once (1.8x the plans/s)
+        # post-processed against the sampled test and certified once (1.5-1.8x the plans/s)
         return ExpertConfig(
             planner="rrt-connect",
             time_limit=2.0,
