@@ -551,3 +551,34 @@ def test_the_check_accepts_its_own_ends_where_the_mesh_reaches_into_the_points()
         free = truth.motions_valid(qa, qb)
         assert (~free).sum() >= 5  # the test can fail: some of them collide
         assert not (c.motions_valid(qa, qb) & ~free).any()
+
+
+def test_a_search_motion_is_refused_at_its_first_colliding_sample_coarse_to_fine():
+    """A tree search's motion test visits a motion's samples ends first, then at halving
+    strides (most motions a search asks about collide, and a collision is then found in a
+    few samples): a motion of 64 steps whose middle alone meets the points is refused at its
+    third sample visited, the middle one; the verdicts equal the samples checked in order."""
+    from cdmp.learned.cloud_kernels import cloud_motion_resolve_nb
+
+    panda = Panda()
+    m = panda.model
+    a = np.array([-0.64, -0.3, 0.0, -2.0, 0.0, 1.9, 0.8])
+    b = a.copy()
+    b[0] += 64 * panda.resolution
+    mid = (a + b) / 2
+    hand = m.centres_np(mid[None])[0][m.s_link == m.s_link.max()]
+    check = CloudChecker(hand, panda, 0.001, np.stack([a, b])).for_search()
+    assert check.states_valid(np.stack([a, b])).all()
+    assert not check.states_valid(mid[None])[0]
+    own, res = check.alone.spheres._args(), check.alone._resolve_args()
+    q = np.empty(7)
+    code, k = cloud_motion_resolve_nb(a, b, panda.resolution, 0, *check._args, own, res, q)
+    assert (code, k) == (1, 2)
+    np.testing.assert_allclose(q, mid)
+    g = np.random.default_rng(5)  # random motions around it: the same verdicts as in order
+    qa = a + g.normal(0, 0.2, (80, 7))
+    qb = qa + g.normal(0, 0.3, qa.shape)
+    want = [bool(check.states_valid(_states(x, y, panda.resolution)).all()) for x, y in zip(qa, qb)]
+    fn = check.motion_fn()
+    assert [fn(x, y) for x, y in zip(qa, qb)] == want
+    assert 0 < sum(want) < len(want)

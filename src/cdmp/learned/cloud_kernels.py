@@ -24,7 +24,13 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from cdmp.robots.panda.collision import _sphere_centres, _tri_point_dist2, _valid_one, resolve_nb
+from cdmp.robots.panda.collision import (
+    _coarse_to_fine,
+    _sphere_centres,
+    _tri_point_dist2,
+    _valid_one,
+    resolve_nb,
+)
 from cdmp.robots.panda.kinematics import link_frames_nb
 
 
@@ -680,7 +686,9 @@ def cloud_sampled_motions_nb(qa, qb, resolution, kin, s_link, s_local, balls, ma
     :func:`motion_samples` evenly spaced states, clear of the points and valid under the
     robot's own state check (``own``: the argument tuple of
     :func:`cdmp.robots.panda.collision.states_valid_nb` less the states, an empty scene),
-    in one call: what a tree search asks thousands of times, one motion at a time."""
+    in one call: what a tree search asks thousands of times, one motion at a time. The
+    samples are visited ends first, then coarse to fine (a colliding motion, most of what a
+    tree search asks, is refused early; a free one still has every sample checked once)."""
     dof = qa.shape[1]
     frames = np.empty((n_links, 3, 4))
     w = np.empty((own[7].shape[0], 3))
@@ -693,8 +701,9 @@ def cloud_sampled_motions_nb(qa, qb, resolution, kin, s_link, s_local, balls, ma
         for j in range(dof):
             d = max(d, abs(qb[i, j] - qa[i, j]))
         n = _count(d, resolution)
+        order = _coarse_to_fine(n - 1)
         for k in range(n):
-            t = k / (n - 1)
+            t = order[k] / (n - 1)
             for j in range(dof):
                 q[j] = (1.0 - t) * qa[i, j] + t * qb[i, j]
             _margins(q, margin, ends, relief, near, margins)
@@ -712,9 +721,11 @@ def cloud_motion_resolve_nb(qa, qb, resolution, first, kin, s_link, s_local, bal
     robot whose spheres are confirmed exactly (MoveIt's Panda), from sample ``first`` on:
     each sample clear of the points, then the spheres' own check (``own``), and where they
     flag, the distance tables and triangles (:func:`~cdmp.robots.panda.collision.resolve_nb`,
-    ``res``: its arguments less the state). -> ``(0, -1)`` valid, ``(1, k)`` invalid at
-    sample ``k``, ``(2, k)``: sample ``k`` (left in ``q`` and ``res``'s buffers) needs the
-    exact check; call again with ``first = k + 1`` when it is free."""
+    ``res``: its arguments less the state). The samples are visited in the order of
+    :func:`~cdmp.robots.panda.collision._coarse_to_fine` (ends first, then halving strides),
+    and ``k`` is a place in that order. -> ``(0, -1)`` valid, ``(1, k)`` invalid at the
+    ``k``-th sample visited, ``(2, k)``: that sample (left in ``q`` and ``res``'s buffers)
+    needs the exact check; call again with ``first = k + 1`` when it is free."""
     dof = qa.shape[0]
     frames = np.empty((n_links, 3, 4))
     w = np.empty((own[7].shape[0], 3))
@@ -725,8 +736,9 @@ def cloud_motion_resolve_nb(qa, qb, resolution, first, kin, s_link, s_local, bal
     for j in range(dof):
         d = max(d, abs(qb[j] - qa[j]))
     n = _count(d, resolution)
+    order = _coarse_to_fine(n - 1)
     for k in range(first, n):
-        t = k / (n - 1)
+        t = order[k] / (n - 1)
         for j in range(dof):
             q[j] = (1.0 - t) * qa[j] + t * qb[j]
         _margins(q, margin, ends, relief, near, margins)
