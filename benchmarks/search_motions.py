@@ -1,9 +1,10 @@
-"""The motion test a tree search asks, timed on the motions a real search asked: `record`
-plans problems with `cascade-fallback` and keeps every motion its searches (and shortcuts)
-asked the observed check about, with the verdicts; `time` plans the same problems again (the
-same seed rebuilds the same checks), then replays the recorded motions against each
-problem's check, three times, and prints microseconds per motion and how many verdicts
-differ from the recorded ones (0: the same answers).
+"""The observed check's two motion tests, timed on the motions real plans asked about:
+`record` plans problems with `cascade-fallback` and keeps every motion its tree searches
+(and shortcuts) asked the sampled test about, and every batch of motions it certified, with
+the verdicts; `time` plans the same problems again (the same seed rebuilds the same checks),
+then replays the recorded motions against each problem's check, three times, and prints the
+time per motion and how many verdicts differ from the recorded ones (0 for the sampled
+test: the same answers; a certificate may differ where one version's bound is tighter).
 
 Two versions of the code compare on one recording, in one sitting:
 
@@ -24,38 +25,48 @@ import time
 import numpy as np
 
 
-def _plan_all(problems, robot, num: int, planner) -> list[list]:
-    """Plans the first ``num`` problems (seed 0 each), recording each check's motions ->
-    per problem, its checks' recorders ``{"fn": motion test, "ab": [(a, b, verdict)]}``."""
+def _plan_all(problems, robot, num: int, planner) -> list[dict]:
+    """Plans the first ``num`` problems (seed 0 each), recording what each asks -> per
+    problem ``{"search": [(test, [(a, b, verdict)])], "certify": [(check, [(qa, qb,
+    verdicts)])]}``, one entry per check object."""
     from cdmp.learned.observe import CloudChecker
 
-    made = CloudChecker.motion_fn
-    store: list[dict] = []
+    made, certified = CloudChecker.motion_fn, CloudChecker._certified
+    now: dict = {}
 
     def motion_fn(self):
         fn = made(self)
-        rec = {"fn": fn, "ab": []}
-        store.append(rec)
+        asked: list = []
+        now["search"].append((fn, asked))
 
         def recorded(s1, s2) -> bool:
             a = np.array([s1[i] for i in range(7)])
             b = np.array([s2[i] for i in range(7)])
             out = fn(s1, s2)
-            rec["ab"].append((a, b, out))
+            asked.append((a, b, out))
             return out
 
         return recorded
 
-    CloudChecker.motion_fn = motion_fn
+    def certify(self, qa, qb):
+        out = certified(self, qa, qb)
+        mine = [c for c in now["certify"] if c[0] is self]
+        if not mine:
+            now["certify"].append((self, []))
+            mine = now["certify"][-1:]
+        mine[0][1].append((qa.copy(), qb.copy(), out.copy()))
+        return out
+
+    CloudChecker.motion_fn, CloudChecker._certified = motion_fn, certify
     try:
         per = []
         for problem in problems[:num]:
-            k = len(store)
+            now = {"search": [], "certify": []}
             planner.plan(problem, robot, np.random.default_rng(0))
-            per.append(store[k:])
+            per.append(now)
         return per
     finally:
-        CloudChecker.motion_fn = made
+        CloudChecker.motion_fn, CloudChecker._certified = made, certified
 
 
 def main(argv=None) -> None:
@@ -76,25 +87,46 @@ def main(argv=None) -> None:
     planner.prepare(robot)
     per = _plan_all(ps.problems, robot, a.num, planner)
     if a.mode == "record":
-        keep = [[m for rec in recs for m in rec["ab"]] for recs in per]
+        keep = [
+            {
+                "search": [m for _, asked in p["search"] for m in asked],
+                "certify": [b for _, batches in p["certify"] for b in batches],
+            }
+            for p in per
+        ]
         with atomic_path(a.out) as tmp, open(tmp, "wb") as f:
             pickle.dump(keep, f)
-        print(f"{sum(map(len, keep))} motions of {a.num} problems recorded to {a.out}")
+        n_s = sum(len(k["search"]) for k in keep)
+        n_c = sum(len(b[0]) for k in keep for b in k["certify"])
+        print(f"{n_s} searched and {n_c} certified motions of {a.num} problems: {a.out}")
         return
     with open(a.out, "rb") as f:
         keep = pickle.load(f)
     # each problem's first check answers its recorded motions (a problem's checks are one)
-    pairs = [(recs[0]["fn"], ab) for recs, ab in zip(per, keep) if recs and ab]
-    valid = sum(bool(v) for _, ab in pairs for *_, v in ab)
+    search = [(p["search"][0][0], k["search"]) for p, k in zip(per, keep)
+              if p["search"] and k["search"]]  # fmt: skip
+    cert = [(p["certify"][0][0], k["certify"]) for p, k in zip(per, keep)
+            if p["certify"] and k["certify"]]  # fmt: skip
+    free = sum(bool(v) for _, ab in search for *_, v in ab)
     for _ in range(3):
         t0, n, differ = time.perf_counter(), 0, 0
-        for fn, ab in pairs:
+        for fn, ab in search:
             for qa, qb, want in ab:
                 differ += fn(qa, qb) != want
                 n += 1
         dt = time.perf_counter() - t0
-        print(f"{n} motions ({valid} free): {dt:.3f} s, {1e6 * dt / n:.1f} us a motion, "
-              f"{differ} verdicts differ")  # fmt: skip
+        t1, m, more, fewer = time.perf_counter(), 0, 0, 0
+        for check, batches in cert:
+            for qa, qb, want in batches:
+                got = check._certified(qa, qb)
+                more += int((got & ~want).sum())
+                fewer += int((want & ~got).sum())
+                m += len(qa)
+        dc = time.perf_counter() - t1
+        print(f"sampled: {n} motions ({free} free), {dt:.3f} s, {1e6 * dt / max(n, 1):.1f} us a "
+              f"motion, {differ} verdicts differ | certified: {m} motions, {dc:.3f} s, "
+              f"{1e6 * dc / max(m, 1):.0f} us a motion, {more} more and {fewer} fewer "
+              "certified than recorded")  # fmt: skip
 
 
 if __name__ == "__main__":

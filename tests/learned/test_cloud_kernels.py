@@ -582,3 +582,56 @@ def test_a_search_motion_is_refused_at_its_first_colliding_sample_coarse_to_fine
     fn = check.motion_fn()
     assert [fn(x, y) for x, y in zip(qa, qb)] == want
     assert 0 < sum(want) < len(want)
+
+
+def test_the_speed_bound_taken_at_a_state_holds_along_the_motion():
+    """Conservative advancement also takes each sphere's speed at the state it stands at
+    (``local_speeds_nb``: the joints' rates times the distance from their axes) and lets it
+    grow at ``motion_growth_nb``'s rate: on random motions of both Pandas, no centre, and
+    no point of a sphere, moves farther over a share ``ds`` than that bound allows (checked
+    at 200 states along it); and that bound is tighter than the one from the joints' reach
+    in any configuration on most motions."""
+    from cdmp.learned.cloud_kernels import local_speeds_nb, motion_growth_nb
+    from cdmp.robots.panda.kinematics import link_frames_nb
+
+    g = np.random.default_rng(11)
+    tighter = []
+    for panda in (Panda(), LEGACY()):
+        m = panda.model
+        kin = m.kinematics()
+        chain, below, below_r = m.chain_reach
+        n_s, n_l = len(m.s_link), len(m.origin)
+        frames = np.empty((n_l, 3, 4))
+        v0, lv0, lm0 = np.empty(n_s), np.empty(n_l), np.empty(n_l)
+        v1, v1r, turn = np.empty(n_s), np.empty(n_s), np.empty(n_s)
+        for _ in range(40):
+            q = g.uniform(m.lower, m.upper)
+            dq = g.normal(size=7) * g.choice([0.05, 0.5, 2.0])
+            motion_growth_nb(dq, kin, chain, below, below_r, v1, v1r, turn)
+            local_speeds_nb(q, dq, kin, m.s_link, m.s_local, chain, turn, frames, v0, lv0, lm0)
+            ds = g.uniform(0.05, 1.0)
+            ts = np.linspace(0.0, ds, 200)
+            c = m.centres_np(q + ts[:, None] * dq)  # (200, S, 3)
+            moved = np.linalg.norm(c - c[:1], axis=2).max(axis=0)
+            bound = ds * (v0 + 0.5 * v1 * ds)
+            assert (moved <= bound + 1e-9).all()
+            assert (v0 <= lv0[m.s_link] + 1e-12).all()
+            # a point on each sphere's surface, fixed to its link: at most its link's bound
+            u = g.normal(size=(n_s, 3))
+            u *= m.s_local[:, 3:] / np.linalg.norm(u, axis=1, keepdims=True)
+            surf = []
+            for t in ts:
+                f = np.empty((n_l, 3, 4))
+                link_frames_nb(q + t * dq, *kin, f)
+                rot = f[m.s_link, :, :3]
+                surf.append(np.einsum("sij,sj->si", rot, m.s_local[:, :3] + u) + f[m.s_link, :, 3])
+            surf = np.array(surf)
+            moved_p = np.linalg.norm(surf - surf[:1], axis=2).max(axis=0)
+            lv1 = np.zeros(n_l)
+            np.maximum.at(lv1, m.s_link, v1r)
+            mesh = ds * (lm0[m.s_link] + 0.5 * lv1[m.s_link] * ds)
+            assert (moved_p <= mesh + 1e-9).all()
+            old = m.reach @ np.abs(dq) * ds
+            k = old > 0
+            tighter.append(np.median(bound[k] / old[k]))
+    assert np.median(tighter) < 0.9

@@ -770,20 +770,119 @@ def _clear_on(qa, dq, t, q, args) -> bool:
 MESH_LOOK = 0.01
 
 
+@nb.njit(cache=True, inline="always")
+def _disp(vg, v0, v1, ds) -> float:
+    """The most a point moves over a share ``ds`` of a motion: at most ``vg`` per unit of it
+    in any configuration, and at a speed that starts at ``v0`` and grows at most ``v1`` per
+    unit of it; both bound it, so the lesser does."""
+    return min(ds * vg, ds * (v0 + 0.5 * v1 * ds))
+
+
+@nb.njit(cache=True, inline="always")
+def _lasts(c, vg, v0, v1) -> float:
+    """The largest share ``ds`` with :func:`_disp` ``(vg, v0, v1, ds) <= c`` (``c > 0``):
+    the longer of what each bound allows."""
+    den = v0 + np.sqrt(v0 * v0 + 2.0 * v1 * c)
+    local = 2.0 * c / den if den > 0.0 else np.inf
+    return max(local, c / vg if vg > 0.0 else np.inf)
+
+
+@nb.njit(cache=True, inline="always")
+def _rate(frames, node, kind, axis, w, px, py, pz) -> float:
+    """How fast joint ``node`` (rate ``w``: |scale x dq|) moves the point ``p``: ``w`` times
+    its distance from the joint's axis (prismatic: ``w``)."""
+    if kind[node] == 3:
+        return w
+    f = frames[node]
+    if kind[node] == 1:  # about the frame's z
+        ax, ay, az = f[0, 2], f[1, 2], f[2, 2]
+    else:
+        a = axis[node]
+        ax = f[0, 0] * a[0] + f[0, 1] * a[1] + f[0, 2] * a[2]
+        ay = f[1, 0] * a[0] + f[1, 1] * a[1] + f[1, 2] * a[2]
+        az = f[2, 0] * a[0] + f[2, 1] * a[1] + f[2, 2] * a[2]
+    rx, ry, rz = px - f[0, 3], py - f[1, 3], pz - f[2, 3]
+    t = ax * rx + ay * ry + az * rz
+    ex, ey, ez = rx - t * ax, ry - t * ay, rz - t * az
+    return w * np.sqrt(ex * ex + ey * ey + ez * ez)
+
+
 @nb.njit(cache=True)
-def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, margins, grid,
-             frames, cap) -> float:  # fmt: skip
-    """How far a straight motion may go from ``q`` along ``dq`` (a share of ``dq``, at most
-    ``cap``) with every sphere certainly more than its radius + margin from the points: a
-    sphere closes on them at most at ``speed[s]`` per unit of the motion (its joints' reach,
-    and its margin's growth away from an end), so a clearance ``c`` lasts ``c / speed[s]``.
-    Where that is not enough and the grid has a mesh layer, the sphere's mesh certificate
-    (:func:`_mesh_value`) lasts its value over ``mspeed[s]`` (how fast the link's mesh
-    moves, and its margin grows), whichever lasts longer. ``-1.0`` when a sphere touches at
-    ``q`` (and its mesh is not certified clear)."""
+def motion_growth_nb(dq, kin, chain, below, below_r, v1, v1_r, turn):
+    """What the speed bound of :func:`local_speeds_nb` needs of a motion ``dq (dof,)``,
+    per sphere ``(S,)``: how fast it can grow per unit of the motion, for the centre
+    (``v1``) and for any point of the sphere (``v1_r``), and ``turn``, the sum of its
+    chain's revolute rates |scale dq_j| (a point ``r`` from the centre moves at most
+    ``r x turn`` faster than it). Each revolute joint of the chain turns a point at its rate
+    times the point's distance from the joint's axis, and that distance changes at most at
+    ``below[s, c] . |dq|`` (:attr:`~cdmp.robots.panda.collision.PandaModel.chain_reach`)."""
+    joint, kind, scale = kin[2], kin[3], kin[5]
+    for s in range(chain.shape[0]):
+        a, b, w = 0.0, 0.0, 0.0
+        for c in range(chain.shape[1]):
+            node = chain[s, c]
+            if node < 0:
+                break
+            if kind[node] == 3:
+                continue
+            rate = abs(scale[node] * dq[joint[node]])
+            ra, rb = 0.0, 0.0
+            for j in range(dq.shape[0]):
+                ra += below[s, c, j] * abs(dq[j])
+                rb += below_r[s, c, j] * abs(dq[j])
+            a += rate * ra
+            b += rate * rb
+            w += rate
+        v1[s], v1_r[s], turn[s] = a, b, w
+
+
+@nb.njit(cache=True)
+def local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, v0, link_v0, link_m0):
+    """The speed bound conservative advancement takes at ``q (dof,)`` along ``dq``
+    (``frames`` are placed at ``q``): each sphere's centre moves at ``v0 (S,)`` there (the
+    sum over its chain's joints of :func:`_rate`), every centre of link ``l`` at most at
+    ``link_v0 (L,)`` and every point of its spheres at most at ``link_m0 (L,)`` (the largest
+    ``v0 + radius x turn``; 0 for a link without spheres). Along the motion those speeds
+    grow at most at :func:`motion_growth_nb`'s rates, so over a share ``ds`` a point moves
+    at most ``ds (v0 + v1 ds / 2)``."""
     origin, parent, joint, kind, axis, scale, offset = kin
-    points, start, lo, dims, cell, clear, mesh, world = grid
     link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
+    link_v0[:] = 0.0
+    link_m0[:] = 0.0
+    for k in range(s_link.shape[0]):
+        li = s_link[k]
+        cx, cy, cz = _placed(frames[li], s_local[k])
+        v = 0.0
+        for c in range(chain.shape[1]):
+            node = chain[k, c]
+            if node < 0:
+                break
+            v += _rate(frames, node, kind, axis, abs(scale[node] * dq[joint[node]]), cx, cy, cz)
+        v0[k] = v
+        link_v0[li] = max(link_v0[li], v)
+        link_m0[li] = max(link_m0[li], v + s_local[k, 3] * turn[k])
+
+
+@nb.njit(cache=True)
+def _advance(q, dq, sp, kin, s_link, s_local, balls, chain, margins, grid, frames,
+             cap) -> float:  # fmt: skip
+    """How far a straight motion may go from ``q`` along ``dq`` (a share of ``dq``, at most
+    ``cap``) with every sphere certainly more than its radius + margin from the points. A
+    sphere closes on them at most as fast as its centre moves plus its margin grows away
+    from an end: at most ``speed[s]`` per unit of the motion in any configuration (its
+    joints' reach), and at a speed taken at ``q`` (:func:`local_speeds_nb`) that grows at
+    most at ``v1[s]``; a clearance ``c`` lasts as long as either bound allows
+    (:func:`_lasts`). Where that is not enough and the grid has a mesh layer, the sphere's
+    mesh certificate (:func:`_mesh_value`) lasts its value at the speed of its link's mesh
+    (``mspeed[s]``; at ``q``: ``link_m0``, growing at ``link_v1r``, plus the margin's
+    growth ``mgrow[s]``), whichever lasts longer. ``sp``: ``(speed, mspeed, link_speed, v0,
+    link_v0, link_m0, v1, link_v1, link_v1r, grow, mgrow, link_grow, turn)``, ``grow`` and
+    ``mgrow`` per unit of the motion. ``-1.0`` when a sphere touches at ``q`` (and its mesh
+    is not certified clear)."""
+    (speed, mspeed, link_speed, v0, link_v0, link_m0, v1, link_v1, link_v1r, grow, mgrow,
+     link_grow, turn) = sp  # fmt: skip
+    points, start, lo, dims, cell, clear, mesh, world = grid
+    local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, v0, link_v0, link_m0)
     on = mesh[0].shape[0] > 0
     ds = cap
     k, n = 0, s_link.shape[0]
@@ -791,15 +890,17 @@ def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, marg
         li = s_link[k]
         f = frames[li]
         k1, c = _link_gap(f, balls[li], s_link, k, margins, lo, dims, cell, clear)
-        if c > 0.0 and c >= ds * link_speed[li]:
+        lg, l0, l1 = link_speed[li], link_v0[li] + link_grow[li], link_v1[li]
+        if c > 0.0 and c >= _disp(lg, l0, l1, ds):
             k = k1
             continue  # the whole link stays clear for the rest of the step
         for s in range(k, k1):
             cx, cy, cz = _placed(f, s_local[s])
             req = s_local[s, 3] + margins[s]
+            sg, s0, s1 = speed[s], v0[s] + grow[s], v1[s]
             c = _bound(cx, cy, cz, lo, dims, cell, clear) - req
-            if c <= 0.0 or c < ds * speed[s]:  # the cell's bound is not enough: the points
-                look = req + ds * speed[s]  # farther than this cannot shorten the step
+            if c <= 0.0 or c < _disp(sg, s0, s1, ds):  # the cell's bound is not enough
+                look = req + _disp(sg, s0, s1, ds)  # points farther cannot shorten the step
                 d2 = _nearest2(cx, cy, cz, look, points, start, lo, dims, cell, req * req)
                 if d2 > req * req:
                     dist = np.sqrt(d2)
@@ -808,15 +909,19 @@ def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, marg
                     c = dist - req
                 else:
                     c = -1.0  # the sphere touches: only its mesh can pass it
-            if c >= ds * speed[s]:
+            if c >= _disp(sg, s0, s1, ds):
                 continue
-            step = c / speed[s] if c > 0.0 else -1.0
+            step = _lasts(c, sg, s0, s1) if c > 0.0 else -1.0
             if on:  # the mesh it holds may last longer
+                mg, m0, m1 = mspeed[s], link_m0[li] + mgrow[s], link_v1r[li]
+                need = _disp(mg, m0, m1, ds)
                 v = _mesh_value(f, s, cx, cy, cz, s_local[s, 3], margins[n + s],
-                                min(ds * mspeed[s], MESH_LOOK), points, start, lo, dims,
-                                cell, mesh, world)  # fmt: skip
+                                min(need, MESH_LOOK), points, start, lo, dims, cell, mesh,
+                                world)  # fmt: skip
+                if v >= need:  # the whole step (not its rounding in _lasts: the last step
+                    continue  # of a motion would fall short of its end by an ulp)
                 if v > 0.0:
-                    step = max(step, v / mspeed[s])
+                    step = max(step, _lasts(v, mg, m0, m1))
             if step <= 0.0:
                 return -1.0
             if step < ds:
@@ -827,18 +932,21 @@ def _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls, marg
 
 @nb.njit(cache=True)
 def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid, n_links, ends,
-                               relief, near, reach, link_reach, min_step,
-                               resolution):  # fmt: skip
+                               relief, near, reach, link_reach, chain, below, below_r,
+                               min_step, resolution):  # fmt: skip
     """Straight motions ``qa[i] -> qb[i] (N, dof)`` certified clear of the points by
     conservative advancement -> ``(N,)`` bool: from each state the motion advances as far
     as the spheres' clearance certainly lasts (:func:`_advance`), so nothing between the
     states it stops at comes within radius + margin of a point; it fails where a sphere
     touches, or where the advance falls below ``min_step`` rad (largest joint), a graze that
     close. ``margin (2S,)``, ``relief (E, 2S)``: the spheres' then the mesh layer's; ``reach
-    (S, dof)``: how far each sphere moves per radian of each joint; ``link_reach (L,
-    dof)``: each link's mesh points (for the mesh layer). A motion
-    is first sampled at ``resolution`` (rad), coarse to fine: one that touches at a sample
-    fails at once (advancement could not pass it either, only slower)."""
+    (S, dof)``: how far each sphere moves per radian of each joint in any configuration;
+    ``link_reach (L, dof)``: each link's mesh points (for the mesh layer); ``chain (S,
+    C)``, ``below``, ``below_r (S, C, dof)``:
+    :attr:`~cdmp.robots.panda.collision.PandaModel.chain_reach` (of the centres, and of
+    every point of the spheres), for the speeds taken at each state. A motion is first
+    sampled at ``resolution`` (rad), coarse to fine: one that touches at a sample fails at
+    once (advancement could not pass it either, only slower)."""
     dof = qa.shape[1]
     n_s = s_link.shape[0]
     frames = np.empty((n_links, 3, 4))
@@ -847,6 +955,10 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
     mspeed = np.empty(n_s)
     link_speed = np.empty(n_links)
     mesh_speed = np.empty(n_links)
+    v0, v1, v1_r, turn = np.empty(n_s), np.empty(n_s), np.empty(n_s), np.empty(n_s)
+    link_v0, link_m0 = np.zeros(n_links), np.zeros(n_links)
+    link_v1, link_v1r, link_grow = np.zeros(n_links), np.zeros(n_links), np.zeros(n_links)
+    grow_d, mgrow_d = np.empty(n_s), np.empty(n_s)
     # how fast each margin can grow away from an end, per unit of a motion's largest joint:
     # from the lowest relief (which may be below 0) to the whole margin over ``near``
     grow = np.empty(margin.shape[0])
@@ -858,6 +970,8 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
     q = np.empty(dof)
     dq = np.empty(dof)
     out = np.zeros(qa.shape[0], dtype=np.bool_)
+    sp = (speed, mspeed, link_speed, v0, link_v0, link_m0, v1, link_v1, link_v1r, grow_d,
+          mgrow_d, link_grow, turn)  # fmt: skip
     for i in range(qa.shape[0]):
         d = 0.0
         for j in range(dof):
@@ -869,14 +983,24 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
             for j in range(dof):
                 v += link_reach[li, j] * abs(dq[j])
             mesh_speed[li] = v
+        motion_growth_nb(dq, kin, chain, below, below_r, v1, v1_r, turn)
+        link_v1[:] = 0.0
+        link_v1r[:] = 0.0
+        link_grow[:] = 0.0
         for s in range(n_s):
-            v = grow[s] * d  # the margin grows away from an end at most this fast
+            li = s_link[s]
+            grow_d[s] = grow[s] * d  # the margin grows away from an end at most this fast
+            mgrow_d[s] = grow[n_s + s] * d  # and the mesh layer's
+            v = grow_d[s]
             for j in range(dof):
                 v += reach[s, j] * abs(dq[j])
             speed[s] = v
-            link_speed[s_link[s]] = max(link_speed[s_link[s]], v)
+            link_speed[li] = max(link_speed[li], v)
             # the mesh it holds (at least as fast as its centre), and the mesh layer's margin
-            mspeed[s] = max(v - grow[s] * d, mesh_speed[s_link[s]]) + grow[n_s + s] * d
+            mspeed[s] = max(v - grow_d[s], mesh_speed[li]) + mgrow_d[s]
+            link_v1[li] = max(link_v1[li], v1[s])
+            link_v1r[li] = max(link_v1r[li], v1_r[s])
+            link_grow[li] = max(link_grow[li], grow_d[s])
         n = _count(d, resolution)
         args = (margin, ends, relief, near, margins, kin, s_link, s_local, balls, grid, frames)
         hit = not (_clear_on(qa[i], dq, 0.0, q, args) and _clear_on(qa[i], dq, 1.0, q, args))
@@ -899,8 +1023,8 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
             for j in range(dof):
                 q[j] = qa[i, j] + t * dq[j]
             _margins(q, margin, ends, relief, near, margins)
-            ds = _advance(q, dq, speed, mspeed, link_speed, kin, s_link, s_local, balls,
-                          margins, grid, frames, 1.0 - t)  # fmt: skip
+            ds = _advance(q, dq, sp, kin, s_link, s_local, balls, chain, margins, grid,
+                          frames, 1.0 - t)  # fmt: skip
             if ds >= 1.0 - t:
                 out[i] = True
                 break

@@ -508,8 +508,11 @@ class CloudChecker:
                       self.ends, np.ascontiguousarray(np.concatenate([self.relief, mesh_relief],
                                                                      axis=1)),
                       self.NEAR)  # fmt: skip
+        # the speed bounds of conservative advancement: in any configuration, and taken at
+        # each state it stops at
         self._reach = np.ascontiguousarray(m.reach[moving])
         self._link_reach = np.ascontiguousarray(m.link_reach, dtype=np.float64)
+        self._chain = tuple(np.ascontiguousarray(a[moving]) for a in m.chain_reach)
         # a cheaper check a tree search may use instead (its path certified by this one)
         self.search: CloudChecker | None = None
         self._known: dict[bytes, bool] = {}  # motion (its two states' bytes) -> valid
@@ -580,7 +583,8 @@ class CloudChecker:
         if not len(self.points):
             return np.ones(len(qa), bool)
         return cloud_motions_certified_nb(qa, qb, *self._args, self._reach, self._link_reach,
-                                          CERTIFIED_MIN_STEP, self.resolution)  # fmt: skip
+                                          *self._chain, CERTIFIED_MIN_STEP,
+                                          self.resolution)  # fmt: skip
 
     def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
         """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
