@@ -943,12 +943,11 @@ class PandaModel:
         """Per sphere, the nodes of its chain that a joint moves, ``chain (S, C)`` (from its
         own link up; -1 past the last), and ``below (S, C, dof)``: how fast, per unit of
         each joint, the sphere's centre (plus ``radius`` times its radius) can move
-        relative to that node's frame,
-        from the joints below the node alone (a revolute joint at most |scale| times the
-        farthest the point can be from that joint's origin, prismatic travel included; a
-        prismatic one |scale|). A node's own joint and those above it move the point and the
-        node's axis together, so the point's distance from that axis changes only at that
-        rate."""
+        relative to that node's frame, from the joints below the node alone (a revolute
+        joint at most |scale| times the farthest the point can be from that joint's
+        origin, prismatic travel included; a prismatic one |scale|). A node's own joint and
+        those above it move the point and the node's axis together, so the point's distance
+        from that axis changes only at that rate."""
         n_s, n_l = len(self.s_link), len(self.origin)
         chain = np.full((n_s, n_l), -1, dtype=np.int64)
         below = np.zeros((n_s, n_l, self.dof))
