@@ -608,7 +608,8 @@ def test_the_speed_bound_taken_at_a_state_holds_along_the_motion():
             q = g.uniform(m.lower, m.upper)
             dq = g.normal(size=7) * g.choice([0.05, 0.5, 2.0])
             motion_growth_nb(dq, kin, chain, below, below_r, v1, v1r, turn)
-            local_speeds_nb(q, dq, kin, m.s_link, m.s_local, chain, turn, frames, v0, lv0, lm0)
+            local_speeds_nb(q, dq, kin, m.s_link, m.s_local, chain, turn, frames,
+                            np.empty((n_s, 3)), v0, lv0, lm0)  # fmt: skip
             ds = g.uniform(0.05, 1.0)
             ts = np.linspace(0.0, ds, 200)
             c = m.centres_np(q + ts[:, None] * dq)  # (200, S, 3)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from cdmp.learned.cloud_kernels import _FAR, _envelope
-from cdmp.robots.panda.kinematics import link_frames_nb
+from cdmp.robots.panda.kinematics import joint_axis_nb, link_frames_nb
 
 
 @nb.njit(cache=True)
@@ -118,12 +118,7 @@ def arm_cost_nb(
             if jn < 0:
                 continue
             f = frames[li]
-            if kind[li] == 1:  # about the frame's z
-                ax, ay, az = f[0, 2], f[1, 2], f[2, 2]
-            else:  # the axis in the world (a joint's rotation leaves its own axis fixed)
-                ax = f[0, 0] * axis[li, 0] + f[0, 1] * axis[li, 1] + f[0, 2] * axis[li, 2]
-                ay = f[1, 0] * axis[li, 0] + f[1, 1] * axis[li, 1] + f[1, 2] * axis[li, 2]
-                az = f[2, 0] * axis[li, 0] + f[2, 1] * axis[li, 1] + f[2, 2] * axis[li, 2]
+            ax, ay, az = joint_axis_nb(f, kind[li], axis[li])
             acc = 0.0
             for s in range(n_s):
                 if not below[s, li]:

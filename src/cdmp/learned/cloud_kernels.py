@@ -31,7 +31,7 @@ from cdmp.robots.panda.collision import (
     _valid_one,
     resolve_nb,
 )
-from cdmp.robots.panda.kinematics import link_frames_nb
+from cdmp.robots.panda.kinematics import joint_axis_nb, link_frames_nb
 
 
 @dataclass(frozen=True)
@@ -794,13 +794,7 @@ def _rate(frames, node, kind, axis, w, px, py, pz) -> float:
     if kind[node] == 3:
         return w
     f = frames[node]
-    if kind[node] == 1:  # about the frame's z
-        ax, ay, az = f[0, 2], f[1, 2], f[2, 2]
-    else:
-        a = axis[node]
-        ax = f[0, 0] * a[0] + f[0, 1] * a[1] + f[0, 2] * a[2]
-        ay = f[1, 0] * a[0] + f[1, 1] * a[1] + f[1, 2] * a[2]
-        az = f[2, 0] * a[0] + f[2, 1] * a[1] + f[2, 2] * a[2]
+    ax, ay, az = joint_axis_nb(f, kind[node], axis[node])
     rx, ry, rz = px - f[0, 3], py - f[1, 3], pz - f[2, 3]
     t = ax * rx + ay * ry + az * rz
     ex, ey, ez = rx - t * ax, ry - t * ay, rz - t * az
@@ -837,9 +831,11 @@ def motion_growth_nb(dq, kin, chain, below, below_r, v1, v1_r, turn):
 
 
 @nb.njit(cache=True)
-def local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, v0, link_v0, link_m0):
+def local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, centres, v0, link_v0,
+                    link_m0):  # fmt: skip
     """The speed bound conservative advancement takes at ``q (dof,)`` along ``dq``
-    (``frames`` are placed at ``q``): each sphere's centre moves at ``v0 (S,)`` there (the
+    (``frames`` and the spheres' ``centres (S, 3)`` are placed at ``q``): each sphere's
+    centre moves at ``v0 (S,)`` there (the
     sum over its chain's joints of :func:`_rate`), every centre of link ``l`` at most at
     ``link_v0 (L,)`` and every point of its spheres at most at ``link_m0 (L,)`` (the largest
     ``v0 + radius x turn``; 0 for a link without spheres). Along the motion those speeds
@@ -852,6 +848,7 @@ def local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, v0, link_v
     for k in range(s_link.shape[0]):
         li = s_link[k]
         cx, cy, cz = _placed(frames[li], s_local[k])
+        centres[k, 0], centres[k, 1], centres[k, 2] = cx, cy, cz
         v = 0.0
         for c in range(chain.shape[1]):
             node = chain[k, c]
@@ -876,13 +873,14 @@ def _advance(q, dq, sp, kin, s_link, s_local, balls, chain, margins, grid, frame
     mesh certificate (:func:`_mesh_value`) lasts its value at the speed of its link's mesh
     (``mspeed[s]``; at ``q``: ``link_m0``, growing at ``link_v1r``, plus the margin's
     growth ``mgrow[s]``), whichever lasts longer. ``sp``: ``(speed, mspeed, link_speed, v0,
-    link_v0, link_m0, v1, link_v1, link_v1r, grow, mgrow, link_grow, turn)``, ``grow`` and
-    ``mgrow`` per unit of the motion. ``-1.0`` when a sphere touches at ``q`` (and its mesh
-    is not certified clear)."""
+    link_v0, link_m0, v1, link_v1, link_v1r, grow, mgrow, link_grow, turn, centres)``,
+    ``grow`` and ``mgrow`` per unit of the motion. ``-1.0`` when a sphere touches at ``q``
+    (and its mesh is not certified clear)."""
     (speed, mspeed, link_speed, v0, link_v0, link_m0, v1, link_v1, link_v1r, grow, mgrow,
-     link_grow, turn) = sp  # fmt: skip
+     link_grow, turn, centres) = sp  # fmt: skip
     points, start, lo, dims, cell, clear, mesh, world = grid
-    local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, v0, link_v0, link_m0)
+    local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, centres, v0, link_v0,
+                    link_m0)  # fmt: skip
     on = mesh[0].shape[0] > 0
     ds = cap
     k, n = 0, s_link.shape[0]
@@ -895,7 +893,7 @@ def _advance(q, dq, sp, kin, s_link, s_local, balls, chain, margins, grid, frame
             k = k1
             continue  # the whole link stays clear for the rest of the step
         for s in range(k, k1):
-            cx, cy, cz = _placed(f, s_local[s])
+            cx, cy, cz = centres[s, 0], centres[s, 1], centres[s, 2]
             req = s_local[s, 3] + margins[s]
             sg, s0, s1 = speed[s], v0[s] + grow[s], v1[s]
             c = _bound(cx, cy, cz, lo, dims, cell, clear) - req
@@ -959,6 +957,7 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
     link_v0, link_m0 = np.zeros(n_links), np.zeros(n_links)
     link_v1, link_v1r, link_grow = np.zeros(n_links), np.zeros(n_links), np.zeros(n_links)
     grow_d, mgrow_d = np.empty(n_s), np.empty(n_s)
+    centres = np.empty((n_s, 3))
     # how fast each margin can grow away from an end, per unit of a motion's largest joint:
     # from the lowest relief (which may be below 0) to the whole margin over ``near``
     grow = np.empty(margin.shape[0])
@@ -971,7 +970,7 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
     dq = np.empty(dof)
     out = np.zeros(qa.shape[0], dtype=np.bool_)
     sp = (speed, mspeed, link_speed, v0, link_v0, link_m0, v1, link_v1, link_v1r, grow_d,
-          mgrow_d, link_grow, turn)  # fmt: skip
+          mgrow_d, link_grow, turn, centres)  # fmt: skip
     for i in range(qa.shape[0]):
         d = 0.0
         for j in range(dof):

@@ -934,65 +934,48 @@ class PandaModel:
     def chain_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What a speed bound taken at the current state needs (conservative advancement,
         :func:`cdmp.learned.cloud_kernels.local_speeds_nb`): ``(chain (S, C), below (S, C,
-        dof), below_r (S, C, dof))``, :meth:`_chain_walk` of the centres and of every point
-        of the spheres."""
-        chain, below = self._chain_walk(0.0)
-        return chain, below, self._chain_walk(1.0)[1]
+        dof), below_r (S, C, dof))``, :meth:`_walk`'s of the centres and of every point of
+        the spheres."""
+        _, _, chain, below = self._walk(0.0)
+        return chain, below, self._walk(1.0)[3]
 
-    def _chain_walk(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """Per sphere, the nodes of its chain that a joint moves, ``chain (S, C)`` (from its
-        own link up; -1 past the last), and ``below (S, C, dof)``: how fast, per unit of
-        each joint, the sphere's centre (plus ``radius`` times its radius) can move
-        relative to that node's frame, from the joints below the node alone (a revolute
-        joint at most |scale| times the farthest the point can be from that joint's
-        origin, prismatic travel included; a prismatic one |scale|). A node's own joint and
-        those above it move the point and the node's axis together, so the point's distance
-        from that axis changes only at that rate."""
+    def _walk(self, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Up each sphere's chain, for its centre plus ``radius`` times its radius: its
+        :attr:`reach` ``(S, dof)``; how far ``(S,)`` it can be from the world origin; the
+        nodes of its chain that a joint moves, ``chain (S, C)`` (from its own link up; -1
+        past the last); and ``below (S, C, dof)``, how fast per unit of each joint the
+        point can move relative to that node's frame, from the joints below the node alone.
+        A revolute joint moves it at most |scale| times the farthest it can be from that
+        joint's origin (the offsets up to it and the prismatic travel below it: the
+        triangle inequality), a prismatic one |scale|. A node's own joint and those above
+        it move the point and the node's axis together, so the point's distance from that
+        axis changes only at the ``below`` rate; ``reach`` sums every joint of the chain."""
         n_s, n_l = len(self.s_link), len(self.origin)
+        out = np.zeros((n_s, self.dof))
+        extent = np.zeros(n_s)
         chain = np.full((n_s, n_l), -1, dtype=np.int64)
         below = np.zeros((n_s, n_l, self.dof))
         for k, li in enumerate(self.s_link):
             dist = float(np.linalg.norm(self.s_local[k, :3])) + radius * self.s_local[k, 3]
             travel = 0.0
-            acc = np.zeros(self.dof)  # relative to the current node's frame
             node, c = int(li), 0
             while node >= 0:
                 j = int(self.joint[node])
                 if j >= 0:
-                    chain[k, c], below[k, c] = node, acc
+                    chain[k, c], below[k, c] = node, out[k]
                     c += 1
-                    acc = acc.copy()
                     if self.kind[node] == 3:
-                        acc[j] += abs(float(self.scale[node]))
+                        out[k, j] += abs(float(self.scale[node]))
                         lim = max(abs(self.lower[j]), abs(self.upper[j]))
                         travel += abs(float(self.scale[node])) * lim + abs(float(self.offset[node]))
                     else:
-                        acc[j] += abs(float(self.scale[node])) * (dist + travel)
-                dist += float(np.linalg.norm(self.origin[node][:3, 3]))
-                node = int(self.parent[node])
-        width = max(1, int((chain >= 0).sum(axis=1).max(initial=0)))
-        return np.ascontiguousarray(chain[:, :width]), np.ascontiguousarray(below[:, :width])
-
-    def _walk(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """Up each sphere's chain: its :attr:`reach` ``(S, dof)`` (centre plus ``radius``
-        times its radius), and how far ``(S,)`` it can be from the world origin."""
-        out = np.zeros((len(self.s_link), self.dof))
-        extent = np.zeros(len(self.s_link))
-        for k, li in enumerate(self.s_link):
-            dist = float(np.linalg.norm(self.s_local[k, :3])) + radius * self.s_local[k, 3]
-            travel = 0.0
-            node = int(li)
-            while node >= 0:
-                j = int(self.joint[node])
-                if j >= 0:
-                    out[k, j] += abs(self.scale[node]) * (dist if self.kind[node] != 3 else 1.0)
-                    if self.kind[node] == 3:
-                        lim = max(abs(self.lower[j]), abs(self.upper[j]))
-                        travel += abs(float(self.scale[node])) * lim + abs(float(self.offset[node]))
+                        out[k, j] += abs(float(self.scale[node])) * (dist + travel)
                 dist += float(np.linalg.norm(self.origin[node][:3, 3]))
                 node = int(self.parent[node])
             extent[k] = dist + travel
-        return out, extent
+        width = max(1, int((chain >= 0).sum(axis=1).max(initial=0)))
+        return (out, extent, np.ascontiguousarray(chain[:, :width]),
+                np.ascontiguousarray(below[:, :width]))  # fmt: skip
 
     @functools.cached_property
     def no_tables(self) -> tuple:

@@ -120,6 +120,18 @@ def fk_numpy(q: np.ndarray, ch: Chain | None = None) -> np.ndarray:
     return fk(ch or chain(), q)
 
 
+@nb.njit(cache=True, inline="always")
+def joint_axis_nb(f, kind, axis):
+    """A joint's axis in the world from its link's frame ``f (3, 4)`` (placed after the
+    joint's own motion, which leaves the axis fixed): the frame's z for a revolute joint
+    about z (``kind`` 1), else the frame's rotation of ``axis (3,)`` -> ``(x, y, z)``."""
+    if kind == 1:
+        return f[0, 2], f[1, 2], f[2, 2]
+    return (f[0, 0] * axis[0] + f[0, 1] * axis[1] + f[0, 2] * axis[2],
+            f[1, 0] * axis[0] + f[1, 1] * axis[1] + f[1, 2] * axis[2],
+            f[2, 0] * axis[0] + f[2, 1] * axis[1] + f[2, 2] * axis[2])  # fmt: skip
+
+
 @nb.njit(cache=True)
 def link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames):
     """Fast forward kinematics of one configuration: ``q (dof,)`` and the chain's arrays
