@@ -126,6 +126,33 @@ def test_a_free_motion_whose_march_lands_where_a_distance_table_runs_out_is_cert
         assert panda.bind(obstacles).motions_valid(qa[None], qb[None])[0]
 
 
+def test_a_graze_is_certified_when_free_and_refused_when_it_touches(panda):
+    """The hand sweeps past a ball whose surface is put 0.5 mm from the meshes' closest pass
+    (measured exactly at 801 states), then 0.5 mm into it: the certificate's exact steps,
+    with the speed taken where the arm stands and the certificates kept from step to step,
+    pass the first motion and refuse the second."""
+    m = panda.model
+    qa = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.6, 0.785])
+    qb = qa.copy()
+    qb[0] += 0.6  # the base turns: the hand sweeps a wide arc
+    from cdmp.robots.urdf import fk
+
+    hand = fk(m.description, (0.5 * (qa + qb))[None])[0][m.description.links.index("panda_hand")]
+    out = hand[:3, 3] - np.array([0.0, 0.0, hand[2, 3]])
+    centre = hand[:3, 3] + 0.15 * out / np.linalg.norm(out)  # outward from the base's axis
+    s = np.linspace(0, 1, 801)[:, None]
+    dense = (1 - s) * qa + s * qb
+    r0 = 0.02
+    truth = MeshCollision(m.description, [Sphere(tuple(centre), r0)])
+    closest = min(truth.env_distance(q) for q in dense)
+    assert 0.01 < closest < 0.2
+    for gap, free in ((0.0005, True), (-0.0005, False)):
+        ball = Sphere(tuple(centre), r0 + closest - gap)
+        c = panda.bind([ball])
+        assert c.states_valid(np.stack([qa, qb])).all()
+        assert c.motions_valid(qa[None], qb[None])[0] == free
+
+
 def test_a_checkpoint_or_dataset_of_another_robot_model_is_refused(tmp_path, panda_tiny_data):
     """The bundled Panda checkpoints were made with MoveIt's model: planning problems of the
     legacy model with them is an input error naming both models, not a silent mismatch; so

@@ -106,6 +106,51 @@ def test_certified_motions_never_pass_a_collision(panda):
     assert (dense & ~got).mean() < 0.03  # and few free motions refused
 
 
+def test_the_speed_taken_where_the_arm_stands_steps_farther_and_certifies_nothing_colliding(panda):
+    """The certificate steps by the lesser of two speed bounds (:mod:`cdmp.robots.panda.speeds`).
+    Against the reach bound alone (the local bound made useless by an enormous growth rate:
+    the code before), from the same states: every step is at least as long and most are
+    longer; the same motions are certified, and none of them collides when sampled 40x
+    finer."""
+    from cdmp.robots.panda.collision import certified_flags_nb, certified_reach_nb
+
+    rng = np.random.default_rng(5)
+    checker = panda.bind(random_primitives(rng, 20))
+    qa, qb = _motions(rng, checker)
+    args = list(checker._certified_args())
+    chain, below, below_r = args[-2]
+    slow = list(args)
+    slow[-2] = (chain, np.full_like(below, 1e30), np.full_like(below_r, 1e30))
+    s0 = np.zeros(len(qa))
+    both = certified_reach_nb(qa, qb, s0, *args, False) >= 1.0
+    reach_only = certified_reach_nb(qa, qb, s0, *slow, False) >= 1.0
+    dense = replace(checker, certified=False, resolution=panda.resolution / 40)
+    dense = dense.motions_valid(qa, qb)
+    assert both.any() and not (both & ~dense).any()
+    assert not (reach_only & ~both).any()
+    m, sc = panda.model, checker.scene
+    prs, start = checker._pairs()
+    scene = (sc.cuboids, sc.cylinders, sc.spheres, sc.balls)
+    flags = (np.zeros((len(m.origin), max(sc.n_obstacles, 1)), dtype=bool),
+             np.zeros(max(len(start) - 1, 1), dtype=bool))  # fmt: skip
+    frames = np.empty((len(m.origin), 3, 4))
+    steps = []
+    for a, b in zip(qa, qb):
+        dq = b - a
+        pair = []
+        for growth in (args[-2], slow[-2]):
+            pair.append(certified_flags_nb(a, dq, 1.0, m.kinematics(), m.s_link, m.s_local,
+                                           m.link_ball, prs, start, scene, 0.0, m.reach,
+                                           growth, m.no_tables, 0.0, *flags, frames,
+                                           np.empty((2, len(m.origin)))))  # fmt: skip
+        steps.append(pair)
+    steps = np.array(steps)  # (N, 2): the local bound's step, the reach bound's
+    moving = steps[:, 1] > 0
+    assert (steps[moving, 0] >= steps[moving, 1]).all()
+    assert (steps[moving, 0] > steps[moving, 1]).mean() > 0.5
+    assert np.median(steps[moving, 0] / steps[moving, 1]) > 1.3  # 1.84 when written
+
+
 def test_certified_motion_catches_a_graze_between_samples(panda):
     """A small ball placed where a gripper sphere passes between two sampled states: the
     sampled check misses it, the certified one does not."""

@@ -23,6 +23,7 @@ from cdmp.robots.panda.kinematics import (
     fk_numpy,
     link_frames_nb,
 )
+from cdmp.robots.panda.speeds import _disp, _lasts, motion_growth_nb, speeds_at_nb
 from cdmp.robots.panda.spheres import pairs, spheres
 from cdmp.robots.urdf import spheres_from_urdf
 
@@ -287,12 +288,16 @@ TABLE_SLACK = 1e-5
 
 
 @nb.njit(cache=True)
-def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, prs, prs_start,
+def _certified_step(q, dq, sp, chain, kin, s_link, s_local, link_ball, prs, prs_start,
                     scene, margin, tabs, frames, w, lb, cap, tau, env_flag, self_flag):  # fmt: skip
     """How far a straight motion may go from ``q`` along ``dq`` (as a share of ``dq``) with
     every sphere certainly clear: a sphere ``k`` moves at most ``speed[k]`` per unit of the
-    motion (:attr:`PandaModel.reach`), so a clearance ``c`` lasts ``c / speed[k]``; a pair of
-    spheres closes at most at the sum of their speeds. ``-1.0`` when a sphere touches the
+    motion in any configuration (:attr:`PandaModel.reach`), and at most at a speed taken at
+    ``q`` that grows along the motion (:mod:`cdmp.robots.panda.speeds`); a clearance ``c``
+    lasts as long as either bound allows (:func:`~cdmp.robots.panda.speeds._lasts`); a pair
+    of spheres closes at most at the sum of their speeds. ``sp``: ``(speed, link_speed, v0,
+    link_v0, link_m0, v1, v1_r, link_v1, turn)``, all but ``v0``, ``link_v0`` and
+    ``link_m0`` (written here) per motion (:func:`_speeds`). ``-1.0`` when a sphere touches the
     scene or an unsettled self pair overlaps. A link with ``link_speed`` 0 (the motion does
     not move it) is skipped: the caller settles it at the ends. Link pairs with a distance
     table (``tabs``; none: ``tab_id`` all -1) use the table's certified distance and reach
@@ -309,7 +314,9 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
     if collect:
         env_flag[:, :] = False
         self_flag[:] = False
+    speed, link_speed, v0, link_v0, link_m0, v1, v1_r, link_v1, turn = sp
     _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, frames, w)
+    speeds_at_nb(frames, w, dq, kin, s_link, s_local, chain, turn, v0, link_v0, link_m0)
     ds = cap
     n_obs = bound.shape[0]
     k0 = 0
@@ -318,10 +325,11 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
         k1 = _link_end(s_link, k0, li)
         if k1 == k0:
             continue
+        lg, l0, l1 = link_speed[li], link_v0[li], link_v1[li]
         for o in range(n_obs):
             dx, dy, dz = cx - bound[o, 0], cy - bound[o, 1], cz - bound[o, 2]
             c = np.sqrt(dx * dx + dy * dy + dz * dz) - link_ball[li, 3] - bound[o, 3] - margin
-            if c > 0.0 and c >= ds * link_speed[li]:
+            if c > 0.0 and c >= _disp(lg, l0, l1, ds):
                 continue  # the whole link stays clear of this obstacle's ball
             if link_speed[li] == 0.0:
                 continue  # a link this motion does not move: its ends settle it
@@ -329,15 +337,16 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
                 r = s_local[k, 3] + margin
                 ex, ey, ez = w[k, 0] - bound[o, 0], w[k, 1] - bound[o, 1], w[k, 2] - bound[o, 2]
                 c = np.sqrt(ex * ex + ey * ey + ez * ez) - r - bound[o, 3]
-                if c <= tau or c < ds * speed[k]:
+                sg, s0, s1 = speed[k], v0[k], v1[k]
+                if c <= tau or c < _disp(sg, s0, s1, ds):
                     c = obstacle_sdf(o, cub, cyl, sph, w[k, 0], w[k, 1], w[k, 2]) - r
                     if collect and c < tau:
                         env_flag[li, o] = True
                         break
                     if c <= 0.0:
                         return -1.0
-                if c < ds * speed[k]:
-                    ds = c / speed[k]
+                if c < _disp(sg, s0, s1, ds):
+                    ds = _lasts(c, sg, s0, s1)
         k0 = k1
     for g in range(prs_start.shape[0] - 1):
         p0 = prs_start[g]
@@ -369,7 +378,11 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
                 continue  # else the spheres decide
         dx, dy, dz = lb[la, 0] - lb[lb_, 0], lb[la, 1] - lb[lb_, 1], lb[la, 2] - lb[lb_, 2]
         c = np.sqrt(dx * dx + dy * dy + dz * dz) - link_ball[la, 3] - link_ball[lb_, 3]
-        if c > 0.0 and c >= ds * (link_speed[la] + link_speed[lb_]):
+        # two points close at most at the sum of their speeds (and of each bound: the sum
+        # of two lesser bounds is at most the lesser of their sums)
+        lg, l0, l1 = (link_speed[la] + link_speed[lb_], link_v0[la] + link_v0[lb_],
+                      link_v1[la] + link_v1[lb_])  # fmt: skip
+        if c > 0.0 and c >= _disp(lg, l0, l1, ds):
             continue
         if link_speed[la] + link_speed[lb_] == 0.0:
             continue
@@ -382,54 +395,77 @@ def _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, p
                 break
             if c <= 0.0:
                 return -1.0
-            v = speed[a] + speed[b]
-            if c < ds * v:
-                ds = c / v
+            vg, va, vb = speed[a] + speed[b], v0[a] + v0[b], v1[a] + v1[b]
+            if c < _disp(vg, va, vb, ds):
+                ds = _lasts(c, vg, va, vb)
     return ds
 
 
 @nb.njit(cache=True)
-def _speeds(dq, reach, s_link, n_links, static_ends, speed, link_speed):
-    """Each sphere's and each link's speed bound along ``dq`` (written in place)."""
+def _speeds(dq, reach, growth, kin, s_link, n_links, static_ends, sp):
+    """What :func:`_certified_step`'s ``sp`` holds per motion ``dq``, written in place: each
+    sphere's and each link's speed bound in any configuration, and how fast the speed
+    taken at a state can grow (``growth``: :attr:`PandaModel.chain_reach`)."""
+    speed, link_speed, v0, link_v0, link_m0, v1, v1_r, link_v1, turn = sp
+    chain, below, below_r = growth
+    motion_growth_nb(dq, kin, chain, below, below_r, v1, v1_r, turn)
     link_speed[:] = 0.0
+    link_v1[:] = 0.0
     for k in range(s_link.shape[0]):
         v = 0.0
         for j in range(dq.shape[0]):
             v += reach[k, j] * abs(dq[j])
         speed[k] = v if static_ends else max(v, 1e-12)
         link_speed[s_link[k]] = max(link_speed[s_link[k]], speed[k])
+        link_v1[s_link[k]] = max(link_v1[s_link[k]], v1[k])
     if not static_ends:
         for li in range(n_links):
             link_speed[li] = max(link_speed[li], 1e-12)
 
 
 @nb.njit(cache=True)
+def _speed_arrays(n_s, n_l):
+    """:func:`_certified_step`'s ``sp``, allocated for ``n_s`` spheres on ``n_l`` links."""
+    return (np.empty(n_s), np.zeros(n_l), np.empty(n_s), np.zeros(n_l), np.zeros(n_l),
+            np.empty(n_s), np.empty(n_s), np.zeros(n_l), np.empty(n_s))  # fmt: skip
+
+
+@nb.njit(cache=True)
 def certified_flags_nb(q, dq, cap, kin, s_link, s_local, link_ball, prs, prs_start, scene,
-                       margin, reach, tabs, tau, env_flag, self_flag, frames):  # fmt: skip
+                       margin, reach, growth, tabs, tau, env_flag, self_flag, frames,
+                       link_mesh):  # fmt: skip
     """:func:`_certified_step` at one state ``q (dof,)`` along ``dq``, the pairs within
     ``tau`` left to the caller (flagged in ``env_flag``, ``self_flag``; ``frames (L, 3, 4)``
-    the link frames at ``q``): -> the share of ``dq`` the rest certifies (at most ``cap``)."""
+    the link frames at ``q``; ``link_mesh (2, L)``: how fast every point of a link's spheres
+    moves at ``q``, and how fast that can grow per unit of the motion, for the caller's
+    bound on the meshes they cover): -> the share of ``dq`` the rest certifies (at most
+    ``cap``)."""
     n_links = kin[0].shape[0]
-    speed = np.empty(s_link.shape[0])
-    link_speed = np.zeros(n_links)
-    _speeds(dq, reach, s_link, n_links, True, speed, link_speed)
+    sp = _speed_arrays(s_link.shape[0], n_links)
+    _speeds(dq, reach, growth, kin, s_link, n_links, True, sp)
     w = np.empty((s_link.shape[0], 3))
     lb = np.empty((n_links, 3))
-    return _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball, prs,
-                           prs_start, scene, margin, tabs, frames, w, lb, cap, tau, env_flag,
-                           self_flag)  # fmt: skip
+    ds = _certified_step(q, dq, sp, growth[0], kin, s_link, s_local, link_ball, prs, prs_start,
+                         scene, margin, tabs, frames, w, lb, cap, tau, env_flag,
+                         self_flag)  # fmt: skip
+    link_mesh[0, :] = sp[4]
+    link_mesh[1, :] = 0.0
+    for k in range(s_link.shape[0]):
+        link_mesh[1, s_link[k]] = max(link_mesh[1, s_link[k]], sp[6][k])
+    return ds
 
 
 @nb.njit(cache=True)
 def certified_reach_nb(qa, qb, s0, min_step, kin, s_link, s_local, link_ball, prs, prs_start,
-                       scene, lo, hi, margin, reach, tabs, static_ends):  # fmt: skip
+                       scene, lo, hi, margin, reach, growth, tabs, static_ends):  # fmt: skip
     """Straight motions ``qa[i] -> qb[i] (N, dof)`` certified free by conservative
     advancement, from the share ``s0[i]`` of each on: from each state the motion advances as
     far as the spheres' clearance certainly lasts (:func:`_certified_step`), so nothing
     between the states it stops at can touch. -> ``(N,)``: the share certified, 1.0 for the
     whole motion, else where it stopped: a sphere touches, or the certified advance fell below
     ``min_step`` rad (largest joint), a graze that close; -1.0 for an end outside the joint
-    limits (the limits are a box: a segment between ends inside stays inside).
+    limits (the limits are a box: a segment between ends inside stays inside). ``reach``,
+    ``growth``: :attr:`PandaModel.reach`, :attr:`PandaModel.chain_reach` (the speed bounds).
     ``static_ends``: the ends are known valid (checked exactly by the caller), so what the
     motion does not move (a static link against the scene, two static links) is skipped."""
     origin = kin[0]
@@ -438,8 +474,7 @@ def certified_reach_nb(qa, qb, s0, min_step, kin, s_link, s_local, link_ball, pr
     frames = np.empty((origin.shape[0], 3, 4))
     w = np.empty((s_link.shape[0], 3))
     lb = np.empty((origin.shape[0], 3))
-    speed = np.empty(s_link.shape[0])
-    link_speed = np.zeros(origin.shape[0])
+    sp = _speed_arrays(s_link.shape[0], origin.shape[0])
     q = np.empty(dof)
     dq = np.empty(dof)
     no_env = np.zeros((1, 1), dtype=np.bool_)
@@ -455,13 +490,13 @@ def certified_reach_nb(qa, qb, s0, min_step, kin, s_link, s_local, link_ball, pr
         if not inside:
             out[i] = -1.0
             continue
-        _speeds(dq, reach, s_link, origin.shape[0], static_ends, speed, link_speed)
+        _speeds(dq, reach, growth, kin, s_link, origin.shape[0], static_ends, sp)
         floor = min_step / d if d > 0.0 else 1.0
         s = s0[i]
         while True:
             for j in range(dof):
                 q[j] = qa[i, j] + s * dq[j]
-            ds = _certified_step(q, dq, speed, link_speed, kin, s_link, s_local, link_ball,
+            ds = _certified_step(q, dq, sp, growth[0], kin, s_link, s_local, link_ball,
                                  prs, prs_start, scene, margin, tabs, frames, w, lb, 1.0 - s,
                                  0.0, no_env, no_self)  # fmt: skip
             if ds >= 1.0 - s:
@@ -933,7 +968,7 @@ class PandaModel:
     @functools.cached_property
     def chain_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What a speed bound taken at the current state needs (conservative advancement,
-        :func:`cdmp.learned.cloud_kernels.local_speeds_nb`): ``(chain (S, C), below (S, C,
+        :mod:`cdmp.robots.panda.speeds`): ``(chain (S, C), below (S, C,
         dof), below_r (S, C, dof))``, :meth:`_walk`'s of the centres and of every point of
         the spheres."""
         _, _, chain, below = self._walk(0.0)

@@ -20,6 +20,7 @@ from cdmp.robots.panda.collision import (
     states_valid_nb,
 )
 from cdmp.robots.panda.kinematics import DEFAULT_DESCRIPTION
+from cdmp.robots.panda.speeds import _lasts
 from cdmp.types import Obstacle
 
 MOTION_RESOLUTION = 0.02  # rad, max joint step between checked states of a sampled motion
@@ -74,7 +75,7 @@ class PandaChecker:
         tabs = m.table_arrays if tables else m.no_tables
         return (CERTIFIED_MIN_STEP, m.kinematics(), m.s_link, m.s_local, m.link_ball, prs, start,
                 (s.cuboids, s.cylinders, s.spheres, s.balls), m.lower, m.upper, self.margin,
-                m.reach, tabs)  # fmt: skip
+                m.reach, m.chain_reach, tabs)  # fmt: skip
 
     def motions_valid(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         """Straight motions ``qa[i] -> qb[i] (N, 7)`` -> ``(N,)``: certified free by the
@@ -153,6 +154,7 @@ class ConfirmedChecker:
         # the certified march's flags: link-obstacle pairs, self pair groups
         self._flags = (np.zeros((len(m.origin), max(sc.n_obstacles, 1)), dtype=np.bool_),
                        np.zeros(max(len(m.pairs_start) - 1, 1), dtype=np.bool_))  # fmt: skip
+        self._link_mesh = np.zeros((2, len(m.origin)))
 
     def _resolve_args(self):
         m = self.model
@@ -239,6 +241,7 @@ class ConfirmedChecker:
         floor = CERTIFIED_MIN_STEP / np.maximum(np.abs(qb - qa).max(axis=1), 1e-12)
         s = np.zeros(len(qa))
         active = np.nonzero(ok)[0]
+        known: dict[int, dict] = {}  # per motion: the exact certificates still standing
         while len(active):
             r = certified_reach_nb(qa[active], qb[active], s[active], *args, True)
             ok[active[r < 0.0]] = False
@@ -246,7 +249,7 @@ class ConfirmedChecker:
             more = []
             for i, at in zip(active[stuck], r[stuck]):
                 q = (1.0 - at) * qa[i] + at * qb[i]
-                ds = self._exact_step(q, qb[i] - qa[i], 1.0 - at)
+                ds = self._exact_step(q, qb[i] - qa[i], 1.0 - at, at, known.setdefault(i, {}))
                 if ds >= 1.0 - at:
                     continue
                 if ds < floor[i]:  # touching, or a graze too close to certify
@@ -257,44 +260,67 @@ class ConfirmedChecker:
             active = np.array(more, dtype=np.int64)
         return ok
 
-    def _exact_step(self, q: np.ndarray, dq: np.ndarray, cap: float) -> float:
+    def _exact_step(self, q: np.ndarray, dq: np.ndarray, cap: float, at: float = 0.0,
+                    known: dict | None = None) -> float:  # fmt: skip
         """The share of ``dq`` certified free from ``q`` (at most ``cap``): the spheres bound
         what is farther than :data:`EXACT_TAU`, the meshes' exact distances the rest (a link's
-        mesh points move at most ``link_reach @ |dq|``; two links close at most at the speeds
-        of the joints that move one but not the other). -1 when they touch."""
+        mesh points move at most ``link_reach @ |dq|``, and at most at the speed of the
+        spheres that cover them taken at ``q``; two links close at most at the speeds of the
+        joints that move one but not the other, or at the sum of theirs). -1 when they touch.
+
+        ``q`` is the share ``at`` of the motion; ``known`` (pair -> share) holds how far
+        along the same motion each pair's exact distance, taken at an earlier step, still
+        certifies it: a pair whose certificate outlasts the step is not measured again
+        (written here)."""
+        known = {} if known is None else known
         m, sp = self.model, self.spheres
         sc = sp.scene
         prs, start = sp._pairs()
         env, grp = self._flags  # written by the kernel
+        m0, m1 = self._link_mesh  # written by the kernel
         ds = certified_flags_nb(
             np.ascontiguousarray(q), np.ascontiguousarray(dq), cap, m.kinematics(), m.s_link,
             m.s_local, m.link_ball, prs, start, (sc.cuboids, sc.cylinders, sc.spheres, sc.balls),
-            self.margin, m.reach, m.table_arrays, EXACT_TAU, env, grp, self._frames,
+            self.margin, m.reach, m.chain_reach, m.table_arrays, EXACT_TAU, env, grp,
+            self._frames, self._link_mesh,
         )  # fmt: skip
         if ds < 0.0:
             return -1.0
         links, obs = np.nonzero(env[:, : sc.n_obstacles])
         pairs = sorted({(int(m.s_link[prs[start[g], 0]]), int(m.s_link[prs[start[g], 1]]))
                         for g in np.nonzero(grp)[0]})  # fmt: skip
-        if not len(links) and not pairs:
+        # what an earlier exact distance still certifies past this step is not measured again
+        # (ds only shrinks below, so a pair passed over here still lasts the final step)
+        env_pairs = [(int(la), int(o)) for la, o in zip(links, obs)
+                     if known.get((int(la), int(o)), -1.0) < at + ds]  # fmt: skip
+        pairs = [pr for pr in pairs if known.get(("self", *pr), -1.0) < at + ds]
+        if not env_pairs and not pairs:
             return ds
-        self.mesh.place(self._frames, set(links.tolist()) | {lk for pr in pairs for lk in pr})
+        self.mesh.place(
+            self._frames, {la for la, _ in env_pairs} | {lk for pr in pairs for lk in pr}
+        )
+        # a mesh point moves at most as fast as the spheres that cover it: in any configuration
+        # (link_reach), and at the speed taken at q that grows along the motion (m0, m1)
         speed = m.link_reach * np.abs(dq)  # (L, dof): per joint
-        for la, o in zip(links, obs):
-            d = self.mesh.link_distance(int(la), int(o)) - self.margin
-            v = speed[la].sum()
+        for la, o in env_pairs:
+            d = self.mesh.link_distance(la, o) - self.margin
+            v, v0, v1 = speed[la].sum(), m0[la], m1[la]
             if d <= 0.0:
                 return -1.0
-            if v > 0 and d < ds * v:
-                ds = d / v
+            lasts = _lasts(d, v, v0, v1) if v > 0 else np.inf
+            known[(la, o)] = at + lasts
+            ds = min(ds, lasts)
         for la, lb in pairs:
             d = self.mesh.links_distance(la, lb)
             if d <= 0.0:
                 return -1.0
             a, b = m.link_reach[la] > 0, m.link_reach[lb] > 0
+            # the joints that move one link but not the other, or both links' own speeds
             v = speed[la][a & ~b].sum() + speed[lb][b & ~a].sum()
-            if v > 0 and d < ds * v:
-                ds = d / v
+            v0, v1 = m0[la] + m0[lb], m1[la] + m1[lb]
+            lasts = _lasts(d, v, v0, v1) if v > 0 else np.inf
+            known[("self", la, lb)] = at + lasts
+            ds = min(ds, lasts)
         return ds
 
     def for_search(self) -> ConfirmedChecker:
