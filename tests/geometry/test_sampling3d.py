@@ -119,3 +119,26 @@ def test_every_surface_point_lies_in_a_grid_point_s_patch(shape):
     assert (in_cell | near).all(), shape.type
     if shape.type == "cuboid":  # its faces' cells alone cover it
         assert in_cell.all() and not rest.any() and (pat.kind == COVERED).any()
+
+
+def test_the_cuboid_kernel_makes_the_reference_grid():
+    """A cuboid's grid from the kernel (``_cuboid_grid_nb``) equals the numpy reference's
+    (``_surface_grid_np``), point by point in the same order, with the same patches, on
+    random sizes, rotations and spacings, thin boxes and a spacing wider than a side
+    included."""
+    from cdmp.geometry.sampling3d import _surface_grid, _surface_grid_np
+    from cdmp.geometry.shapes3d import quat_to_matrix
+
+    g = np.random.default_rng(8)
+    for _ in range(30):
+        size = g.uniform(0.005, 1.2, 3)
+        q = g.normal(size=4)
+        box = Cuboid(tuple(g.uniform(-1, 1, 3)), tuple(size), tuple(q / np.linalg.norm(q)))
+        spacing = g.choice([0.01, 0.02, 0.05, 0.3])
+        pts, pat = _surface_grid(box, spacing)
+        ref, rpat = _surface_grid_np(box, spacing, quat_to_matrix(box.quaternion))
+        assert pts.shape == ref.shape and len(pat) == len(rpat)
+        np.testing.assert_allclose(pts, ref, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(pat.kind, rpat.kind)
+        for k in ("normal", "axes", "half"):
+            np.testing.assert_allclose(getattr(pat, k), getattr(rpat, k), rtol=0, atol=1e-12)

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from cdmp.geometry.shapes3d import quat_to_matrix
@@ -108,6 +109,20 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
         unit = np.concatenate(pts)
         return np.asarray(o.center) + o.radius * unit, SurfacePatches.of(unit, PLAIN)
     r = quat_to_matrix(o.quaternion)
+    if isinstance(o, Cuboid):  # most of a scene: one kernel (the reference below, tested)
+        pts, normal, kind, axes, half = _cuboid_grid_nb(
+            np.asarray(o.size, dtype=np.float64), float(spacing), r,
+            np.asarray(o.center, dtype=np.float64),
+        )  # fmt: skip
+        return pts, SurfacePatches(normal, kind, axes, half)
+    return _surface_grid_np(o, spacing, r)
+
+
+def _surface_grid_np(
+    o: Obstacle, spacing: float, r: np.ndarray
+) -> tuple[np.ndarray, SurfacePatches]:
+    """:func:`_surface_grid` of a cuboid or a cylinder in numpy (rotation ``r (3, 3)``): for
+    a cuboid, the reference of :func:`_cuboid_grid_nb`."""
     loc, parts = [], []
     if isinstance(o, Cuboid):
         size = np.asarray(o.size, dtype=np.float64)
@@ -166,13 +181,79 @@ def _surface_grid(o: Obstacle, spacing: float) -> tuple[np.ndarray, SurfacePatch
             faces = np.stack([side_n, np.tile(up, (n_rim, 1))], axis=1)
             parts.append(SurfacePatches.of((side_n + up) / np.sqrt(2.0), WEDGE, faces))
     pt = SurfacePatches.concat(parts)
-    out = SurfacePatches(pt.normal @ r.T, pt.kind, pt.axes @ r.T, pt.half)
+    # (M, 2, 3) rotated as (2M, 3) rows: one matrix product, not M small ones (7x faster)
+    axes = (pt.axes.reshape(-1, 3) @ r.T).reshape(pt.axes.shape)
+    out = SurfacePatches(pt.normal @ r.T, pt.kind, axes, pt.half)
     return np.concatenate(loc) @ r.T + np.asarray(o.center), out
 
 
 def _cells(a: float, spacing: float) -> int:
     """How many cells :func:`_grid` puts along a side of length ``a``."""
     return max(1, int(np.ceil(a / spacing)))
+
+
+@nb.njit(cache=True)
+def _cuboid_grid_nb(size, spacing, r, center):
+    """A cuboid's surface grid as :func:`_surface_grid_np` makes it, in one pass (the same
+    points in the same order): each face's cells (the face at +size/2, then at -size/2,
+    for the axes x, y, z), then the 12 edges corner to corner (for each axis, the four
+    signs of the other two), rotated by ``r (3, 3)`` and placed at ``center (3,)`` ->
+    ``(points (M, 3), normal (M, 3), kind (M,), axes (M, 2, 3), half (M, 2))``."""
+    cells = np.empty(3, dtype=np.int64)
+    for k in range(3):
+        cells[k] = max(1, int(np.ceil(size[k] / spacing)))
+    faces = ((1, 2), (0, 2), (0, 1))
+    m = 0
+    for axis in range(3):
+        m += 2 * cells[faces[axis][0]] * cells[faces[axis][1]]
+    for axis in range(3):
+        m += 4 * (cells[axis] + 1)
+    loc = np.zeros((m, 3))
+    nrm = np.zeros((m, 3))
+    kind = np.empty(m, dtype=np.int64)
+    ax = np.zeros((m, 2, 3))
+    half = np.zeros((m, 2))
+    i = 0
+    for axis in range(3):
+        u, v = faces[axis]
+        na, nb_ = cells[u], cells[v]
+        hu, hv = size[u] / (2 * na), size[v] / (2 * nb_)
+        for side in (1.0, -1.0):
+            for a in range(na):
+                x = (a + 0.5) / na * size[u] - size[u] / 2
+                for b in range(nb_):
+                    loc[i, u] = x
+                    loc[i, v] = (b + 0.5) / nb_ * size[v] - size[v] / 2
+                    loc[i, axis] = side * size[axis] / 2
+                    nrm[i, axis] = side
+                    kind[i] = CELL
+                    ax[i, 0, u], ax[i, 1, v] = 1.0, 1.0
+                    half[i, 0], half[i, 1] = hu, hv
+                    i += 1
+    for axis in range(3):
+        u = 1 if axis == 0 else 0
+        v = 1 if axis == 2 else 2
+        t = np.linspace(-1.0, 1.0, cells[axis] + 1)
+        for su in (1.0, -1.0):
+            for sv in (1.0, -1.0):
+                for k in range(t.shape[0]):
+                    loc[i, axis] = t[k] * (size[axis] / 2)
+                    loc[i, u], loc[i, v] = su * (size[u] / 2), sv * (size[v] / 2)
+                    nrm[i, u], nrm[i, v] = su / np.sqrt(2.0), sv / np.sqrt(2.0)
+                    kind[i] = COVERED
+                    i += 1
+    pts = np.empty((m, 3))
+    normal = np.empty((m, 3))
+    axes = np.empty((m, 2, 3))
+    for i in range(m):
+        for j in range(3):
+            pts[i, j] = (loc[i, 0] * r[j, 0] + loc[i, 1] * r[j, 1] + loc[i, 2] * r[j, 2]
+                         + center[j])  # fmt: skip
+            normal[i, j] = nrm[i, 0] * r[j, 0] + nrm[i, 1] * r[j, 1] + nrm[i, 2] * r[j, 2]
+            for e in range(2):
+                axes[i, e, j] = (ax[i, e, 0] * r[j, 0] + ax[i, e, 1] * r[j, 1]
+                                 + ax[i, e, 2] * r[j, 2])  # fmt: skip
+    return pts, normal, kind, axes, half
 
 
 def surface_grid(obstacles: Sequence[Obstacle], spacing: float) -> np.ndarray:
