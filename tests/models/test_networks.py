@@ -52,3 +52,24 @@ def test_fps_and_ball_query():
 def test_denoiser_config_validation():
     with pytest.raises(ValueError):
         DenoiserConfig(obs="radar")
+
+
+def test_the_fps_kernel_picks_the_reference_points():
+    """Farthest-point sampling on the CPU (one numba kernel) picks the indices the tensor
+    reference picks, in order, in float32 and float64, from index 0 and from a random first
+    point, and on clouds with repeated points (ties go to the first)."""
+    from cdmp.models.encoders import _fps_torch
+
+    g = torch.Generator().manual_seed(3)
+    for dtype in (torch.float32, torch.float64):
+        for n, m, c in ((6144, 256, 3), (256, 64, 3), (500, 40, 2)):
+            xyz = torch.rand(2, n, c, generator=g, dtype=dtype)
+            xyz[:, n // 2 :] = xyz[:, : n - n // 2]  # every point twice
+            for gen in (None, torch.Generator().manual_seed(5)):
+                got = farthest_point_sample(xyz, m, gen)
+                again = torch.Generator().manual_seed(5)
+                far = (torch.zeros(2, dtype=torch.long) if gen is None
+                       else torch.randint(0, n, (2,), generator=again))  # fmt: skip
+                want = _fps_torch(xyz, m, torch.zeros(2, m, dtype=torch.long),
+                                  torch.full((2, n), float("inf"), dtype=dtype), far)  # fmt: skip
+                torch.testing.assert_close(got, want, rtol=0, atol=0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numba as nb
+import numpy as np
 import torch
 from torch import nn
 
@@ -57,12 +59,49 @@ def farthest_point_sample(
         far = torch.zeros(b, dtype=torch.long, device=xyz.device)
     else:
         far = torch.randint(0, n, (b,), generator=generator).to(xyz.device)
-    ar = torch.arange(b, device=xyz.device)
+    if xyz.device.type == "cpu" and m > 0:  # one kernel, not m rounds of tensor operations
+        x = np.ascontiguousarray(xyz.detach().numpy())
+        return torch.from_numpy(_fps_nb(x, m, far.numpy().astype(np.int64)))
+    return _fps_torch(xyz, m, idx, dist, far)
+
+
+def _fps_torch(xyz, m, idx, dist, far) -> torch.Tensor:
+    """:func:`farthest_point_sample` in tensor operations (any device; the CPU kernel's
+    reference), from the first points ``far (B,)``."""
+    ar = torch.arange(xyz.shape[0], device=xyz.device)
     for i in range(m):
         idx[:, i] = far
         d = ((xyz - xyz[ar, far][:, None]) ** 2).sum(-1)
         dist = torch.minimum(dist, d)
         far = dist.argmax(-1)
+    return idx
+
+
+@nb.njit(cache=True)
+def _fps_nb(xyz, m, first):
+    """Farthest-point sampling of ``xyz (B, N, C)`` from ``first (B,)`` -> ``(B, m)`` int64:
+    :func:`_fps_torch`'s indices (the squared distances summed in the same order and in the
+    points' own precision, the first of equal maxima)."""
+    b, n, c = xyz.shape
+    idx = np.zeros((b, m), np.int64)
+    dist = np.empty(n, xyz.dtype)
+    zero = xyz[0, 0, 0] - xyz[0, 0, 0]  # 0 in the points' precision
+    for k in range(b):
+        dist[:] = np.inf
+        far = first[k]
+        for i in range(m):
+            idx[k, i] = far
+            best, arg = -1.0, 0
+            for p in range(n):
+                d = zero
+                for a in range(c):
+                    t = xyz[k, p, a] - xyz[k, far, a]
+                    d += t * t
+                if d < dist[p]:
+                    dist[p] = d
+                if dist[p] > best:
+                    best, arg = dist[p], p
+            far = arg
     return idx
 
 
