@@ -70,6 +70,5 @@ def test_the_fps_kernel_picks_the_reference_points():
                 again = torch.Generator().manual_seed(5)
                 far = (torch.zeros(2, dtype=torch.long) if gen is None
                        else torch.randint(0, n, (2,), generator=again))  # fmt: skip
-                want = _fps_torch(xyz, m, torch.zeros(2, m, dtype=torch.long),
-                                  torch.full((2, n), float("inf"), dtype=dtype), far)  # fmt: skip
+                want = _fps_torch(xyz, m, far)
                 torch.testing.assert_close(got, want, rtol=0, atol=0)

@@ -53,8 +53,6 @@ def farthest_point_sample(
     """Indices ``(B, m)`` of ``m`` points of ``xyz (B, N, C)`` spread by farthest-point
     sampling; the first point is random (from ``generator``) or index 0 when none is given."""
     b, n, _ = xyz.shape
-    idx = torch.zeros(b, m, dtype=torch.long, device=xyz.device)
-    dist = torch.full((b, n), float("inf"), device=xyz.device)
     if generator is None:
         far = torch.zeros(b, dtype=torch.long, device=xyz.device)
     else:
@@ -62,13 +60,16 @@ def farthest_point_sample(
     if xyz.device.type == "cpu" and m > 0:  # one kernel, not m rounds of tensor operations
         x = np.ascontiguousarray(xyz.detach().numpy())
         return torch.from_numpy(_fps_nb(x, m, far.numpy().astype(np.int64)))
-    return _fps_torch(xyz, m, idx, dist, far)
+    return _fps_torch(xyz, m, far)
 
 
-def _fps_torch(xyz, m, idx, dist, far) -> torch.Tensor:
+def _fps_torch(xyz: torch.Tensor, m: int, far: torch.Tensor) -> torch.Tensor:
     """:func:`farthest_point_sample` in tensor operations (any device; the CPU kernel's
     reference), from the first points ``far (B,)``."""
-    ar = torch.arange(xyz.shape[0], device=xyz.device)
+    b, n, _ = xyz.shape
+    idx = torch.zeros(b, m, dtype=torch.long, device=xyz.device)
+    dist = torch.full((b, n), float("inf"), device=xyz.device)
+    ar = torch.arange(b, device=xyz.device)
     for i in range(m):
         idx[:, i] = far
         d = ((xyz - xyz[ar, far][:, None]) ** 2).sum(-1)
