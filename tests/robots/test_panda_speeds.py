@@ -1,8 +1,9 @@
 import numpy as np
 
+from cdmp.learned.cloud_kernels import local_speeds_nb
 from cdmp.robots.panda.kinematics import link_frames_nb
 from cdmp.robots.panda.robot import Panda
-from cdmp.robots.panda.speeds import _disp, _lasts, local_speeds_nb, motion_growth_nb
+from cdmp.robots.panda.speeds import _disp, _lasts, motion_growth_nb
 
 
 def test_lasts_inverts_disp():

@@ -32,7 +32,7 @@ from cdmp.robots.panda.collision import (
     resolve_nb,
 )
 from cdmp.robots.panda.kinematics import link_frames_nb
-from cdmp.robots.panda.speeds import _disp, _lasts, local_speeds_nb, motion_growth_nb
+from cdmp.robots.panda.speeds import _disp, _lasts, motion_growth_nb, speeds_at_nb
 
 
 @dataclass(frozen=True)
@@ -769,6 +769,17 @@ def _clear_on(qa, dq, t, q, args) -> bool:
 # m: the most a mesh certificate is asked to prove in one step of an advancement (a larger
 # one visits more points and triangles for a step that near contact is short anyway)
 MESH_LOOK = 0.01
+
+
+@nb.njit(cache=True)
+def local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, centres, v0, link_v0,
+                    link_m0):  # fmt: skip
+    """:func:`~cdmp.robots.panda.speeds.speeds_at_nb` at ``q (dof,)``, placing ``frames``
+    and the spheres' ``centres (S, 3)`` there first."""
+    origin, parent, joint, kind, axis, scale, offset = kin
+    _sphere_centres(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
+                    frames, centres)  # fmt: skip
+    speeds_at_nb(frames, centres, dq, kin, s_link, s_local, chain, turn, v0, link_v0, link_m0)
 
 
 @nb.njit(cache=True)

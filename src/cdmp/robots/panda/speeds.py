@@ -23,7 +23,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from cdmp.robots.panda.kinematics import joint_axis_nb, link_frames_nb
+from cdmp.robots.panda.kinematics import joint_axis_nb
 
 
 @nb.njit(cache=True, inline="always")
@@ -110,17 +110,3 @@ def speeds_at_nb(frames, centres, dq, kin, s_link, s_local, chain, turn, v0, lin
         v0[k] = v
         link_v0[li] = max(link_v0[li], v)
         link_m0[li] = max(link_m0[li], v + s_local[k, 3] * turn[k])
-
-
-@nb.njit(cache=True)
-def local_speeds_nb(q, dq, kin, s_link, s_local, chain, turn, frames, centres, v0, link_v0,
-                    link_m0):  # fmt: skip
-    """:func:`speeds_at_nb` at ``q (dof,)``, placing ``frames`` and ``centres`` there first."""
-    origin, parent, joint, kind, axis, scale, offset = kin
-    link_frames_nb(q, origin, parent, joint, kind, axis, scale, offset, frames)
-    for k in range(s_link.shape[0]):
-        f = frames[s_link[k]]
-        x, y, z = s_local[k, 0], s_local[k, 1], s_local[k, 2]
-        for i in range(3):
-            centres[k, i] = f[i, 0] * x + f[i, 1] * y + f[i, 2] * z + f[i, 3]
-    speeds_at_nb(frames, centres, dq, kin, s_link, s_local, chain, turn, v0, link_v0, link_m0)
