@@ -473,24 +473,26 @@ class OMPLExpert:
         ps = og.PathSimplifier(si)
         # past a time budget the path is returned as found (and resampled where asked)
         spent = cfg.iterations is None and time.perf_counter() - t0 > cfg.time_limit
+        valid = [best]  # every version ``truth`` passed, the latest last
         if cfg.simplify and not spent and not shortcut:
             cand = self._shortcut(ps, path, d)
             if path_valid(truth, cand):
                 best = cand
+                valid.append(best)
         if cfg.smooth and not spent:
             ps.smoothBSpline(path, 3)
             cand = self._states(path, d)
             if path_valid(truth, cand):
                 best = cand
+                valid.append(best)
         if cfg.n_states is not None:
-            out = None
-            for cand in (
-                resample_uniform(best, cfg.n_states),
-                resample_keep_vertices(best, cfg.n_states),
-            ):
-                if cand is not None and path_valid(truth, cand):
-                    out = cand
-                    break
+            # the latest version that resamples validly: a smoothed path of more vertices
+            # than n_states keeps none of them, and its chords may graze where its own
+            # motions did not; the version before it may still resample
+            out = next((cand for v in reversed(valid)
+                        for cand in (resample_uniform(v, cfg.n_states),
+                                     resample_keep_vertices(v, cfg.n_states))
+                        if cand is not None and path_valid(truth, cand)), None)  # fmt: skip
             if out is None:
                 info["error"] = "no valid resampling to n_states"
                 return None
