@@ -69,6 +69,20 @@ def _plan_all(problems, robot, num: int, planner) -> list[dict]:
         CloudChecker.motion_fn, CloudChecker._certified = made, certified
 
 
+def replay(cert, certify) -> tuple[int, int, int]:
+    """Each ``(check, batches)`` of ``cert``: its recorded ``(qa, qb, verdicts)`` certified
+    again by ``certify(check, qa, qb)`` -> ``(motions, more, fewer)``: how many motions, and
+    how many more and fewer are certified than recorded."""
+    m = more = fewer = 0
+    for check, batches in cert:
+        for qa, qb, want in batches:
+            got = certify(check, qa, qb)
+            more += int((got & ~want).sum())
+            fewer += int((want & ~got).sum())
+            m += len(qa)
+    return m, more, fewer
+
+
 def main(argv=None) -> None:
     from cdmp.io import atomic_path, load_problems
     from cdmp.planners import make_planner
@@ -115,13 +129,8 @@ def main(argv=None) -> None:
                 differ += fn(qa, qb) != want
                 n += 1
         dt = time.perf_counter() - t0
-        t1, m, more, fewer = time.perf_counter(), 0, 0, 0
-        for check, batches in cert:
-            for qa, qb, want in batches:
-                got = check._certified(qa, qb)
-                more += int((got & ~want).sum())
-                fewer += int((want & ~got).sum())
-                m += len(qa)
+        t1 = time.perf_counter()
+        m, more, fewer = replay(cert, lambda check, qa, qb: check._certified(qa, qb))
         dc = time.perf_counter() - t1
         print(f"sampled: {n} motions ({free} free), {dt:.3f} s, {1e6 * dt / max(n, 1):.1f} us a "
               f"motion, {differ} verdicts differ | certified: {m} motions, {dc:.3f} s, "

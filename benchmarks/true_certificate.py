@@ -58,6 +58,8 @@ def _record(problems, robot, num: int, planner) -> list[list]:
 
 
 def main(argv=None) -> None:
+    from search_motions import replay  # benchmarks/, beside this script
+
     from cdmp.io import atomic_path, load_problems
     from cdmp.planners import make_planner
     from cdmp.planning import PlannerOptions
@@ -89,13 +91,8 @@ def main(argv=None) -> None:
         if batches:
             c.motions_valid(batches[0][0][:1], batches[0][1][:1])
     for _ in range(3):
-        t0, m, more, fewer = time.perf_counter(), 0, 0, 0
-        for check, batches in zip(checks, per):
-            for qa, qb, want in batches:
-                got = check.motions_valid(qa, qb)
-                more += int((got & ~want).sum())
-                fewer += int((want & ~got).sum())
-                m += len(qa)
+        t0 = time.perf_counter()
+        m, more, fewer = replay(zip(checks, per), lambda check, qa, qb: check.motions_valid(qa, qb))
         dt = time.perf_counter() - t0
         print(f"certified: {m} motions, {dt:.3f} s, {1e6 * dt / max(m, 1):.0f} us a motion, "
               f"{more} more and {fewer} fewer certified than recorded")  # fmt: skip
