@@ -44,6 +44,26 @@ def test_arm_cost_matches_torch(panda, signed):
     np.testing.assert_allclose(b.grad.numpy(), a.grad.numpy(), atol=2e-3 * scale)
 
 
+@pytest.mark.parametrize("n", [1, 31, 64, 389])
+def test_the_threads_give_the_one_thread_figures_to_the_bit(panda, n):
+    """The parallel kernel (configurations shared out by thread) against the serial one,
+    for fewer configurations than a thread takes and for uneven shares."""
+    from cdmp.cascade.refine import _self_pairs
+    from cdmp.cascade.refine_nb import ArmCost
+
+    rng = np.random.default_rng(n)
+    field = _field(rng, True)
+    lo, hi = np.asarray(panda.lower), np.asarray(panda.upper)
+    q = rng.uniform(lo, hi, (n, 7))
+    near = max(1, n // 2)  # half of them near the wall
+    q[:near] = 0.5 * q[:near] + 0.5 * np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.8, 0.8])
+    one = ArmCost(field, panda, 0.05, _self_pairs(panda), parallel=False).numpy(q, 0.005)
+    many = ArmCost(field, panda, 0.05, _self_pairs(panda), parallel=True).numpy(q, 0.005)
+    assert (one[0] > 0).any()  # some configuration is charged
+    for a, b in zip(one, many):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_self_pairs_match_torch(panda):
     """Random configurations, no obstacle: what is charged is the watched self pairs that
     come within the kept gap."""

@@ -108,8 +108,9 @@ class CascadePlanner:
     def _warm_up(self, robot, path) -> None:
         """One plan of a made-up problem (:func:`warm_up_problem`), with no time budget, by a
         sibling planner that samples a single candidate with one denoising step per level
-        (so that its draws fail and every step runs: refinement, repair, re-planning, the
-        fallback; a model trained well enough solves the problem with its own steps),
+        (so that its draws fail and every step runs: repair, re-planning, the fallback; a
+        model trained well enough solves the problem with its own steps; refinement, in a
+        planner that refines, runs two steps whether the draw passes or not),
         thrown away: what a process's first plan compiles or loads (numba's kernels, torch's
         first calls, the optimiser's imports, the refinement's field) is paid here, once,
         not out of the first real problem's budget (measured: 2.7-3.3 s for the first 2D
@@ -122,10 +123,14 @@ class CascadePlanner:
             return
         few = {"candidates": 1, "top_candidates": 1, "quick_top_candidates": 0, "attempts": 1,
                "sample_steps": 1, "lower_steps": 1}  # fmt: skip
+        variant = self.variant
+        if variant.refine:  # refinement runs even where the draw passes: a few steps of it
+            few["refine_valid_steps"] = 2
+            variant = dataclasses.replace(variant, refine_valid=True)
         options = dataclasses.replace(
             self.options, time_limit=math.inf, sampling={**self.options.sampling, **few}
         )
-        sibling = CascadePlanner(self.name, self.variant, options)
+        sibling = CascadePlanner(self.name, variant, options)
         # the loaded levels (at ``path``) shared, not read again: this planner's sampling,
         # and the few
         c = self._cascades[path]

@@ -64,7 +64,37 @@ def arm_cost_nb(
     q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, below, values, lo, h,
     margin, pa, pb, gap_kept, cost, grad, clear,
 ):  # fmt: skip
-    """For each configuration ``q (N, dof)``: ``cost[n]`` = sum over spheres of
+    """:func:`_arm_cost_range_nb` over every configuration, in one thread (the reference of
+    :func:`arm_cost_parallel_nb`)."""
+    _arm_cost_range_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local,
+                       below, values, lo, h, margin, pa, pb, gap_kept, cost, grad, clear, 0,
+                       q.shape[0])  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def arm_cost_parallel_nb(
+    q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, below, values, lo, h,
+    margin, pa, pb, gap_kept, cost, grad, clear, parts,
+):  # fmt: skip
+    """:func:`arm_cost_nb`, the configurations split into ``parts`` contiguous shares, one
+    per thread of numba's (each configuration's figures are computed as in one thread, so
+    the result is the same to the bit)."""
+    n = q.shape[0]
+    for c in nb.prange(parts):
+        _arm_cost_range_nb(q, origin, parent, joint, kind, axis, scale, offset, s_link,
+                           s_local, below, values, lo, h, margin, pa, pb, gap_kept, cost, grad,
+                           clear, c * n // parts, (c + 1) * n // parts)  # fmt: skip
+
+
+MIN_PER_THREAD = 32  # configurations a thread is given at least (fewer: not worth a thread)
+
+
+@nb.njit(cache=True)
+def _arm_cost_range_nb(
+    q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, below, values, lo, h,
+    margin, pa, pb, gap_kept, cost, grad, clear, first, stop,
+):  # fmt: skip
+    """For each configuration ``q[first:stop]`` of ``q (N, dof)``: ``cost[n]`` = sum over spheres of
     ``relu(margin - clearance)^2`` (clearance: the field at the centre less the radius) plus,
     over the watched self pairs ``(pa[k], pb[k])``, ``relu(gap_kept - gap)^2``; ``grad
     (N, dof)`` its gradient; ``clear (N, S)`` each sphere's clearance. The chain's arrays as
@@ -78,7 +108,7 @@ def arm_cost_nb(
     gw = np.empty((n_s, 3))
     g3 = np.empty(3)
     idx, t, live = np.empty(3, np.int64), np.empty(3), np.empty(3)
-    for n in range(q.shape[0]):
+    for n in range(first, stop):
         link_frames_nb(q[n], origin, parent, joint, kind, axis, scale, offset, frames)
         c = 0.0
         for s in range(n_s):
@@ -137,7 +167,8 @@ class ArmCost:
     :func:`cdmp.cascade.refine._panda_cost`'s: called on ``q (B, P, dof)`` (a tensor that may
     require gradients) -> ``(cost (B,), clearance (B, P, S))``."""
 
-    def __init__(self, field, robot, margin: float, pairs: np.ndarray):
+    def __init__(self, field, robot, margin: float, pairs: np.ndarray, parallel: bool = True):
+        self.parallel = parallel  # numba's threads share the configurations out (same result)
         m = robot.model
         self.chain = m.chain.arrays()
         parent = self.chain[1]
@@ -166,9 +197,13 @@ class ArmCost:
         cost = np.empty(len(q))
         grad = np.empty_like(q)
         clear = np.empty((len(q), len(self.s_link)))
-        arm_cost_nb(q, *self.chain, self.s_link, self.s_local, self.below, self.values,
-                    self.lo, self.h, self.margin, self.pa, self.pb, gap_kept, cost, grad,
-                    clear)  # fmt: skip
+        args = (q, *self.chain, self.s_link, self.s_local, self.below, self.values, self.lo,
+                self.h, self.margin, self.pa, self.pb, gap_kept, cost, grad, clear)
+        parts = min(nb.get_num_threads(), len(q) // MIN_PER_THREAD) if self.parallel else 1
+        if parts > 1:
+            arm_cost_parallel_nb(*args, parts)
+        else:
+            arm_cost_nb(*args)
         return cost, grad, clear
 
     def __call__(self, q: torch.Tensor, gap_kept: float) -> tuple[torch.Tensor, torch.Tensor]:
