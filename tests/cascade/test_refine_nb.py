@@ -98,6 +98,39 @@ def test_refine_fast_matches_torch(panda):
     np.testing.assert_allclose(fast, slow, atol=1e-3)
 
 
+@pytest.mark.parametrize("between, step_out, respace", [(1, False, False), (2, True, True)])
+def test_the_numba_loop_takes_the_torch_loops_steps(panda, between, step_out, respace):
+    """Three candidates (two bent), the loop's options on and off: the numba loop's iterates
+    are the torch loop's (float64 against float32), the ``done`` test is asked at the same
+    steps and the same plans, and the clock's ``stop`` ends both alike."""
+    rng = np.random.default_rng(6)
+    field = _field(rng, True)
+    a = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.8, 0.8])
+    b = np.array([0.9, 0.5, 0.2, -1.2, 0.1, 1.7, 0.6])
+    tr = (a + np.linspace(0, 1, 25)[:, None] * (b - a))[None].repeat(3, 0)
+    tr[1:, 1:-1] += rng.normal(0, 0.05, tr[1:, 1:-1].shape)
+    cfg = dict(iterations=15, between=between, step_out=step_out, respace=respace,
+               check_every=4)  # fmt: skip
+    asked = {True: [], False: []}
+    out = {}
+    for fast in (False, True):
+        def done(now, fast=fast):
+            asked[fast].append(now.copy())
+            return False
+
+        out[fast] = refine(tr, field, panda, RefineConfig(fast=fast, **cfg), done=done)
+    assert np.abs(out[False] - tr).max() > 0.05  # it moved
+    np.testing.assert_allclose(out[True], out[False], atol=1e-4)
+    np.testing.assert_array_equal(out[True][:, [0, -1]], tr[:, [0, -1]])  # ends as given
+    assert len(asked[True]) == len(asked[False]) == 3  # at steps 4, 8 and 12
+    for x, y in zip(asked[True], asked[False]):
+        np.testing.assert_allclose(x, y, atol=1e-4)
+    # a clock that has run out: neither takes a step (both return the plans as started)
+    cut = {f: refine(tr, field, panda, RefineConfig(fast=f, **cfg), stop=lambda: True)
+           for f in (False, True)}  # fmt: skip
+    np.testing.assert_allclose(cut[True], cut[False], atol=1e-6)
+
+
 def _occupied(rng, shape, n):
     occ = np.zeros(shape, bool)
     occ[tuple(rng.integers(0, shape, (n, 3)).T)] = True

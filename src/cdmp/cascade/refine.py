@@ -40,8 +40,10 @@ class RefineConfig:
     # the states first spread evenly along the plan's own polyline (see :func:`respace`): a
     # long motion that grazes an obstacle gets states of its own for the optimiser to move
     respace: bool = False
-    # an arm's collision cost and its gradient by the numba kernel (cdmp.cascade.refine_nb),
-    # else by torch's autograd (the reference it is tested against; several times slower)
+    # an arm's whole loop (its collision cost and gradient, smoothness, Adam, the guard) by
+    # one numba kernel (cdmp.cascade.refine_nb.arm_refine_steps_nb), else in torch with
+    # autograd through the kinematics (the reference it is tested against; several times
+    # slower)
     fast: bool = True
     # with a ``done`` test (see :func:`refine`), how often (iterations) it is asked
     check_every: int = 10
@@ -300,13 +302,19 @@ def refine(
     if d == 2:  # a disk: its centre stays its radius inside the workspace box
         rad = float(getattr(robot, "radius", 0.0))
         lower, upper = lower + rad, upper - rad
-    collision, reach = _collision(field, robot, margin, cfg.fast)
+    # an arm's whole loop in one numba kernel (fast), else in torch (the reference)
+    arm_nb = cfg.fast and d != 2
+    collision, reach = (None, None) if arm_nb else _collision(field, robot, margin, cfg.fast)
     # a signed field: a sphere inside an obstacle may step out as far as the clearance asked
     out_by = margin if field.signed and cfg.step_out else None
     span = upper - lower
     scale = span / span.mean()  # one step size for every joint, in units of its range
     if cfg.respace:
         x0 = respace(x0, scale)
+    if arm_nb:
+        return _refine_arm_nb(x0, np.asarray(trajs, dtype=np.float64), field, robot, cfg,
+                              margin, out_by, scale, lower, upper, float(span.mean()), stop,
+                              done)  # fmt: skip
     inner = x0[:, 1:-1].clone().requires_grad_(True)
     opt = torch.optim.Adam([inner], lr=cfg.lr * float(span.mean()))
     t = torch.linspace(0, 1, cfg.between + 2)[1:-1]
@@ -338,4 +346,51 @@ def refine(
             inner.copy_(before + step * share)
     out = torch.cat([x0[:, :1], inner.detach(), x0[:, -1:]], 1).double().numpy()
     out[:, 0], out[:, -1] = trajs[:, 0], trajs[:, -1]
+    return out
+
+
+NB_CHUNK = 5  # the numba loop's steps between two looks at the clock
+
+
+def _refine_arm_nb(
+    x0, trajs, field, robot, cfg, margin, out_by, scale, lower, upper, span_mean, stop, done
+) -> np.ndarray:  # fmt: skip
+    """:func:`refine`'s loop for an arm by :func:`cdmp.cascade.refine_nb.
+    arm_refine_steps_nb` (the same steps in float64), ``NB_CHUNK`` steps at a time between
+    the clock's ``stop`` and, every ``cfg.check_every`` steps, ``done``. ``x0 (B, H, D)``:
+    the plans as the loop starts them (respaced); ``trajs``: as given (their ends are
+    returned exactly)."""
+    import numba as nb
+
+    from cdmp.cascade.refine_nb import MIN_PER_THREAD, ArmCost, arm_refine_steps_nb
+
+    arm = ArmCost(field, robot, margin, _self_pairs(robot))
+    x = np.ascontiguousarray(x0.double().numpy())
+    b, h, d = x.shape
+    m1, m2 = np.zeros_like(x), np.zeros_like(x)
+    reach = np.ascontiguousarray(robot.model.reach, dtype=np.float64)
+    inv_scale = 1.0 / scale.double().numpy()
+    n_points = b * (h + (h - 1) * cfg.between)
+    parts = max(1, min(nb.get_num_threads(), n_points // MIN_PER_THREAD))
+    lo_, hi_ = lower.double().numpy(), upper.double().numpy()
+    ends = trajs[:, [0, -1]]
+    taken = 0
+    while taken < cfg.iterations:
+        if stop is not None and stop():
+            break
+        if done is not None and taken > 0 and taken % cfg.check_every == 0:
+            now = x.copy()
+            now[:, 0], now[:, -1] = ends[:, 0], ends[:, 1]
+            if done(now):
+                break
+        to_check = cfg.check_every - taken % cfg.check_every
+        n = min(NB_CHUNK, to_check, cfg.iterations - taken)
+        arm_refine_steps_nb(x, n, taken, m1, m2, cfg.lr * span_mean, inv_scale, lo_, hi_,
+                            cfg.w_collision, cfg.w_smooth, cfg.w_length, cfg.between, reach,
+                            GUARD_FREE, -1.0 if out_by is None else float(out_by),
+                            *arm.chain, arm.s_link, arm.s_local, arm.below, arm.values, arm.lo,
+                            arm.h, arm.margin, arm.pa, arm.pb, SELF_GAP, parts)  # fmt: skip
+        taken += n
+    out = x.copy()
+    out[:, 0], out[:, -1] = ends[:, 0], ends[:, 1]
     return out

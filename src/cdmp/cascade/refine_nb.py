@@ -380,3 +380,114 @@ def point_field_nb(pts, lo, h, n, signed, shell):
                     if inside[i, j, k]:
                         out[i, j, k] = -out[i, j, k]
     return out
+
+
+# ---- refinement's steps for an arm, in one kernel (cdmp.cascade.refine.refine's loop) ----
+
+
+@nb.njit(cache=True, parallel=True)
+def arm_refine_steps_nb(
+    x, n_steps, done_before, m1, m2, lr, inv_scale, lower, upper, w_collision, w_smooth,
+    w_length, between, reach, guard_free, out_by, origin, parent, joint, kind, axis, scale,
+    offset, s_link, s_local, below, values, lo, h, margin, pa, pb, gap_kept, parts,
+):  # fmt: skip
+    """``n_steps`` of :func:`cdmp.cascade.refine.refine`'s loop on plans ``x (B, H, D)``
+    (float64, their inner states changed in place): the collision hinge of the states and
+    of ``between`` points inside each motion (:func:`_arm_cost_range_nb`, the points shared
+    out over ``parts`` threads), smoothness and length in units of ``1 / inv_scale (D,)``,
+    Adam's step (``m1, m2 (B, H, D)``: its moments, ``done_before`` steps taken so far;
+    torch's defaults: betas 0.9 and 0.999, eps 1e-8), the projection onto ``[lower, upper]``
+    and the tunnelling guard (:func:`cdmp.cascade.refine._tunnel_guard`; ``out_by`` < 0:
+    none). The same arithmetic as the torch loop, in float64."""
+    b, hz, d = x.shape
+    n_p = hz + (hz - 1) * between
+    n_s = s_link.shape[0]
+    pts = np.empty((b * n_p, d))
+    cost = np.empty(b * n_p)
+    grad = np.empty((b * n_p, d))
+    clear = np.empty((b * n_p, n_s))
+    g = np.empty((hz, d))
+    v = np.empty((hz - 1, d))
+    acc = np.empty((max(hz - 2, 0), d))
+    gv = np.empty((hz - 1, d))
+    step = np.empty((hz, d))
+    n_all = b * n_p
+    for it in range(n_steps):
+        k = done_before + it + 1  # Adam's step count
+        c1 = 1.0 - 0.9**k
+        c2 = np.sqrt(1.0 - 0.999**k)
+        for bi in range(b):  # the points: the states, then ``between`` inside each motion
+            base = bi * n_p
+            for i in range(hz):
+                for j in range(d):
+                    pts[base + i, j] = x[bi, i, j]
+            for i in range(hz - 1):
+                for e in range(between):
+                    t = (e + 1.0) / (between + 1.0)
+                    r = base + hz + i * between + e
+                    for j in range(d):
+                        pts[r, j] = x[bi, i, j] + t * (x[bi, i + 1, j] - x[bi, i, j])
+        for c in nb.prange(parts):
+            _arm_cost_range_nb(pts, origin, parent, joint, kind, axis, scale, offset, s_link,
+                               s_local, below, values, lo, h, margin, pa, pb, gap_kept, cost,
+                               grad, clear, c * n_all // parts, (c + 1) * n_all // parts)
+        for bi in range(b):
+            base = bi * n_p
+            for i in range(hz):
+                for j in range(d):
+                    g[i, j] = w_collision * grad[base + i, j]
+            for i in range(hz - 1):
+                for e in range(between):
+                    t = (e + 1.0) / (between + 1.0)
+                    r = base + hz + i * between + e
+                    for j in range(d):
+                        g[i, j] += w_collision * (1.0 - t) * grad[r, j]
+                        g[i + 1, j] += w_collision * t * grad[r, j]
+            # smoothness: w_smooth * H * sum |v[i+1] - v[i]|^2, length: w_length * sum |v|^2,
+            # v[i] = (x[i+1] - x[i]) / scale
+            for i in range(hz - 1):
+                for j in range(d):
+                    v[i, j] = (x[bi, i + 1, j] - x[bi, i, j]) * inv_scale[j]
+            for i in range(hz - 2):
+                for j in range(d):
+                    acc[i, j] = v[i + 1, j] - v[i, j]
+            for i in range(hz - 1):
+                for j in range(d):
+                    gs = 0.0
+                    if i >= 1:
+                        gs += acc[i - 1, j]
+                    if i <= hz - 3:
+                        gs -= acc[i, j]
+                    gv[i, j] = 2.0 * w_smooth * hz * gs + 2.0 * w_length * v[i, j]
+            for i in range(1, hz - 1):
+                for j in range(d):
+                    g[i, j] += (gv[i - 1, j] - gv[i, j]) * inv_scale[j]
+            # Adam, then the limits, then the guard's share of the step
+            for i in range(1, hz - 1):
+                for j in range(d):
+                    m1[bi, i, j] = 0.9 * m1[bi, i, j] + 0.1 * g[i, j]
+                    m2[bi, i, j] = 0.999 * m2[bi, i, j] + 0.001 * g[i, j] * g[i, j]
+                    new = x[bi, i, j] - (lr / c1) * m1[bi, i, j] / (
+                        np.sqrt(m2[bi, i, j]) / c2 + 1e-8)
+                    new = min(max(new, lower[j]), upper[j])
+                    step[i, j] = new - x[bi, i, j]
+            for i in range(1, hz - 1):
+                share = 1.0
+                for s in range(n_s):
+                    near = clear[base + i, s]
+                    for side in range(2):  # the motions before and after state i
+                        m = i - 1 + side
+                        lowest = np.inf
+                        for e in range(between):
+                            lowest = min(lowest, clear[base + hz + m * between + e, s])
+                        near = min(near, 2.0 * lowest)
+                    if out_by >= 0.0 and near < 0.0:
+                        allowed = out_by - near
+                    else:
+                        allowed = 0.5 * max(near, 0.0) + guard_free
+                    moved = 0.0
+                    for j in range(d):
+                        moved += abs(step[i, j]) * reach[s, j]
+                    share = min(share, allowed / max(moved, 1e-12))
+                for j in range(d):
+                    x[bi, i, j] += step[i, j] * share
