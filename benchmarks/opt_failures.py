@@ -74,7 +74,8 @@ def main(argv=None) -> None:
         at_end = [int(i) for i in bad if i < a.ends or i >= m - a.ends]
         row = {"k": k, "id": problem.id, "success": not len(bad) and not bad_states.any(),
                "colliding_motions": [int(i) for i in bad], "at_ends": len(at_end),
-               "between": len(bad) - len(at_end), "states_colliding": int(bad_states.sum())}
+               "between": len(bad) - len(at_end),
+               "states_colliding": int(bad_states.sum())}  # fmt: skip
         row.update(draw_stats(c, problem, robot, c.sampling.candidates, k, 0))
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -84,8 +85,9 @@ def main(argv=None) -> None:
           f"{len(fails)} that collide, {ends_only} collide only in their first or last "
           f"{a.ends} motions, {sum(r['at_ends'] > 0 for r in fails)} there at least")  # fmt: skip
     for key in ("spread", "first_jump", "last_jump"):
+        among = np.median([r[key] for r in fails]) if fails else float("nan")
         print(f"  the draw's {key}: median {np.median([r[key] for r in rows]):.2f} (all), "
-              f"{np.median([r[key] for r in fails]) if fails else float('nan'):.2f} (failures)")
+              f"{among:.2f} (failures)")  # fmt: skip
     if a.out:
         atomic_write_text(a.out, json.dumps(rows))
 

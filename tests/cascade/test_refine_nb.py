@@ -114,6 +114,7 @@ def test_the_numba_loop_takes_the_torch_loops_steps(panda, between, step_out, re
     asked = {True: [], False: []}
     out = {}
     for fast in (False, True):
+
         def done(now, fast=fast):
             asked[fast].append(now.copy())
             return False

@@ -1,4 +1,5 @@
-"""Refinement's collision cost of an arm, and its gradient, in one numba kernel.
+"""Refinement's collision cost of an arm, and its gradient, in one numba kernel; and
+refinement's whole loop for an arm in another (:func:`arm_refine_steps_nb`).
 
 The torch form (:func:`cdmp.cascade.refine._panda_cost`: differentiable kinematics, the
 field sampled by ``grid_sample``, autograd) spends most of a refinement step on small
@@ -198,7 +199,7 @@ class ArmCost:
         grad = np.empty_like(q)
         clear = np.empty((len(q), len(self.s_link)))
         args = (q, *self.chain, self.s_link, self.s_local, self.below, self.values, self.lo,
-                self.h, self.margin, self.pa, self.pb, gap_kept, cost, grad, clear)
+                self.h, self.margin, self.pa, self.pb, gap_kept, cost, grad, clear)  # fmt: skip
         parts = min(nb.get_num_threads(), len(q) // MIN_PER_THREAD) if self.parallel else 1
         if parts > 1:
             arm_cost_parallel_nb(*args, parts)
@@ -428,9 +429,10 @@ def arm_refine_steps_nb(
                     for j in range(d):
                         pts[r, j] = x[bi, i, j] + t * (x[bi, i + 1, j] - x[bi, i, j])
         for c in nb.prange(parts):
+            first, stop = c * n_all // parts, (c + 1) * n_all // parts
             _arm_cost_range_nb(pts, origin, parent, joint, kind, axis, scale, offset, s_link,
                                s_local, below, values, lo, h, margin, pa, pb, gap_kept, cost,
-                               grad, clear, c * n_all // parts, (c + 1) * n_all // parts)
+                               grad, clear, first, stop)  # fmt: skip
         for bi in range(b):
             base = bi * n_p
             for i in range(hz):
@@ -467,8 +469,8 @@ def arm_refine_steps_nb(
                 for j in range(d):
                     m1[bi, i, j] = 0.9 * m1[bi, i, j] + 0.1 * g[i, j]
                     m2[bi, i, j] = 0.999 * m2[bi, i, j] + 0.001 * g[i, j] * g[i, j]
-                    new = x[bi, i, j] - (lr / c1) * m1[bi, i, j] / (
-                        np.sqrt(m2[bi, i, j]) / c2 + 1e-8)
+                    denom = np.sqrt(m2[bi, i, j]) / c2 + 1e-8
+                    new = x[bi, i, j] - (lr / c1) * m1[bi, i, j] / denom
                     new = min(max(new, lower[j]), upper[j])
                     step[i, j] = new - x[bi, i, j]
             for i in range(1, hz - 1):
