@@ -7,9 +7,9 @@ For each problem: the planner's plan is scored against the true geometry (as `cd
 scores it), and the motions that collide are placed in the plan (the first or last
 ``--ends`` motions, or between). Beside it, the cascade's own draw for the problem (the
 candidates as sampled, before the planner's refinement): how far apart its candidates are
-(the mean distance between two candidates' states, over the mean length of a motion), and
-how long its first and last motions are against its median motion (a plan that leaves its
-start by a jump). Prints the counts and the medians; ``--out`` keeps the rows.
+(``--draw`` of them: the mean distance between two candidates' states, over the mean
+length of a motion), and how long its first and last motions are against its median motion
+(a plan that leaves its start by a jump). Prints the counts and the medians; ``--out`` keeps the rows.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ import json
 import numpy as np
 
 
-def draw_stats(c, problem, robot, n: int, seed: int, top_n: int) -> dict:
-    """The cascade's candidates for ``problem`` (``n``, screened from none: the top level's
-    first ``n``), as sampled -> their spread and end jumps (see the module's docstring)."""
+def draw_stats(c, problem, robot, n: int, seed: int) -> dict:
+    """The cascade's ``n`` candidates for ``problem`` as sampled (none screened: the top
+    level's first ``n``) -> their spread and end jumps (see the module's docstring)."""
     import torch
 
     from cdmp.learned.observe import observe
@@ -57,6 +57,7 @@ def main(argv=None) -> None:
     ap.add_argument("--planner", default="cascade-opt")
     ap.add_argument("--ends", type=int, default=2, help="motions at each end counted as 'end'")
     ap.add_argument("--time-limit", type=float, default=1.0)
+    ap.add_argument("--draw", type=int, default=4, help="candidates drawn to measure the spread")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     ps = load_problems(a.problems)
@@ -76,7 +77,7 @@ def main(argv=None) -> None:
                "colliding_motions": [int(i) for i in bad], "at_ends": len(at_end),
                "between": len(bad) - len(at_end),
                "states_colliding": int(bad_states.sum())}  # fmt: skip
-        row.update(draw_stats(c, problem, robot, c.sampling.candidates, k, 0))
+        row.update(draw_stats(c, problem, robot, a.draw, k))
         rows.append(row)
         print(json.dumps(row), flush=True)
     fails = [r for r in rows if not r["success"]]
