@@ -9,7 +9,8 @@ scores it), and the motions that collide are placed in the plan (the first or la
 candidates as sampled, before the planner's refinement): how far apart its candidates are
 (``--draw`` of them: the mean distance between two candidates' states, over the mean
 length of a motion), and how long its first and last motions are against its median motion
-(a plan that leaves its start by a jump). Prints the counts and the medians; ``--out`` keeps the rows.
+(a plan that leaves its start by a jump). Prints the counts and the medians; ``--out``
+keeps the rows.
 """
 
 from __future__ import annotations

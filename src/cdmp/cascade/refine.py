@@ -360,9 +360,7 @@ def _refine_arm_nb(
     the clock's ``stop`` and, every ``cfg.check_every`` steps, ``done``. ``x0 (B, H, D)``:
     the plans as the loop starts them (respaced); ``trajs``: as given (their ends are
     returned exactly)."""
-    import numba as nb
-
-    from cdmp.cascade.refine_nb import MIN_PER_THREAD, ArmCost, arm_refine_steps_nb
+    from cdmp.cascade.refine_nb import ArmCost, arm_refine_steps_nb, thread_parts
 
     arm = ArmCost(field, robot, margin, _self_pairs(robot))
     x = np.ascontiguousarray(x0.double().numpy())
@@ -370,8 +368,7 @@ def _refine_arm_nb(
     m1, m2 = np.zeros_like(x), np.zeros_like(x)
     reach = np.ascontiguousarray(robot.model.reach, dtype=np.float64)
     inv_scale = 1.0 / scale.double().numpy()
-    n_points = b * (h + (h - 1) * cfg.between)
-    parts = max(1, min(nb.get_num_threads(), n_points // MIN_PER_THREAD))
+    parts = thread_parts(b * (h + (h - 1) * cfg.between))
     lo_, hi_ = lower.double().numpy(), upper.double().numpy()
     ends = trajs[:, [0, -1]]
     taken = 0

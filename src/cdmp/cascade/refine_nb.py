@@ -90,6 +90,11 @@ def arm_cost_parallel_nb(
 MIN_PER_THREAD = 32  # configurations a thread is given at least (fewer: not worth a thread)
 
 
+def thread_parts(n: int) -> int:
+    """How many of numba's threads share ``n`` configurations (at least 1)."""
+    return max(1, min(nb.get_num_threads(), n // MIN_PER_THREAD))
+
+
 @nb.njit(cache=True)
 def _arm_cost_range_nb(
     q, origin, parent, joint, kind, axis, scale, offset, s_link, s_local, below, values, lo, h,
@@ -200,7 +205,7 @@ class ArmCost:
         clear = np.empty((len(q), len(self.s_link)))
         args = (q, *self.chain, self.s_link, self.s_local, self.below, self.values, self.lo,
                 self.h, self.margin, self.pa, self.pb, gap_kept, cost, grad, clear)  # fmt: skip
-        parts = min(nb.get_num_threads(), len(q) // MIN_PER_THREAD) if self.parallel else 1
+        parts = thread_parts(len(q)) if self.parallel else 1
         if parts > 1:
             arm_cost_parallel_nb(*args, parts)
         else:

@@ -68,7 +68,7 @@ def _fps_torch(xyz: torch.Tensor, m: int, far: torch.Tensor) -> torch.Tensor:
     reference), from the first points ``far (B,)``."""
     b, n, _ = xyz.shape
     idx = torch.zeros(b, m, dtype=torch.long, device=xyz.device)
-    dist = torch.full((b, n), float("inf"), device=xyz.device)
+    dist = torch.full((b, n), float("inf"), dtype=xyz.dtype, device=xyz.device)
     ar = torch.arange(b, device=xyz.device)
     for i in range(m):
         idx[:, i] = far
