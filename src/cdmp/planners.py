@@ -12,7 +12,7 @@ from cdmp.planning import Planner, PlannerOptions
 __all__ = ["REGISTRY", "Planner", "PlannerOptions", "make_planner"]
 
 OMPL_PLANNERS = ("rrt-connect", "rrt-star", "rrt", "bit-star", "prm", "informed-rrt-star",
-                 "kpiece", "fmt")  # fmt: skip
+                 "kpiece", "lbkpiece", "fmt")  # fmt: skip
 
 
 def _ompl(name: str) -> Callable[[PlannerOptions], Planner]:

@@ -200,6 +200,40 @@ def test_seeded_fallback_grows_its_trees_with_the_robots_own_range(monkeypatch):
     assert seen and set(seen) == {0.25}
 
 
+@pytest.mark.parametrize("planner", ["lbkpiece", "ompl:BKPIECE1"])
+def test_seeded_fallback_replans_with_the_planner_it_is_given(monkeypatch, planner):
+    """The local re-plans go to the named OMPL planner (the bundled Panda checkpoint's
+    LBKPIECE1), and its plan passes the check it was made against and the truth."""
+    import cdmp.experts.ompl_planner as op
+    from cdmp.cascade.planner import seeded_fallback
+
+    op.seed_ompl(0)
+    asked = []
+    real = op.OMPLExpert.__init__
+
+    def spy(self, robot, cfg=None):
+        asked.append(cfg.planner)
+        real(self, robot, cfg)
+
+    monkeypatch.setattr(op.OMPLExpert, "__init__", spy)
+    robot = Disk2D(0.03)
+    p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
+    seen = ImageChecker.from_image(observe_image(p, robot.bounds), robot.bounds, 0.03, 0.01)
+    out, how = seeded_fallback(np.linspace(p.start, p.goal, 65), seen, robot, 2.0,
+                               planner=planner)  # fmt: skip
+    assert how in ("segments", "whole") and asked and set(asked) == {planner}
+    assert not violations(seen, out).any()
+    assert score_trajectory(robot, p, out).success
+
+
+def test_sampling_refuses_a_fallback_planner_ompl_does_not_name():
+    from cdmp.cascade.model import SamplingConfig
+
+    assert SamplingConfig(fallback_planner="lbkpiece").fallback_planner == "lbkpiece"
+    with pytest.raises(ValueError, match="fallback_planner"):
+        SamplingConfig(fallback_planner="rrt-konnect")
+
+
 def test_seeded_fallback_reports_failure_when_the_goal_is_walled_in():
     from cdmp.cascade.planner import seeded_fallback
     from cdmp.types import Box2D

@@ -179,6 +179,11 @@ class SamplingConfig:
     # take when the local re-plans fail (1: the check's own image; each one more: an image
     # twice as fine, the margin halved with the pixel; 0: no grid search, RRT-Connect only)
     fallback_looks: int = 3
+    # cascade-fallback: the OMPL planner of its local and whole re-plans (a name of
+    # cdmp.experts.ompl_planner.PLANNERS, or ``ompl:`` and an OMPL class name; "lbkpiece" in
+    # the bundled Panda checkpoint, where it solved more of the plans RRT-Connect left at the
+    # budget: docs/panda.md)
+    fallback_planner: str = "rrt-connect"
     # cascade-opt (and a fallback that refines): Adam steps of refinement, and for a point
     # cloud whether its distance field is signed where the points close a surface (the
     # states inside an obstacle pushed out, not left where an unsigned distance points
@@ -224,6 +229,12 @@ class SamplingConfig:
         if self.search_spheres not in ("", "urdf", "fitted"):
             raise ValueError(f"sampling search_spheres must be '', 'urdf' or 'fitted', got "
                              f"{self.search_spheres!r}")  # fmt: skip
+        from cdmp.experts.ompl_planner import PLANNERS
+
+        fp = self.fallback_planner
+        if not isinstance(fp, str) or not (fp in PLANNERS or fp.startswith("ompl:") and fp[5:]):
+            raise ValueError(f"sampling fallback_planner must be one of {sorted(PLANNERS)} or "
+                             f"'ompl:' and an OMPL planner class, got {fp!r}")  # fmt: skip
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip

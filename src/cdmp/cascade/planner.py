@@ -270,7 +270,7 @@ class CascadePlanner:
                 with rec.stage("fallback"):
                     best_traj, rec.fallback = seeded_fallback(
                         best_traj, checker, robot, deadline.left(), rec.detail,
-                        sp.fallback_looks,
+                        sp.fallback_looks, sp.fallback_planner,
                     )  # fmt: skip
         passed = rec.violations_after == 0 or rec.fallback == "segments"
         if self.variant.shortcut and passed and not deadline.passed():
@@ -467,13 +467,14 @@ def shorten_plan(traj: np.ndarray, checker, robot) -> np.ndarray | None:
 
 def seeded_fallback(
     traj: np.ndarray, checker, robot, time_limit: float, detail: dict | None = None,
-    looks: int = 3,
+    looks: int = 3, planner: str = "rrt-connect",
 ) -> tuple[np.ndarray | None, str]:  # fmt: skip
     """Classical re-planning seeded by a learned plan ``traj (H, D)``: each run of states left
-    invalid under ``checker`` is re-planned by RRT-Connect (shortcut) between the valid
+    invalid under ``checker`` is re-planned by ``planner`` (an OMPL planner's name:
+    :data:`~cdmp.experts.ompl_planner.PLANNERS`; RRT-Connect by default) between the valid
     states around it, a tenth of the budget each, and spliced in with as many states as it
     needs (at least the run's: its vertices kept, the rest on its straight motions); when a
-    local plan fails, one RRT-Connect plan from start to goal (shortcut, then spread over at
+    local plan fails, one plan from start to goal (shortcut, then spread over at
     least ``H`` states the same way) replaces the whole; for a disk's image check a grid
     search comes before that whole plan (:mod:`cdmp.learned.grid2d`: it finds a passage a
     pixel wider than the disk that the tree search leaves to luck, on finer looks at the
@@ -498,7 +499,7 @@ def seeded_fallback(
     def plan(a: np.ndarray, b: np.ndarray, budget: float, n: int) -> np.ndarray | None:
         # shortcut, not smoothed or resampled: each of those is one more certification of
         # the whole path (the bulk of a plan's time against the observed check)
-        cfg = ExpertConfig("rrt-connect", budget, smooth=False, n_states=None, range=reach)
+        cfg = ExpertConfig(planner, budget, smooth=False, n_states=None, range=reach)
         out, _ = OMPLExpert(robot, cfg).plan_checked(checker, a, b)
         return None if out is None else resample_keep_vertices(out, max(n, len(out)))
 

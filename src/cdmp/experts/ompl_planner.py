@@ -28,6 +28,7 @@ PLANNERS = {
     "fmt": "FMT",
     "kpiece": "KPIECE1",
     "bkpiece": "BKPIECE1",
+    "lbkpiece": "LBKPIECE1",
     "aorrtc": "AORRTC",
 }
 # Planners that refine until their time budget ends (asymptotically optimal ones).
