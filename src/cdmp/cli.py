@@ -202,6 +202,7 @@ SAMPLING_OPTIONS = (
     "check_mesh",
     "search_spheres",
     "fallback_looks",
+    "fallback_planner",
 )
 
 
@@ -635,6 +636,14 @@ def _learned_options(s) -> None:
         help="cascade-fallback, 2D: the looks at the scene (the check's image, then each "
         "twice as fine) its grid search may take when the local re-plans fail; 0: none, "
         "RRT-Connect only (default: the checkpoint's setting, 3)",
+    )
+    g.add_argument(
+        "--fallback-planner",
+        default=None,
+        metavar="PLANNER",
+        help="cascade-fallback: the OMPL planner of its local and whole re-plans (rrt-connect, "
+        "lbkpiece, ... or ompl:ClassName; default: the checkpoint's setting: lbkpiece for the "
+        "bundled Panda checkpoint, rrt-connect otherwise)",
     )
     g.add_argument(
         "--attempts",
