@@ -73,19 +73,23 @@ def main(argv=None) -> None:
         p = make_planner(planner, options)
         if hasattr(p, "prepare"):
             p.prepare(robot)
-        variants.append((name, _Planned(p)))
-    rows: dict[str, list[dict]] = {name: [] for name, _ in variants}
+        variants.append((name, _Planned(p), limit))
+    rows: dict[str, list[dict]] = {name: [] for name, _, _ in variants}
     for k, problem in enumerate(ps.problems[: a.num]):
         one = dataclasses.replace(ps, problems=[problem])
-        for name, planner in variants if k % 2 == 0 else variants[::-1]:
+        for name, planner, _ in variants if k % 2 == 0 else variants[::-1]:
             # as `cdmp bench` plans and scores it (problem k's own stream: offset k)
             rows[name] += run_planner(planner, one, a.seed, robot=robot, offset=k)[0]
+    limits = {name: limit for name, _, limit in variants}
     for name, rr in rows.items():
-        s = summarize(rr)
+        s = summarize(rr, limits[name])
         fallback = sum((r.get("record") or {}).get("fallback") is not None for r in rr)
         means = ", ".join(f"{k} {1000 * v:.1f}" for k, v in s["mean_stage_s"].items())
         path = s["median_path_length"]
-        print(f"{name}: success {s['success_rate']:.3f}, median {1000 * s['median_time_s']:.0f}"
+        inb = s.get("success_in_budget_rate")
+        inb = "" if inb is None else f" ({inb:.3f} within the budget)"
+        print(f"{name}: success {s['success_rate']:.3f}{inb}, median "
+              f"{1000 * s['median_time_s']:.0f}"
               f" ms, mean {1000 * s['mean_time_s']:.0f} ms, path "
               f"{float('nan') if path is None else path:.2f}, fallback on {fallback}; "
               f"mean ms per stage: {means}")  # fmt: skip

@@ -282,7 +282,8 @@ def cmd_bench(a) -> int:
 
         names = list(planners)
         results, plans = bench_ray(ps, names, _options(a), a.ray, a.workers,
-                                   str(a.problems), a.seed, a.timeout)  # fmt: skip
+                                   str(a.problems), a.seed, a.timeout,
+                                   budget_s=a.time_limit)  # fmt: skip
     else:
         seed_ompl(a.seed)
         bars: list = []
@@ -294,6 +295,7 @@ def cmd_bench(a) -> int:
             seed=a.seed,
             timeout=a.timeout,
             progress_factory=factory,
+            budget_s=a.time_limit,
         )
         for b in bars:
             b.close()
@@ -302,7 +304,8 @@ def cmd_bench(a) -> int:
     if a.plans_dir:
         for name, pl in plans.items():
             save_plans(Path(a.plans_dir) / f"{name}.plans.json", name, str(a.problems), pl)
-    con = Console()
+    # a log or a pipe gets the whole table, not one cut to 80 columns
+    con = Console(width=None if sys.stdout.isatty() else 132)
     con.print(results_table(results))
     stages = stages_table(results)
     if stages is not None:

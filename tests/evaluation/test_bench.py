@@ -176,6 +176,20 @@ def test_plans_the_check_passed_and_the_truth_rejects_are_counted():
     assert s["passed_check"] == 3 and s["passed_check_collides"] == 2
 
 
+def test_success_within_the_budget_leaves_out_plans_made_late():
+    def row(ok, t):
+        return {"success": ok, "collision_free": ok, "goal_reached": True, "time_s": t,
+                "path_length": 1.0}  # fmt: skip
+
+    rows = [row(True, 0.2), row(True, 1.04), row(True, 1.2), row(False, 0.5),
+            {**row(True, 9.0), "valid": False}]  # fmt: skip
+    s = summarize(rows, budget_s=1.0)
+    assert s["success_rate"] == 0.75 and s["budget_s"] == 1.0
+    assert s["success_in_budget_rate"] == 0.5  # 1.04 s is within the slack, 1.2 s is not
+    assert "success_in_budget_rate" not in summarize(rows)  # no budget given
+    assert "success_in_budget_rate" not in summarize(rows, budget_s=float("inf"))
+
+
 def test_registry_and_unknown_planner(capsys, foreign):
     assert "rrt-connect" in REGISTRY and "rrt-star" in REGISTRY
     assert make_planner("rrt-connect", PlannerOptions()).name == "rrt-connect"

@@ -83,13 +83,31 @@ def run_planner(
     return rows, plans
 
 
-def summarize(rows: Sequence[dict]) -> dict:
-    """Rates over valid problems; times over all valid problems; path length over successes."""
+# a plan counts as within its budget up to this share past it: a step that has begun runs to
+# its end (SPEC.md), and the clock is read between steps
+BUDGET_SLACK = 0.05
+
+
+def summarize(rows: Sequence[dict], budget_s: float | None = None) -> dict:
+    """Rates over valid problems; times over all valid problems; path length over successes.
+    With a finite ``budget_s`` (the planners' time limit), also the share of valid problems
+    solved within it (:data:`BUDGET_SLACK` past it at most): a plan certified long after
+    the budget is a success, but not one made in time."""
     valid = [r for r in rows if r.get("valid", True)]
     n = len(valid)
 
     def rate(key):  # None (JSON null) when no problem is valid: JSON has no NaN
         return float(np.mean([bool(r[key]) for r in valid])) if n else None
+
+    timed = budget_s is not None and np.isfinite(budget_s)
+    late = budget_s * (1 + BUDGET_SLACK) if timed else np.inf
+    in_budget = {}
+    if timed:
+        made = [bool(r["success"]) and r["time_s"] <= late for r in valid]
+        in_budget = {
+            "budget_s": float(budget_s),
+            "success_in_budget_rate": float(np.mean(made)) if n else None,
+        }
 
     times = np.array([r["time_s"] for r in valid])
     lengths = [r["path_length"] for r in valid if r["success"] and r["path_length"] is not None]
@@ -111,6 +129,7 @@ def summarize(rows: Sequence[dict]) -> dict:
         # the true geometry rejects (the check let a collision through)
         "passed_check": len(passed),
         "passed_check_collides": sum(not r["collision_free"] for r in passed),
+        **in_budget,
     }
 
 
@@ -158,8 +177,10 @@ def bench(
     seed: int = 0,
     timeout: float | None = None,
     progress_factory=None,
+    budget_s: float | None = None,
 ) -> tuple[dict, dict[str, list[tuple[str, PlanResult]]]]:
-    """Run each planner on every problem -> ``(cdmp.results/v1 dict, {planner: plans})``."""
+    """Run each planner on every problem -> ``(cdmp.results/v1 dict, {planner: plans})``.
+    ``budget_s``: the planners' time limit, for :func:`summarize`'s success within it."""
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
     skip = invalid_endpoints(ps, robot)
     results = _results_header(ps, len(skip), problems_file, seed, machine_description())
@@ -168,7 +189,7 @@ def bench(
     for name, planner in planners.items():
         progress = progress_factory(name, len(ps)) if progress_factory else None
         rows, plans = run_planner(planner, ps, seed, timeout, skip, progress, robot)
-        results["planners"][name] = {**summarize(rows), "per_problem": rows}
+        results["planners"][name] = {**summarize(rows, budget_s), "per_problem": rows}
         all_plans[name] = plans
     return results, all_plans
 
@@ -198,6 +219,7 @@ def bench_ray(
     seed: int = 0,
     timeout: float | None = None,
     parts: int | None = None,
+    budget_s: float | None = None,
 ) -> tuple[dict, dict[str, list[tuple[str, PlanResult]]]]:
     """:func:`bench` with the problems split over Ray workers (a cluster's ``address`` or a
     local one of ``workers`` CPUs), merged into one ``cdmp.results/v1`` in the set's order.
@@ -235,7 +257,7 @@ def bench_ray(
     for name in names:
         rows = [r for o in outs for r in o[name][0]]
         plans = [pl for o in outs for pl in o[name][1]]
-        results["planners"][name] = {**summarize(rows), "per_problem": rows}
+        results["planners"][name] = {**summarize(rows, budget_s), "per_problem": rows}
         all_plans[name] = plans
     return results, all_plans
 
@@ -257,6 +279,10 @@ def results_table(results: dict, title: str | None = None):
         for n, v in results["planners"].items()
     }
     cols = ["planner", "success", "coll-free", "goal", "t median", "t p95", "length"]
+    budgeted = any(r.get("success_in_budget_rate") is not None
+                   for r in results["planners"].values())  # fmt: skip
+    if budgeted:
+        cols.insert(2, "in budget")
     lied = any(r.get("passed_check") for r in results["planners"].values())
     if lied:
         cols.append("check passed, collides")
@@ -269,6 +295,7 @@ def results_table(results: dict, title: str | None = None):
         t.add_row(
             name,
             _pct(r["success_rate"]),
+            *([_pct(r.get("success_in_budget_rate"))] if budgeted else []),
             _pct(r["collision_free_rate"]),
             _pct(r["goal_reached_rate"]),
             _fmt_time(r["median_time_s"]),
