@@ -39,3 +39,20 @@ def panda_tiny_data(tmp_path_factory):
     d = tmp_path_factory.mktemp("panda-tiny")
     generate(GenerateConfig(domain="panda-tabletop", num=8, seed=1, shard_size=8), d, workers=1)
     return d
+
+
+@pytest.fixture
+def expert_configs(monkeypatch):
+    """Every :class:`~cdmp.experts.ompl_planner.ExpertConfig` an ``OMPLExpert`` is made with
+    while the test runs (None for a default one), in order: what a planner asked OMPL for."""
+    import cdmp.experts.ompl_planner as op
+
+    made = []
+    real = op.OMPLExpert.__init__
+
+    def spy(self, robot, cfg=None):
+        made.append(cfg)
+        real(self, robot, cfg)
+
+    monkeypatch.setattr(op.OMPLExpert, "__init__", spy)
+    return made

@@ -166,19 +166,9 @@ def test_checkpoint_takes_a_bundled_name_or_is_refused(tmp_path, capsys):
     assert "--checkpoint" in err and "disk2d-cascade" in err
 
 
-def test_fallback_planner_reaches_the_fallback_or_is_refused(tmp_path, capsys, monkeypatch):
+def test_fallback_planner_reaches_the_fallback_or_is_refused(tmp_path, capsys, expert_configs):
     """``--fallback-planner`` names the OMPL planner of cascade-fallback's re-plans; a name
     OMPL's registry does not hold is an input error that names the option."""
-    import cdmp.experts.ompl_planner as op
-
-    asked = []
-    real = op.OMPLExpert.__init__
-
-    def spy(self, robot, cfg=None):
-        asked.append(cfg.planner if cfg is not None else None)
-        real(self, robot, cfg)
-
-    monkeypatch.setattr(op.OMPLExpert, "__init__", spy)
     probs = tmp_path / "p.json"
     assert main(["problems", "--num", "3", "--seed", "9", "--out", str(probs)]) == 0
     out = tmp_path / "plans.json"
@@ -187,11 +177,11 @@ def test_fallback_planner_reaches_the_fallback_or_is_refused(tmp_path, capsys, m
             str(out), "--repair-rounds", "0", "--attempts", "1", "--replan-rounds", "0",
             "--sample-steps", "1", "--candidates", "1", "--top-candidates", "1",
             "--check-margin", "0.03", "--fallback-looks", "0", "--fallback-planner"]  # fmt: skip
-    asked.clear()
+    expert_configs.clear()
     assert main([*args, "lbkpiece"]) == 0
     ran = [r["record"]["fallback"] for r in json.loads(out.read_text())["plans"]]
     assert any(how is not None for how in ran)  # the fallback ran on some plan ...
-    assert "lbkpiece" in asked  # ... with the planner asked for
+    assert "lbkpiece" in {c.planner for c in expert_configs if c is not None}  # ... as asked
     capsys.readouterr()
     assert main([*args, "rrt-konnect"]) == 2
     err = capsys.readouterr().err

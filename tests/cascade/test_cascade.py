@@ -179,49 +179,32 @@ def test_seeded_fallback_replans_only_the_invalid_run():
     assert score_trajectory(robot, p, out).success  # against the true obstacles
 
 
-def test_seeded_fallback_grows_its_trees_with_the_robots_own_range(monkeypatch):
+def test_seeded_fallback_grows_its_trees_with_the_robots_own_range(expert_configs):
     """The fallback's RRT-Connect takes the robot's longest edge, as the rrt-connect
     baseline does (the Panda's 0.5 rad; OMPL's default made 2.7x fewer plans a second)."""
-    import cdmp.experts.ompl_planner as op
     from cdmp.cascade.planner import seeded_fallback
 
-    seen = []
-    real = op.OMPLExpert.__init__
-
-    def spy(self, robot, cfg=None):
-        seen.append(cfg.range)
-        real(self, robot, cfg)
-
-    monkeypatch.setattr(op.OMPLExpert, "__init__", spy)
     robot = Disk2D(0.03)
     robot.planner_range = 0.25
     p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
     seeded_fallback(np.linspace(p.start, p.goal, 65), TruthChecker(robot, p), robot, 1.0)
-    assert seen and set(seen) == {0.25}
+    assert expert_configs and {c.range for c in expert_configs} == {0.25}
 
 
 @pytest.mark.parametrize("planner", ["lbkpiece", "ompl:BKPIECE1"])
-def test_seeded_fallback_replans_with_the_planner_it_is_given(monkeypatch, planner):
+def test_seeded_fallback_replans_with_the_planner_it_is_given(expert_configs, planner):
     """The local re-plans go to the named OMPL planner (the bundled Panda checkpoint's
     LBKPIECE1), and its plan passes the check it was made against and the truth."""
-    import cdmp.experts.ompl_planner as op
     from cdmp.cascade.planner import seeded_fallback
+    from cdmp.experts.ompl_planner import seed_ompl
 
-    op.seed_ompl(0)
-    asked = []
-    real = op.OMPLExpert.__init__
-
-    def spy(self, robot, cfg=None):
-        asked.append(cfg.planner)
-        real(self, robot, cfg)
-
-    monkeypatch.setattr(op.OMPLExpert, "__init__", spy)
+    seed_ompl(0)
     robot = Disk2D(0.03)
     p = Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.8, 0.0]), np.array([0.8, 0.0]))
     seen = ImageChecker.from_image(observe_image(p, robot.bounds), robot.bounds, 0.03, 0.01)
     out, how = seeded_fallback(np.linspace(p.start, p.goal, 65), seen, robot, 2.0,
                                planner=planner)  # fmt: skip
-    assert how in ("segments", "whole") and asked and set(asked) == {planner}
+    assert how in ("segments", "whole") and {c.planner for c in expert_configs} == {planner}
     assert not violations(seen, out).any()
     assert score_trajectory(robot, p, out).success
 
