@@ -264,9 +264,15 @@ def _planners(names: str, a):
     return out
 
 
-def cmd_bench(a) -> int:
+def _console():
+    """A rich console for the results tables: a log or a pipe gets the whole table, not one
+    cut to 80 columns (a terminal keeps its own width)."""
     from rich.console import Console
 
+    return Console(width=None if sys.stdout.isatty() else 132)
+
+
+def cmd_bench(a) -> int:
     from cdmp.evaluation.bench import bench, results_table, stages_table
     from cdmp.experts.ompl_planner import seed_ompl
     from cdmp.io import save_plans, save_results
@@ -304,8 +310,7 @@ def cmd_bench(a) -> int:
     if a.plans_dir:
         for name, pl in plans.items():
             save_plans(Path(a.plans_dir) / f"{name}.plans.json", name, str(a.problems), pl)
-    # a log or a pipe gets the whole table, not one cut to 80 columns
-    con = Console(width=None if sys.stdout.isatty() else 132)
+    con = _console()
     con.print(results_table(results))
     stages = stages_table(results)
     if stages is not None:
@@ -420,8 +425,6 @@ def _merge_results(paths: list[str], problems: str) -> dict:
 
 
 def cmd_report(a) -> int:
-    from rich.console import Console
-
     from cdmp.evaluation.bench import bench, results_table
     from cdmp.evaluation.report import ALL, write_report
     from cdmp.experts.ompl_planner import seed_ompl
@@ -449,7 +452,7 @@ def cmd_report(a) -> int:
 
         robot = load_problems(a.problems).robot
     md = write_report(results, a.out, curves, robot)
-    Console().print(results_table(results))
+    _console().print(results_table(results))
     print(f"wrote {md}")
     return 0
 
@@ -510,8 +513,6 @@ def cmd_import(a) -> int:
 
 
 def cmd_demo(a) -> int:
-    from rich.console import Console
-
     from cdmp.evaluation.bench import bench, results_table, stages_table
     from cdmp.evaluation.plots import show_problems
     from cdmp.experts.ompl_planner import seed_ompl
@@ -524,14 +525,14 @@ def cmd_demo(a) -> int:
     planners = _planners(a.planner, a)
     seed_ompl(a.seed)
     out = Path(a.out)
-    results, plans = bench(ps, planners, problems_file=str(src), seed=a.seed)
+    results, plans = bench(ps, planners, problems_file=str(src), seed=a.seed, budget_s=a.time_limit)
     save_results(out / "results.json", results)
     per = {}
     for name, pl in plans.items():
         save_plans(out / f"{name}.plans.json", name, str(src), pl)
         per[name] = dict(pl)
     show_problems(ps, out / "demo.png", per, title="cdmp demo: bundled nav2d problems")
-    con = Console()
+    con = _console()
     con.print(results_table(results, title=f"cdmp demo: {len(ps)} bundled nav2d problems"))
     stages = stages_table(results)
     if stages is not None:
