@@ -209,3 +209,16 @@ def test_the_warm_up_runs_every_step_of_the_plan_whatever_the_model(checkpoint):
     planner.prepare(Disk2D(0.03))
     ran = set(planner.warm_up_record.stages)
     assert {"refine", "repair", "replan", "fallback"} <= ran, ran
+
+
+def test_the_bundled_panda_fallback_replans_with_lbkpiece():
+    """The bundled Panda checkpoint's fallback re-plans with LBKPIECE1 (its ``cascade.json``:
+    it solved more of the hard problems in the budget than RRT-Connect, docs/panda.md); the
+    2D checkpoints keep RRT-Connect (no change measured there)."""
+    from cdmp.robots import Disk2D, make_robot
+
+    planner = make_planner("cascade-fallback", PlannerOptions(time_limit=1.0))
+    planner.prepare(make_robot("panda"))
+    planner.prepare(Disk2D(0.03))
+    assert planner.cascade_for("panda").sampling.fallback_planner == "lbkpiece"
+    assert planner.cascade_for("disk2d").sampling.fallback_planner == "rrt-connect"
