@@ -65,7 +65,7 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     ps = load_problems(a.problems)
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
-    variants = []
+    variants, limits = [], {}
     for spec in a.variants:
         name, planner, limit, sampling, checkpoint = parse_variant(spec)
         options = PlannerOptions(time_limit=limit, sampling=sampling,
@@ -73,14 +73,14 @@ def main(argv=None) -> None:
         p = make_planner(planner, options)
         if hasattr(p, "prepare"):
             p.prepare(robot)
-        variants.append((name, _Planned(p), limit))
-    rows: dict[str, list[dict]] = {name: [] for name, _, _ in variants}
+        variants.append((name, _Planned(p)))
+        limits[name] = limit
+    rows: dict[str, list[dict]] = {name: [] for name, _ in variants}
     for k, problem in enumerate(ps.problems[: a.num]):
         one = dataclasses.replace(ps, problems=[problem])
-        for name, planner, _ in variants if k % 2 == 0 else variants[::-1]:
+        for name, planner in variants if k % 2 == 0 else variants[::-1]:
             # as `cdmp bench` plans and scores it (problem k's own stream: offset k)
             rows[name] += run_planner(planner, one, a.seed, robot=robot, offset=k)[0]
-    limits = {name: limit for name, _, limit in variants}
     for name, rr in rows.items():
         s = summarize(rr, limits[name])
         fallback = sum((r.get("record") or {}).get("fallback") is not None for r in rr)

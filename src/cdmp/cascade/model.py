@@ -229,12 +229,12 @@ class SamplingConfig:
         if self.search_spheres not in ("", "urdf", "fitted"):
             raise ValueError(f"sampling search_spheres must be '', 'urdf' or 'fitted', got "
                              f"{self.search_spheres!r}")  # fmt: skip
-        from cdmp.experts.ompl_planner import PLANNERS
+        from cdmp.experts.ompl_planner import PLANNERS, is_planner_name
 
-        fp = self.fallback_planner
-        if not isinstance(fp, str) or not (fp in PLANNERS or fp.startswith("ompl:") and fp[5:]):
+        if not is_planner_name(self.fallback_planner):
             raise ValueError(f"sampling fallback_planner must be one of {sorted(PLANNERS)} or "
-                             f"'ompl:' and an OMPL planner class, got {fp!r}")  # fmt: skip
+                             f"'ompl:' and an OMPL planner class, got "
+                             f"{self.fallback_planner!r}")  # fmt: skip
         if not isinstance(self.check_mesh, bool):
             raise ValueError(f"sampling check_mesh must be true or false, got "
                              f"{self.check_mesh!r}")  # fmt: skip

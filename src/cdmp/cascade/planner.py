@@ -492,8 +492,8 @@ def seeded_fallback(
 
     t_end = time.perf_counter() + min(time_limit, FALLBACK_CAP_S)
     time_limit = min(time_limit, FALLBACK_CAP_S)
-    # the robot's own longest edge, as the rrt-connect baseline grows (the Panda: 0.5 rad,
-    # 2.7x the plans/s of OMPL's default range)
+    # the robot's own longest edge, for whichever planner (as the rrt-connect baseline grows:
+    # the Panda's 0.5 rad, 2.7x RRT-Connect's plans/s at OMPL's default range)
     reach = getattr(robot, "planner_range", None)
 
     def plan(a: np.ndarray, b: np.ndarray, budget: float, n: int) -> np.ndarray | None:

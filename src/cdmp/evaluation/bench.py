@@ -99,10 +99,9 @@ def summarize(rows: Sequence[dict], budget_s: float | None = None) -> dict:
     def rate(key):  # None (JSON null) when no problem is valid: JSON has no NaN
         return float(np.mean([bool(r[key]) for r in valid])) if n else None
 
-    timed = budget_s is not None and np.isfinite(budget_s)
-    late = budget_s * (1 + BUDGET_SLACK) if timed else np.inf
     in_budget = {}
-    if timed:
+    if budget_s is not None and np.isfinite(budget_s):
+        late = budget_s * (1 + BUDGET_SLACK)
         made = [bool(r["success"]) and r["time_s"] <= late for r in valid]
         in_budget = {
             "budget_s": float(budget_s),

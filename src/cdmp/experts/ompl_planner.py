@@ -31,6 +31,15 @@ PLANNERS = {
     "lbkpiece": "LBKPIECE1",
     "aorrtc": "AORRTC",
 }
+
+
+def is_planner_name(name) -> bool:
+    """Whether ``name`` names an OMPL planner the way cdmp's settings do: a key of
+    :data:`PLANNERS`, or ``ompl:`` and a class name (whether OMPL has that class is known
+    only once it is imported, when the planner is made)."""
+    return isinstance(name, str) and (name in PLANNERS or name.startswith("ompl:") and name[5:])
+
+
 # Planners that refine until their time budget ends (asymptotically optimal ones).
 OPTIMIZING = {"RRTstar", "InformedRRTstar", "SORRTstar", "BITstar", "PRMstar", "AORRTC"}
 
