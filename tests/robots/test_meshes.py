@@ -106,6 +106,25 @@ def test_motion_checks_agree_with_dense_exact_states(panda):
     assert 0 < got.sum() < len(got)
 
 
+def test_the_robot_alone_certifies_its_own_motions_without_samples_and_agrees_with_dense_states(
+    panda,
+):
+    """With no obstacles (the robot's own check beside an observed one) motions go to the
+    certified march alone, with no sampled pass first: the verdicts still match exact states
+    10x finer than the samples, self-colliding motions included."""
+    rng = np.random.default_rng(11)
+    c = panda.bind([])
+    truth = MeshCollision(panda.model.description, [])
+    qa = rng.uniform(panda.lower, panda.upper, (40, 7))
+    qb = np.clip(qa + rng.normal(0, 0.5, qa.shape), panda.lower, panda.upper)
+    got = c.motions_valid(qa, qb)
+    for i in range(len(qa)):
+        n = int(np.ceil(np.abs(qb[i] - qa[i]).max() / (panda.resolution / 10))) + 1
+        s = np.linspace(0, 1, n)[:, None]
+        assert got[i] == (not any(truth.collides(x) for x in (1 - s) * qa[i] + s * qb[i])), i
+    assert 0 < got.sum() < len(got)  # both kinds of motion were asked
+
+
 def test_a_free_motion_whose_march_lands_where_a_distance_table_runs_out_is_certified(panda):
     """Found on a held-out problem (panda-mixed, seed 1224, problem 235: a cascade plan's last
     motion): with this cylinder in the scene the certified march landed where the link 5 /

@@ -228,10 +228,17 @@ class ConfirmedChecker:
         sampled at ``resolution`` rad, exact where the spheres flag."""
         qa = np.ascontiguousarray(qa, dtype=np.float64).reshape(-1, self.model.dof)
         qb = np.ascontiguousarray(qb, dtype=np.float64).reshape(-1, self.model.dof)
-        sampled = replace(self.spheres, certified=False)
-        ok = sampled.motions_valid(qa, qb)
-        for i in np.nonzero(~ok)[0]:  # the samples reject most colliding motions cheaply
-            ok[i] = self._motion(qa[i], qb[i])
+        if self.spheres.certified and not self.spheres.scene.n_obstacles:
+            # the robot alone (its own check beside an observed one): its motions seldom
+            # collide, and the samples would ask the exact layer at nearly every state
+            # (MoveIt's spheres overlap at the wrist in every configuration), so the march
+            # alone decides; it refuses what the samples would
+            ok = np.ones(len(qa), dtype=bool)
+        else:
+            sampled = replace(self.spheres, certified=False)
+            ok = sampled.motions_valid(qa, qb)
+            for i in np.nonzero(~ok)[0]:  # the samples reject most colliding motions cheaply
+                ok[i] = self._motion(qa[i], qb[i])
         if not self.spheres.certified:
             return ok
         args = self.spheres._certified_args(tables=True)
