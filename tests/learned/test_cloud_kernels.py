@@ -65,6 +65,13 @@ def test_states_and_motions_equal_the_reference():
         np.testing.assert_array_equal(sampled.motions_valid(qa, qb), np.array(want))
         fn = sampled.motion_fn()  # a tree search's one-motion test: the same answers
         np.testing.assert_array_equal([fn(a, b) for a, b in zip(qa, qb)], want)
+        # ranking: the same samples against the points, the robot's own check at the ends
+        # only, so never stricter than the search's (a lower bound of the full check's)
+        ranked = check.for_ranking().motions_valid(qa, qb)
+        ends = check.alone.states_valid(qa) & check.alone.states_valid(qb)
+        points = np.array([bool(_reference_clear(m, pts, q, 0.01).all()) for q in at])
+        np.testing.assert_array_equal(ranked, points & ends)
+        assert not (np.array(want) & ~ranked).any()
 
 
 def test_an_empty_cloud_leaves_the_robots_own_check():

@@ -315,9 +315,10 @@ class CascadePlanner:
         n = sp.candidates
         x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen, record=rec)
         # a check that certifies motions ranks the candidates by its sampled form (several
-        # times cheaper) and certifies only those it picks (below)
+        # times cheaper; the robot's own collisions at the plans' states, where it can) and
+        # certifies only those it picks (below)
         certifies = hasattr(checker, "for_search") and not checker.sampled
-        rank = checker.for_search() if certifies else checker
+        rank = checker if not certifies else getattr(checker, "for_ranking", checker.for_search)()
         with rec.stage("check"):
             cands = self._clip(c.denorm(x).detach().cpu().numpy().astype(np.float64), robot)
             cands[:, 0], cands[:, -1] = problem.start, problem.goal

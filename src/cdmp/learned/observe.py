@@ -728,13 +728,21 @@ class CloudChecker:
         c.sampled = True
         return c
 
+    def for_ranking(self) -> CloudChecker:
+        """:meth:`for_search` with the robot's own collisions tested at the plan's states
+        only: for ranking candidates that the full check then certifies in turn. A count
+        under it is still a lower bound of the full check's (what it misses between states,
+        certification finds), so the best candidate certified is the same."""
+        c = self.for_search()
+        c.own_checked = False
+        return c
+
     def for_screening(self) -> CloudChecker:
         """:meth:`for_search`, sampled :attr:`SCREEN_COARSER` times less finely, the robot's
         own collisions tested at the plan's states only: for ranking many candidates, not
         for passing one."""
-        c = self.for_search()
+        c = self.for_ranking()
         c.resolution = self.resolution * self.SCREEN_COARSER
-        c.own_checked = False
         return c
 
 

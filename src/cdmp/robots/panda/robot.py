@@ -244,7 +244,10 @@ class ConfirmedChecker:
         args = self.spheres._certified_args(tables=True)
         # the march skips what the motion does not move, so its ends must be valid
         idx = np.nonzero(ok)[0]
-        ok[idx] = self.states_valid(qa[idx]) & self.states_valid(qb[idx])
+        # a plan's motions share their ends: each state checked once
+        ends, back = np.unique(np.concatenate([qa[idx], qb[idx]]), axis=0, return_inverse=True)
+        valid = self.states_valid(ends)[back.ravel()]
+        ok[idx] = valid[: len(idx)] & valid[len(idx) :]
         floor = CERTIFIED_MIN_STEP / np.maximum(np.abs(qb - qa).max(axis=1), 1e-12)
         s = np.zeros(len(qa))
         active = np.nonzero(ok)[0]
