@@ -78,8 +78,13 @@ class SurfacePatches:
                               half)  # fmt: skip
 
     def take(self, idx) -> SurfacePatches:
-        """The patches of the points ``idx`` (an index or a mask)."""
-        return SurfacePatches(self.normal[idx], self.kind[idx], self.axes[idx], self.half[idx])
+        """The patches of the points ``idx`` (indices or a mask)."""
+        idx = np.asarray(idx)
+        if idx.dtype == np.bool_:
+            idx = np.flatnonzero(idx)
+        # np.take along the first axis: several times faster than fancy indexing here
+        arrays = (self.normal, self.kind, self.axes, self.half)
+        return SurfacePatches(*(np.take(a, idx, axis=0) for a in arrays))
 
     @staticmethod
     def concat(parts: Sequence[SurfacePatches]) -> SurfacePatches:
