@@ -124,7 +124,8 @@ def _grid_build_nb(pts, cell):
     order = np.empty(n, np.int64)
     for i in range(n):  # a stable counting sort
         c = flat[i]
-        out[fill[c]] = pts[i]
+        for k in range(3):
+            out[fill[c], k] = pts[i, k]
         order[fill[c]] = i
         fill[c] += 1
     # squared distance (in cells) from each cell to the nearest occupied one, one axis at a
@@ -132,28 +133,35 @@ def _grid_build_nb(pts, cell):
     d2 = np.empty(cells)
     for c in range(cells):
         d2[c] = 0.0 if start[c + 1] > start[c] else _FAR
-    longest = max(dims[0], max(dims[1], dims[2]))
-    f = np.empty(longest)
-    g = np.empty(longest)
-    v = np.empty(longest, np.int64)
-    z = np.empty(longest + 1)
-    a = np.empty(longest, np.int64)
-    n0, n1, n2 = dims[0], dims[1], dims[2]
-    for i in range(n0):  # along the last axis (contiguous)
-        for j in range(n1):
-            base = (i * n1 + j) * n2
-            _line(d2, base, 1, n2, f, g, v, z, a)
-    for i in range(n0):  # along the middle axis
-        for k in range(n2):
-            _line(d2, i * n1 * n2 + k, n2, n1, f, g, v, z, a)
-    for j in range(n1):  # along the first axis
-        for k in range(n2):
-            _line(d2, j * n2 + k, n1 * n2, n0, f, g, v, z, a)
+    _edt_nb(d2, dims[0], dims[1], dims[2])
     clear = np.empty(cells)
     diag = cell * np.sqrt(3.0)
     for c in range(cells):
         clear[c] = np.sqrt(d2[c]) * cell - diag
     return out, start, lo, dims, clear, order
+
+
+@nb.njit(cache=True, parallel=True)
+def _edt_nb(d2, n0, n1, n2):
+    """The exact squared distance transform of ``d2`` (a C-ordered ``(n0, n1, n2)`` grid,
+    flat; 0 at sites, :data:`_FAR` elsewhere) in place, one axis at a time; the lines of each
+    pass shared among numba's threads (each line is computed as in one thread)."""
+    longest = max(n0, max(n1, n2))
+    for i in nb.prange(n0):  # along the last axis (contiguous)
+        f, g, z = np.empty(longest), np.empty(longest), np.empty(longest + 1)
+        v, a = np.empty(longest, np.int64), np.empty(longest, np.int64)
+        for j in range(n1):
+            _line(d2, (i * n1 + j) * n2, 1, n2, f, g, v, z, a)
+    for i in nb.prange(n0):  # along the middle axis
+        f, g, z = np.empty(longest), np.empty(longest), np.empty(longest + 1)
+        v, a = np.empty(longest, np.int64), np.empty(longest, np.int64)
+        for k in range(n2):
+            _line(d2, i * n1 * n2 + k, n2, n1, f, g, v, z, a)
+    for j in nb.prange(n1):  # along the first axis
+        f, g, z = np.empty(longest), np.empty(longest), np.empty(longest + 1)
+        v, a = np.empty(longest, np.int64), np.empty(longest, np.int64)
+        for k in range(n2):
+            _line(d2, j * n2 + k, n1 * n2, n0, f, g, v, z, a)
 
 
 @nb.njit(cache=True, inline="always")
