@@ -142,3 +142,28 @@ def test_the_cuboid_kernel_makes_the_reference_grid():
         np.testing.assert_array_equal(pat.kind, rpat.kind)
         for k in ("normal", "axes", "half"):
             np.testing.assert_allclose(getattr(pat, k), getattr(rpat, k), rtol=0, atol=1e-12)
+
+
+def test_a_scenes_grid_is_its_obstacles_grids_in_order():
+    """``surface_grid_patches`` writes the cuboids' grids straight into the scene's arrays
+    and copies the other shapes' in: the same points and patches, in the same order, as each
+    obstacle's own grid (:func:`_surface_grid`) one after the other, on a scene of cuboids,
+    cylinders and spheres mixed."""
+    from cdmp.geometry.sampling3d import _surface_grid, surface_grid_patches
+
+    g = np.random.default_rng(9)
+    obs = []
+    for k in range(12):
+        c = tuple(g.uniform(-1, 1, 3))
+        q = g.normal(size=4)
+        q = tuple(q / np.linalg.norm(q))
+        obs.append([Cuboid(c, tuple(g.uniform(0.02, 0.6, 3)), q),
+                    Cylinder(c, float(g.uniform(0.02, 0.2)), float(g.uniform(0.05, 0.5)), q),
+                    Sphere(c, float(g.uniform(0.02, 0.2)))][k % 3 if k % 4 else 0])  # fmt: skip
+    pts, pat = surface_grid_patches(obs, 0.03)
+    parts = [_surface_grid(o, 0.03) for o in obs]
+    np.testing.assert_array_equal(pts, np.concatenate([p for p, _ in parts]))
+    for key in ("normal", "kind", "axes", "half"):
+        want = np.concatenate([getattr(q, key) for _, q in parts])
+        np.testing.assert_array_equal(getattr(pat, key), want)
+    assert {type(o) for o in obs} == {Cuboid, Cylinder, Sphere}

@@ -198,27 +198,25 @@ def _cells(a: float, spacing: float) -> int:
 
 
 @nb.njit(cache=True)
-def _cuboid_grid_nb(size, spacing, r, center):
-    """A cuboid's surface grid as :func:`_surface_grid_np` makes it, in one pass (the same
-    points in the same order): each face's cells (the face at +size/2, then at -size/2,
-    for the axes x, y, z), then the 12 edges corner to corner (for each axis, the four
-    signs of the other two), rotated by ``r (3, 3)`` and placed at ``center (3,)`` ->
-    ``(points (M, 3), normal (M, 3), kind (M,), axes (M, 2, 3), half (M, 2))``."""
+def _cuboid_count_nb(size, spacing) -> int:
+    """How many points :func:`_cuboid_grid_nb` makes for a cuboid of ``size (3,)``."""
+    c0 = max(1, int(np.ceil(size[0] / spacing)))
+    c1 = max(1, int(np.ceil(size[1] / spacing)))
+    c2 = max(1, int(np.ceil(size[2] / spacing)))
+    return 2 * (c1 * c2 + c0 * c2 + c0 * c1) + 4 * (c0 + c1 + c2 + 3)
+
+
+@nb.njit(cache=True)
+def _cuboid_fill_nb(size, spacing, r, center, i, pts, normal, kind, axes, half):
+    """A cuboid's surface grid written into the arrays from row ``i`` on (see
+    :func:`_cuboid_grid_nb`; ``axes`` and ``half`` only where a cell sets them: the caller
+    zeroes them)."""
     cells = np.empty(3, dtype=np.int64)
     for k in range(3):
         cells[k] = max(1, int(np.ceil(size[k] / spacing)))
     faces = ((1, 2), (0, 2), (0, 1))
-    m = 0
-    for axis in range(3):
-        m += 2 * cells[faces[axis][0]] * cells[faces[axis][1]]
-    for axis in range(3):
-        m += 4 * (cells[axis] + 1)
-    loc = np.zeros((m, 3))
-    nrm = np.zeros((m, 3))
-    kind = np.empty(m, dtype=np.int64)
-    ax = np.zeros((m, 2, 3))
-    half = np.zeros((m, 2))
-    i = 0
+    loc = np.zeros(3)
+    nrm = np.zeros(3)
     for axis in range(3):
         u, v = faces[axis]
         na, nb_ = cells[u], cells[v]
@@ -227,12 +225,19 @@ def _cuboid_grid_nb(size, spacing, r, center):
             for a in range(na):
                 x = (a + 0.5) / na * size[u] - size[u] / 2
                 for b in range(nb_):
-                    loc[i, u] = x
-                    loc[i, v] = (b + 0.5) / nb_ * size[v] - size[v] / 2
-                    loc[i, axis] = side * size[axis] / 2
-                    nrm[i, axis] = side
+                    loc[u] = x
+                    loc[v] = (b + 0.5) / nb_ * size[v] - size[v] / 2
+                    loc[axis] = side * size[axis] / 2
+                    nrm[:] = 0.0
+                    nrm[axis] = side
+                    for j in range(3):
+                        pts[i, j] = (loc[0] * r[j, 0] + loc[1] * r[j, 1] + loc[2] * r[j, 2]
+                                     + center[j])  # fmt: skip
+                        normal[i, j] = nrm[0] * r[j, 0] + nrm[1] * r[j, 1] + nrm[2] * r[j, 2]
+                        # the cell's edges: unit vectors along u and v, rotated
+                        axes[i, 0, j] = r[j, u]
+                        axes[i, 1, j] = r[j, v]
                     kind[i] = CELL
-                    ax[i, 0, u], ax[i, 1, v] = 1.0, 1.0
                     half[i, 0], half[i, 1] = hu, hv
                     i += 1
     for axis in range(3):
@@ -242,23 +247,41 @@ def _cuboid_grid_nb(size, spacing, r, center):
         for su in (1.0, -1.0):
             for sv in (1.0, -1.0):
                 for k in range(t.shape[0]):
-                    loc[i, axis] = t[k] * (size[axis] / 2)
-                    loc[i, u], loc[i, v] = su * (size[u] / 2), sv * (size[v] / 2)
-                    nrm[i, u], nrm[i, v] = su / np.sqrt(2.0), sv / np.sqrt(2.0)
+                    loc[axis] = t[k] * (size[axis] / 2)
+                    loc[u], loc[v] = su * (size[u] / 2), sv * (size[v] / 2)
+                    nrm[:] = 0.0
+                    nrm[u], nrm[v] = su / np.sqrt(2.0), sv / np.sqrt(2.0)
+                    for j in range(3):
+                        pts[i, j] = (loc[0] * r[j, 0] + loc[1] * r[j, 1] + loc[2] * r[j, 2]
+                                     + center[j])  # fmt: skip
+                        normal[i, j] = nrm[0] * r[j, 0] + nrm[1] * r[j, 1] + nrm[2] * r[j, 2]
                     kind[i] = COVERED
                     i += 1
-    pts = np.empty((m, 3))
-    normal = np.empty((m, 3))
-    axes = np.empty((m, 2, 3))
-    for i in range(m):
-        for j in range(3):
-            pts[i, j] = (loc[i, 0] * r[j, 0] + loc[i, 1] * r[j, 1] + loc[i, 2] * r[j, 2]
-                         + center[j])  # fmt: skip
-            normal[i, j] = nrm[i, 0] * r[j, 0] + nrm[i, 1] * r[j, 1] + nrm[i, 2] * r[j, 2]
-            for e in range(2):
-                axes[i, e, j] = (ax[i, e, 0] * r[j, 0] + ax[i, e, 1] * r[j, 1]
-                                 + ax[i, e, 2] * r[j, 2])  # fmt: skip
+    return i
+
+
+@nb.njit(cache=True)
+def _cuboid_grid_nb(size, spacing, r, center):
+    """A cuboid's surface grid as :func:`_surface_grid_np` makes it, in one pass (the same
+    points in the same order): each face's cells (the face at +size/2, then at -size/2,
+    for the axes x, y, z), then the 12 edges corner to corner (for each axis, the four
+    signs of the other two), rotated by ``r (3, 3)`` and placed at ``center (3,)`` ->
+    ``(points (M, 3), normal (M, 3), kind (M,), axes (M, 2, 3), half (M, 2))``."""
+    m = _cuboid_count_nb(size, spacing)
+    pts, normal = np.empty((m, 3)), np.empty((m, 3))
+    kind = np.empty(m, dtype=np.int64)
+    axes, half = np.zeros((m, 2, 3)), np.zeros((m, 2))
+    _cuboid_fill_nb(size, spacing, r, center, 0, pts, normal, kind, axes, half)
     return pts, normal, kind, axes, half
+
+
+@nb.njit(cache=True)
+def _cuboids_fill_nb(sizes, spacing, rots, centres, starts, pts, normal, kind, axes, half):
+    """:func:`_cuboid_fill_nb` of cuboid ``k`` (``sizes (K, 3)``, ``rots (K, 3, 3)``,
+    ``centres (K, 3)``) from row ``starts[k]`` on, for every ``k``."""
+    for k in range(sizes.shape[0]):
+        _cuboid_fill_nb(sizes[k], spacing, rots[k], centres[k], starts[k], pts, normal, kind,
+                        axes, half)  # fmt: skip
 
 
 def surface_grid(obstacles: Sequence[Obstacle], spacing: float) -> np.ndarray:
@@ -285,9 +308,31 @@ def surface_grid_patches(
     (:class:`SurfacePatches`: its supporting normal, and its face's cell where it has one)."""
     if not len(obstacles):
         return np.zeros((0, 3)), SurfacePatches.concat([])
-    parts = [_surface_grid(o, spacing) for o in obstacles]
-    return (np.concatenate([p for p, _ in parts]),
-            SurfacePatches.concat([q for _, q in parts]))  # fmt: skip
+    # the cuboids (most of a scene) written by one kernel straight into the whole scene's
+    # arrays, the other shapes copied in: the points of :func:`_surface_grid` in order
+    spacing = float(spacing)
+    boxes = [k for k, o in enumerate(obstacles) if isinstance(o, Cuboid)]
+    others = {k: _surface_grid(o, spacing) for k, o in enumerate(obstacles)
+              if not isinstance(o, Cuboid)}  # fmt: skip
+    sizes = np.array([obstacles[k].size for k in boxes], dtype=np.float64).reshape(-1, 3)
+    counts = np.zeros(len(obstacles), dtype=np.int64)
+    counts[boxes] = [_cuboid_count_nb(z, spacing) for z in sizes]
+    for k, (p, _) in others.items():
+        counts[k] = len(p)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    m = int(starts[-1])
+    pts, normal = np.empty((m, 3)), np.empty((m, 3))
+    kind = np.empty(m, dtype=np.int64)
+    axes, half = np.zeros((m, 2, 3)), np.zeros((m, 2))
+    if boxes:
+        rots = np.array([quat_to_matrix(obstacles[k].quaternion) for k in boxes])
+        centres = np.array([obstacles[k].center for k in boxes], dtype=np.float64)
+        _cuboids_fill_nb(sizes, spacing, rots.reshape(-1, 3, 3), centres.reshape(-1, 3),
+                         starts[boxes], pts, normal, kind, axes, half)  # fmt: skip
+    for k, (p, q) in others.items():
+        sl = slice(starts[k], starts[k + 1])
+        pts[sl], normal[sl], kind[sl], axes[sl], half[sl] = p, q.normal, q.kind, q.axes, q.half
+    return pts, SurfacePatches(normal, kind, axes, half)
 
 
 @dataclass(frozen=True)
