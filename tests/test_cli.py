@@ -183,6 +183,20 @@ def test_fallback_planner_reaches_the_fallback_or_is_refused(tmp_path, capsys, e
     assert any(how is not None for how in ran)  # the fallback ran on some plan ...
     assert "lbkpiece" in {c.planner for c in expert_configs if c is not None}  # ... as asked
     capsys.readouterr()
-    assert main([*args, "rrt-konnect"]) == 2
+    for name in ("rrt-konnect", "ompl:RRTKonnect"):
+        assert main([*args, name]) == 2
+        err = capsys.readouterr().err
+        assert "--fallback-planner" in err and "lbkpiece" in err
+
+
+def test_an_ompl_class_ompl_lacks_is_refused_as_a_planner(tmp_path, capsys):
+    """``--planner ompl:Name`` is checked against OMPL's planners before anything plans: an
+    input error that names the option and the class."""
+    probs = tmp_path / "p.json"
+    assert main(["problems", "--num", "2", "--seed", "9", "--out", str(probs)]) == 0
+    capsys.readouterr()
+    args = ["bench", "--problems", str(probs), "--out", str(tmp_path / "r.json"), "--planner"]
+    assert main([*args, "ompl:RRTKonnect"]) == 2
     err = capsys.readouterr().err
-    assert "--fallback-planner" in err and "lbkpiece" in err
+    assert "--planner" in err and "RRTKonnect" in err
+    assert main([*args, "ompl:RRTConnect"]) == 0

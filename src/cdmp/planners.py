@@ -92,5 +92,10 @@ def make_planner(name: str, options: PlannerOptions | None = None) -> Planner:
     if name in REGISTRY:
         return REGISTRY[name](options)
     if name.startswith("ompl:"):
+        from cdmp.experts.ompl_planner import is_planner_name
+
+        if not is_planner_name(name):
+            raise KeyError(f"unknown planner {name!r}: OMPL has no geometric planner "
+                           f"{name[5:]!r} (e.g. ompl:RRTConnect, ompl:LBKPIECE1)")  # fmt: skip
         return _ompl(name)(options)
     raise KeyError(f"unknown planner {name!r}; known: {', '.join(sorted(REGISTRY))}")

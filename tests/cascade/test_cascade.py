@@ -213,8 +213,11 @@ def test_sampling_refuses_a_fallback_planner_ompl_does_not_name():
     from cdmp.cascade.model import SamplingConfig
 
     assert SamplingConfig(fallback_planner="lbkpiece").fallback_planner == "lbkpiece"
-    with pytest.raises(ValueError, match="fallback_planner"):
-        SamplingConfig(fallback_planner="rrt-konnect")
+    assert SamplingConfig(fallback_planner="ompl:BKPIECE1").fallback_planner == "ompl:BKPIECE1"
+    # a name OMPL has no planner class for, and a class of OMPL's that is no planner
+    for name in ("rrt-konnect", "ompl:RRTKonnect", "ompl:PathSimplifier", "ompl:"):
+        with pytest.raises(ValueError, match="fallback_planner"):
+            SamplingConfig(fallback_planner=name)
 
 
 def test_seeded_fallback_reports_failure_when_the_goal_is_walled_in():

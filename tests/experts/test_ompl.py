@@ -76,8 +76,9 @@ def test_named_and_raw_ompl_planners():
             p.obstacles, p.start, p.goal
         )
         assert traj is not None and path_valid(robot.bind(p.obstacles), traj)
-    with pytest.raises(ValueError):
-        ExpertConfig(planner="teleport")
+    for name in ("teleport", "ompl:Teleport", "ompl:PathSimplifier"):  # no OMPL planner
+        with pytest.raises(ValueError, match="unknown OMPL planner"):
+            ExpertConfig(planner=name)
 
 
 def test_resampling():

@@ -35,9 +35,18 @@ PLANNERS = {
 
 def is_planner_name(name) -> bool:
     """Whether ``name`` names an OMPL planner the way cdmp's settings do: a key of
-    :data:`PLANNERS`, or ``ompl:`` and a class name (whether OMPL has that class is known
-    only once it is imported, when the planner is made)."""
-    return isinstance(name, str) and (name in PLANNERS or name.startswith("ompl:") and name[5:])
+    :data:`PLANNERS`, or ``ompl:`` and the name of a planner class of OMPL's geometric
+    planners (OMPL is imported to ask, for such a name only)."""
+    if not isinstance(name, str):
+        return False
+    if name in PLANNERS:
+        return True
+    cls = name.removeprefix("ompl:")
+    if cls == name or not cls.isidentifier():
+        return False
+    ob, og, _ = _ompl()
+    found = getattr(og, cls, None)
+    return isinstance(found, type) and issubclass(found, ob.Planner)
 
 
 # Planners that refine until their time budget ends (asymptotically optimal ones).
@@ -97,7 +106,7 @@ class ExpertConfig:
     certify_last: bool = False
 
     def __post_init__(self):
-        if self.planner not in PLANNERS and not self.planner.startswith("ompl:"):
+        if not is_planner_name(self.planner):
             raise ValueError(
                 f"unknown OMPL planner {self.planner!r}; known: "
                 f"{', '.join(PLANNERS)} or ompl:<ClassName>"
