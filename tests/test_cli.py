@@ -172,11 +172,13 @@ def test_fallback_planner_reaches_the_fallback_or_is_refused(tmp_path, capsys, e
     probs = tmp_path / "p.json"
     assert main(["problems", "--num", "3", "--seed", "9", "--out", str(probs)]) == 0
     out = tmp_path / "plans.json"
-    # a one-step draw held to a wide margin: plans the fallback has to mend
+    # a one-step draw held to a wide margin: plans the fallback has to mend (no budget: on a
+    # loaded machine the draw alone could spend 1 s, and the fallback would not run)
     args = ["plan", "--problems", str(probs), "--planner", "cascade-fallback", "--out",
             str(out), "--repair-rounds", "0", "--attempts", "1", "--replan-rounds", "0",
             "--sample-steps", "1", "--candidates", "1", "--top-candidates", "1",
-            "--check-margin", "0.03", "--fallback-looks", "0", "--fallback-planner"]  # fmt: skip
+            "--check-margin", "0.03", "--fallback-looks", "0", "--time-limit", "inf",
+            "--fallback-planner"]  # fmt: skip
     expert_configs.clear()
     assert main([*args, "lbkpiece"]) == 0
     ran = [r["record"]["fallback"] for r in json.loads(out.read_text())["plans"]]
