@@ -4,8 +4,9 @@ trained without one layout, its success there beside its success on the layouts 
     python benchmarks/layout_splits.py --problems data/nav2d-mixed-1231.json \\
         --results clutter=bundled.json,mixture=mixed.json,no-walls=mixed-no-walls.json,...
 
-A label ``no-<layout>`` marks a model trained without that layout. Each results file's
-planners are all tabulated (``label/planner`` columns). Prints markdown.
+A label ``no-<layout>`` marks a model trained without that layout, the label ``mixture`` the
+model trained on them all (each left-out model is compared with it, planner by planner). Each
+results file's planners are all tabulated (``label/planner`` columns). Prints markdown.
 """
 
 from __future__ import annotations
@@ -49,16 +50,20 @@ def main() -> None:
         print(f"| {L} ({n}) | " + " | ".join(cells) + " |")
     print()
     print("| model | left-out layout | its success there | on the layouts it saw | "
-          "the whole mixture's model there |")  # fmt: skip
-    print("| --- | --- | --- | --- | --- |")
-    whole = next((c for name, c in cols.items() if name.startswith("mixture/cascade")), None)
+          "the whole mixture's model there (same planner) | gap, points |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- |")
     for name, c in cols.items():
         if not name.startswith("no-"):
             continue
-        left = name.split("/")[0].removeprefix("no-")
+        label, planner = name.split("/", 1)
+        left = label.removeprefix("no-")
         seen = [sum(c[L][i] for L in layouts if L != left) for i in (0, 1)]
-        ref = pct(*whole[left]) if whole else "-"
-        print(f"| {name} | {left} | {pct(*c[left])} | {pct(*seen)} | {ref} |")
+        whole = cols.get(f"mixture/{planner}")  # the label "mixture" marks the whole mixture
+        ref, gap = "-", "-"
+        if whole and whole[left][1] and c[left][1]:
+            ref = pct(*whole[left])
+            gap = f"{100 * (c[left][0] / c[left][1] - whole[left][0] / whole[left][1]):+.1f}"
+        print(f"| {name} | {left} | {pct(*c[left])} | {pct(*seen)} | {ref} | {gap} |")
 
 
 if __name__ == "__main__":
