@@ -22,7 +22,7 @@ def main() -> None:
     from tqdm import tqdm
 
     from cdmp.io import load_problems, write_json
-    from cdmp.learned.observe import ImageChecker, observe_image
+    from cdmp.learned.observe import CHECK_GROW_PX, ImageChecker, observe_image
     from cdmp.robots import make_robot
     from cdmp.scenes import make_domain
 
@@ -34,6 +34,9 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, default=64)
     ap.add_argument("--step", type=float, default=0.0,
                     help="the check's motion sampling (default: a quarter pixel)")  # fmt: skip
+    ap.add_argument("--grow", type=float, default=None,
+                    help="the obstacles drawn this many pixels larger, given back in the check "
+                         f"(default: as the planners' drawn check, {CHECK_GROW_PX})")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
@@ -52,8 +55,11 @@ def main() -> None:
     n_checked = 0
     for p in tqdm(problems, desc="scenes"):
         truth = robot.bind(p.obstacles)
-        img = observe_image(p, robot.bounds, a.image_size)
-        check = ImageChecker.from_image(img, robot.bounds, robot.radius, a.margin, a.step)
+        grow = (CHECK_GROW_PX if a.grow is None else a.grow) * px
+        grow = 0.0 if p.pointcloud is not None else grow  # a cloud is rasterised, not drawn
+        img = observe_image(p, robot.bounds, a.image_size, grow)
+        check = ImageChecker.from_image(img, robot.bounds, robot.radius, a.margin, a.step,
+                                        grown=grow)  # fmt: skip
         lo, hi = robot.lower + robot.radius, robot.upper - robot.radius
         uni = g.uniform(lo, hi, size=(a.per_scene, 2))
         # near contact: rejection-sample states whose rim is within 2 px of an obstacle
@@ -79,10 +85,11 @@ def main() -> None:
             # [truth colliding, of them called free, truth free, of them called colliding]
             w, c = want[k], got[k]
             counts[k] += [(~w).sum(), (~w & c).sum(), w.sum(), (w & ~c).sum()]
+    grow_px = CHECK_GROW_PX if a.grow is None else a.grow
     report = {"scenes": len(problems), "margin": a.margin, "image_size": a.image_size,
-              "pixel": px, "radius": robot.radius}  # fmt: skip
+              "pixel": px, "radius": robot.radius, "grow_px": grow_px}  # fmt: skip
     print(f"{len(problems)} scenes, image {a.image_size}², pixel {px:.4f}, radius "
-          f"{robot.radius}, margin {a.margin}")  # fmt: skip
+          f"{robot.radius}, margin {a.margin}, obstacles grown {grow_px} px")  # fmt: skip
     for k, (nc, missed, nf, extra) in counts.items():
         report[k] = {"colliding": int(nc), "called_free": int(missed), "free": int(nf),
                      "called_colliding": int(extra)}  # fmt: skip

@@ -115,6 +115,44 @@ def test_a_finer_check_image_with_two_thirds_of_its_pixel_lets_nothing_through()
     assert extra_fine < 0.8 * extra_coarse
 
 
+def test_the_drawn_check_lets_nothing_through_at_the_ends_of_slivers_thinner_than_a_pixel():
+    """Walls a fraction of a pixel thick (as a narrow passage's generator can leave between
+    two gaps), at sub-pixel offsets: at the end of such a sliver the nearest recorded centre
+    can lie a pixel off the way to it, and the image drawn as it is, at two thirds of a
+    pixel's margin, calls some colliding states free; drawn with the obstacles grown by half
+    a pixel (given back in the check, as the planners' drawn check is), none."""
+    from cdmp.cascade.model import CascadeConfig
+    from cdmp.learned.observe import ImageChecker, observe_image, observed_checker
+    from cdmp.robots import Disk2D
+    from cdmp.types import Box2D
+
+    robot, cfg = Disk2D(0.03), CascadeConfig()
+    g = np.random.default_rng(3)
+    px = 2 / 256
+    margin = 0.65 * px
+    missed_drawn = missed_plain = colliding = 0
+    for i in range(30):
+        walls = []
+        for _ in range(6):
+            c = g.uniform(-0.8, 0.8, size=2)
+            t, w = g.uniform(0.05, 0.5) * px, g.uniform(0.05, 0.3)
+            walls.append(Box2D(tuple(c), (w, t) if g.random() < 0.5 else (t, w)))
+        p = Problem(f"s{i}", walls, np.zeros(2), np.zeros(2))
+        truth = robot.bind(p.obstacles)
+        drawn = observed_checker(observe_image(p, robot.bounds, 64), robot, cfg, margin, p, 256)
+        plain = ImageChecker.from_image(observe_image(p, robot.bounds, 256), robot.bounds, 0.03,
+                                        margin)  # fmt: skip
+        cand = g.uniform(-0.97, 0.97, size=(40000, 2))
+        near = cand[np.abs(truth.clearance(cand)) <= 2 * px]
+        bad = ~truth.states_valid(near)
+        colliding += bad.sum()
+        missed_drawn += int((drawn.states_valid(near) & bad).sum())
+        missed_plain += int((plain.states_valid(near) & bad).sum())
+    assert colliding > 10_000
+    assert missed_plain > 0  # the test can tell a check that lets collisions through
+    assert missed_drawn == 0
+
+
 def test_the_image_kernel_equals_the_minimum_over_every_occupied_pixel():
     """image_clear_nb (pixels around each state) against a brute-force minimum over every
     occupied centre, and never more permissive than the k nearest centres (distance)."""

@@ -50,18 +50,22 @@ def sample_surface_points(scene: Scene2D, n: int, rng: np.random.Generator) -> n
     return out
 
 
-def render_occupancy(scene: Scene2D, bounds: np.ndarray, size: int = 64) -> np.ndarray:
+def render_occupancy(
+    scene: Scene2D, bounds: np.ndarray, size: int = 64, grow: float = 0.0
+) -> np.ndarray:
     """Top-down image ``(size, size)`` float32 in [0, 1]: 1 = obstacle.
 
     Row 0 is the top (largest y), column 0 the left (smallest x), as an image is shown.
     Coverage is anti-aliased from the signed distance at pixel centres, so an obstacle thinner
-    than a pixel still shows as a grey line instead of vanishing.
+    than a pixel still shows as a grey line instead of vanishing. ``grow``: the obstacles
+    drawn that much larger (a distance; a check drawn so records the distance at more
+    centres around each obstacle, see :class:`~cdmp.learned.observe.ImageChecker`).
     """
     lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
     px = (hi - lo) / size
     xs = lo[0] + (np.arange(size) + 0.5) * px[0]
     ys = hi[1] - (np.arange(size) + 0.5) * px[1]
     gx, gy = np.meshgrid(xs, ys)
-    d = sdf(scene, np.stack([gx, gy], axis=-1))
+    d = sdf(scene, np.stack([gx, gy], axis=-1)) - grow
     pix = float(px.mean())
     return np.clip(0.5 - d / pix, 0.0, 1.0).astype(np.float32)

@@ -27,11 +27,14 @@ from cdmp.geometry.sampling3d import (
 from cdmp.types import Obstacle, Problem
 
 
-def observe_image(problem: Problem, bounds: np.ndarray, size: int = 64) -> np.ndarray:
-    """``(size, size)`` float32 occupancy in [0, 1] (row 0 = top)."""
+def observe_image(
+    problem: Problem, bounds: np.ndarray, size: int = 64, grow: float = 0.0
+) -> np.ndarray:
+    """``(size, size)`` float32 occupancy in [0, 1] (row 0 = top); ``grow``: the scene's
+    obstacles drawn that much larger (not a problem's own cloud)."""
     if problem.pointcloud is not None:
         return rasterize_points(np.asarray(problem.pointcloud)[:, :2], bounds, size)
-    return render_occupancy(Scene2D.from_obstacles(problem.obstacles), bounds, size)
+    return render_occupancy(Scene2D.from_obstacles(problem.obstacles), bounds, size, grow)
 
 
 def rasterize_points(points: np.ndarray, bounds: np.ndarray, size: int = 64) -> np.ndarray:
@@ -53,8 +56,15 @@ class ImageChecker:
     The image is anti-aliased (``render_occupancy``): a grey pixel's value ``v`` tells the
     signed distance at its centre, ``(0.5 - v) * pixel``, and a full one lies at least half a
     pixel inside. Since a signed distance is 1-Lipschitz, ``min_c |p - c| + sdf(c)`` over the
-    occupied pixel centres ``c`` estimates the distance from ``p`` to the obstacles to within
-    about a pixel's curvature error; a state is valid when that exceeds ``radius + margin``.
+    occupied pixel centres ``c`` estimates the distance from ``p`` to the obstacles from
+    above; a state is valid when that exceeds ``radius + margin``. The estimate is tight
+    where a centre lies on the way from ``p`` to the obstacle's nearest point. At the end of
+    an obstacle thinner than a pixel the nearest recorded centre can be a pixel away from
+    that way, and the estimate a pixel too large (0.99 pixel measured); an image drawn with
+    the obstacles grown by ``grown`` (half a pixel: every obstacle point then has recorded
+    centres all round it) records the distance at more centres, each centre's offset adds
+    ``grown`` back, and the excess stays under half a pixel (0.48 measured over 1,000 scenes
+    of the five layouts: ``benchmarks/image_agreement.py --grow``).
     Motions are sampled at a quarter pixel (or ``step``). A binary image (no grey levels, e.g.
     rasterised points) is treated the same way, conservatively.
 
@@ -63,7 +73,7 @@ class ImageChecker:
     ``distance`` estimates the distance itself from the ``k`` nearest centres.
     """
 
-    grid: np.ndarray  # (S, S) signed distance at each occupied pixel centre (<= 0.5 px), inf
+    grid: np.ndarray  # (S, S) distance at each occupied pixel centre (<= 0.5 px + grown), inf
     bounds: np.ndarray
     radius: float
     margin: float
@@ -76,12 +86,15 @@ class ImageChecker:
 
     @staticmethod
     def from_image(
-        img: np.ndarray, bounds: np.ndarray, radius: float, margin: float = 0.0, step: float = 0.0
-    ) -> ImageChecker:
+        img: np.ndarray, bounds: np.ndarray, radius: float, margin: float = 0.0, step: float = 0.0,
+        grown: float = 0.0,
+    ) -> ImageChecker:  # fmt: skip
+        """The check of ``img (S, S)`` drawn by ``render_occupancy`` (with ``grow=grown``: its
+        distances are then the grown obstacles', and ``grown`` is added back)."""
         bounds = np.asarray(bounds, float)
         v = np.asarray(img, dtype=np.float64)
         pix = float(((bounds[1] - bounds[0]) / v.shape[0]).mean())
-        grid = np.where(v >= 1.0, -0.5, 0.5 - v) * pix
+        grid = np.where(v >= 1.0, -0.5, 0.5 - v) * pix + grown
         grid[v <= 0.0] = np.inf
         return ImageChecker(grid, bounds, radius, margin, pix, step=step)
 
@@ -857,12 +870,23 @@ def check_cover(
     return GridCover.of(problem.obstacles, spacing)
 
 
+# How much larger (in pixels) a check's own drawing of the scene draws the obstacles (see
+# ImageChecker): with it the estimate's excess over the distance stays under half a pixel,
+# where at the end of an obstacle thinner than a pixel it reached a whole one
+CHECK_GROW_PX = 0.5
+
+
 def drawn_image_check(problem: Problem, robot, size: int, margin: float, step: float):
-    """The image check of ``problem``'s scene drawn at ``size`` pixels a side, with its
+    """The image check of ``problem``'s scene drawn at ``size`` pixels a side (the obstacles
+    grown by :data:`CHECK_GROW_PX` of its pixel, and that given back in the check), with its
     ``finer`` look: the scene drawn at twice the size, the margin and the motions' sampling
     step halved with the pixel (the same safety in pixels, so as conservative)."""
-    img = observe_image(problem, robot.bounds, size)
-    checker = ImageChecker.from_image(img, robot.bounds, float(robot.radius), margin, step)
+    grow = 0.0
+    if problem.pointcloud is None:
+        grow = CHECK_GROW_PX * float(np.mean((robot.upper - robot.lower) / size))
+    img = observe_image(problem, robot.bounds, size, grow)
+    checker = ImageChecker.from_image(img, robot.bounds, float(robot.radius), margin, step,
+                                      grown=grow)  # fmt: skip
     checker.finer = functools.partial(
         drawn_image_check, problem, robot, 2 * size, 0.5 * margin, 0.5 * step
     )
