@@ -22,7 +22,7 @@ def main() -> None:
     from tqdm import tqdm
 
     from cdmp.io import load_problems, write_json
-    from cdmp.learned.observe import CHECK_GROW_PX, ImageChecker, observe_image
+    from cdmp.learned.observe import CHECK_GROW_PX, drawn_image_check
     from cdmp.robots import make_robot
     from cdmp.scenes import make_domain
 
@@ -51,15 +51,12 @@ def main() -> None:
     px = float(np.mean((robot.upper - robot.lower) / a.image_size))
     g = np.random.default_rng(a.seed)
     counts = {k: np.zeros(4, dtype=np.int64) for k in ("uniform", "near", "motions")}
+    grow_px = CHECK_GROW_PX if a.grow is None else a.grow
     t_check = 0.0
     n_checked = 0
     for p in tqdm(problems, desc="scenes"):
         truth = robot.bind(p.obstacles)
-        grow = (CHECK_GROW_PX if a.grow is None else a.grow) * px
-        grow = 0.0 if p.pointcloud is not None else grow  # a cloud is rasterised, not drawn
-        img = observe_image(p, robot.bounds, a.image_size, grow)
-        check = ImageChecker.from_image(img, robot.bounds, robot.radius, a.margin, a.step,
-                                        grown=grow)  # fmt: skip
+        check = drawn_image_check(p, robot, a.image_size, a.margin, a.step, grow_px)
         lo, hi = robot.lower + robot.radius, robot.upper - robot.radius
         uni = g.uniform(lo, hi, size=(a.per_scene, 2))
         # near contact: rejection-sample states whose rim is within 2 px of an obstacle
@@ -85,7 +82,6 @@ def main() -> None:
             # [truth colliding, of them called free, truth free, of them called colliding]
             w, c = want[k], got[k]
             counts[k] += [(~w).sum(), (~w & c).sum(), w.sum(), (w & ~c).sum()]
-    grow_px = CHECK_GROW_PX if a.grow is None else a.grow
     report = {"scenes": len(problems), "margin": a.margin, "image_size": a.image_size,
               "pixel": px, "radius": robot.radius, "grow_px": grow_px}  # fmt: skip
     print(f"{len(problems)} scenes, image {a.image_size}², pixel {px:.4f}, radius "

@@ -876,19 +876,23 @@ def check_cover(
 CHECK_GROW_PX = 0.5
 
 
-def drawn_image_check(problem: Problem, robot, size: int, margin: float, step: float):
+def drawn_image_check(
+    problem: Problem, robot, size: int, margin: float, step: float,
+    grow_px: float = CHECK_GROW_PX,
+):  # fmt: skip
     """The image check of ``problem``'s scene drawn at ``size`` pixels a side (the obstacles
-    grown by :data:`CHECK_GROW_PX` of its pixel, and that given back in the check), with its
-    ``finer`` look: the scene drawn at twice the size, the margin and the motions' sampling
-    step halved with the pixel (the same safety in pixels, so as conservative)."""
+    grown by ``grow_px`` of its pixel, and that given back in the check; a problem's own
+    cloud is rasterised, not drawn), with its ``finer`` look: the scene drawn at twice the
+    size, the margin and the motions' sampling step halved with the pixel (the same safety
+    in pixels, so as conservative)."""
     grow = 0.0
     if problem.pointcloud is None:
-        grow = CHECK_GROW_PX * float(np.mean((robot.upper - robot.lower) / size))
+        grow = grow_px * float(np.mean((robot.upper - robot.lower) / size))
     img = observe_image(problem, robot.bounds, size, grow)
     checker = ImageChecker.from_image(img, robot.bounds, float(robot.radius), margin, step,
                                       grown=grow)  # fmt: skip
     checker.finer = functools.partial(
-        drawn_image_check, problem, robot, 2 * size, 0.5 * margin, 0.5 * step
+        drawn_image_check, problem, robot, 2 * size, 0.5 * margin, 0.5 * step, grow_px
     )
     return checker
 
