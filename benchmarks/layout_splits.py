@@ -5,7 +5,9 @@ trained without one layout, its success there beside its success on the layouts 
         --results clutter=bundled.json,mixture=mixed.json,no-walls=mixed-no-walls.json,...
 
 A label ``no-<layout>`` marks a model trained without that layout, the label ``mixture`` the
-model trained on them all (each left-out model is compared with it, planner by planner). Each
+model trained on them all (each left-out model is compared with it, planner by planner). A
+``+<variant>`` after either names a way of training (``no-walls+d4``, ``mixture+d4``): a
+left-out model is compared with the mixture's model of its variant where there is one. Each
 results file's planners are all tabulated (``label/planner`` columns). Prints markdown.
 """
 
@@ -46,7 +48,8 @@ def main() -> None:
         cells = []
         for name, c in cols.items():
             cell = pct(*c[L])
-            cells.append(f"**{cell}** (left out)" if name.startswith(f"no-{L}/") else cell)
+            held = name.split("/", 1)[0].split("+", 1)[0] == f"no-{L}"
+            cells.append(f"**{cell}** (left out)" if held else cell)
         print(f"| {L} ({n}) | " + " | ".join(cells) + " |")
     print()
     print("| model | left-out layout | its success there | on the layouts it saw | "
@@ -56,9 +59,15 @@ def main() -> None:
         if not name.startswith("no-"):
             continue
         label, planner = name.split("/", 1)
-        left = label.removeprefix("no-")
+        base, _, variant = label.partition("+")
+        left = base.removeprefix("no-")
+        if left not in layouts:
+            raise SystemExit(f"--results: label {label!r} leaves out {left!r}, not a layout "
+                             f"of {a.problems} ({', '.join(layouts)})")  # fmt: skip
         seen = [sum(c[L][i] for L in layouts if L != left) for i in (0, 1)]
-        whole = cols.get(f"mixture/{planner}")  # the label "mixture" marks the whole mixture
+        # the label "mixture" marks the whole mixture (of the same variant where there is one)
+        whole = cols.get(f"mixture+{variant}/{planner}") if variant else None
+        whole = whole or cols.get(f"mixture/{planner}")
         ref, gap = "-", "-"
         if whole and whole[left][1] and c[left][1]:
             ref = pct(*whole[left])

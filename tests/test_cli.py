@@ -152,6 +152,20 @@ def test_train_init_names_a_checkpoint_or_is_refused(tmp_path, capsys):
     assert "--init" in err and "panda-cascade" in err
 
 
+def test_train_augment_is_refused_where_it_is_not_exact(panda_tiny_data, tmp_path, capsys):
+    """``--augment d4`` turns 2D image problems only: on a Panda dataset, or for mpinets,
+    an input error that names the option (exit 2), before any training."""
+    from cdmp.cli import main
+
+    base = ["train", "--out", str(tmp_path / "r"), "--augment", "d4", "--steps", "1"]
+    assert main([*base, "--data", str(panda_tiny_data)]) == 2
+    err = capsys.readouterr().err
+    assert "--augment" in err and "manifest.json" in err
+    assert main([*base, "--data", str(tmp_path), "--method", "mpinets"]) == 2
+    assert "--augment" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "train" / "level-2").exists()
+
+
 def test_checkpoint_takes_a_bundled_name_or_is_refused(tmp_path, capsys):
     """``--checkpoint`` takes a run folder or a bundled checkpoint's name, as ``--init`` does;
     a name that is neither is an input error that lists the bundled ones."""

@@ -868,6 +868,14 @@ def build_parser() -> argparse.ArgumentParser:
         "own plan has at the same point (relative, the default), or radius + margin "
         "everywhere (plain, as before 2026-12-18)",
     )
+    s.add_argument(
+        "--augment",
+        default="none",
+        choices=("none", "d4"),
+        help="cascade levels on 2D images: d4 turns each training problem by a random "
+        "quarter turn and mirrors it or not (image and plan alike; exact on a square "
+        "frame), none trains on the maps as drawn (the default)",
+    )
     s.add_argument("--batch-size", type=int, default=256)
     s.add_argument("--lr", type=float, default=5e-4)
     s.add_argument("--limit", type=int, default=None, help="use only the first N trajectories")

@@ -36,6 +36,9 @@ def train_baseline(a) -> int:
         train_cascade(a.data, a.out, tcfg, device=a.device)
     elif a.method == "mpinets":
         from cdmp.baselines.mpinets import train_mpinets
+
+        if getattr(a, "augment", "none") != "none":
+            raise InputError(None, "mpinets trains on the maps as drawn", field="--augment")
         from cdmp.models import encoders
 
         train_mpinets(

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from cdmp.cascade.model import CascadeConfig
 from cdmp.data.hierarchy import densify, subsample_offsets
 from cdmp.diffusion.samplers import DDIMScheduler
+from cdmp.learned import symmetry
 from cdmp.learned.data import TrainingData
 
 
@@ -38,6 +39,10 @@ class LossConfig:
     ref_noise: float = 0.12  # max std of the noise on reference points (normalised units)
     pool_fraction: float = 0.5  # share of lower-level batches whose reference is from the pool
     per_obs: int = 4  # samples (offsets / windows) per observation in a batch
+    # "d4": each observation's problem turned by a random quarter turn and mirrored or not
+    # (the image, its plans' states, start, goal and references alike; the collision loss
+    # reads the plans turned back): eight maps for every one drawn (2D images only)
+    augment: str = "none"
 
 
 def collision_hinge(
@@ -62,6 +67,12 @@ class _LevelObjective:
         self.loss_cfg = loss or LossConfig()
         self.sched = DDIMScheduler(cfg.n_train_steps, cfg.schedule, cfg.prediction, clip=None)
         self.radius = float(cfg.robot_params.get("radius", 0.0))
+        if self.loss_cfg.augment not in symmetry.SYMMETRIES:
+            raise ValueError(
+                f"augment {self.loss_cfg.augment!r}: one of {', '.join(symmetry.SYMMETRIES)}"
+            )
+        if self.loss_cfg.augment == "d4":
+            symmetry.check_frame(cfg.lower, cfg.upper, cfg.obs)
 
     def to(self, device) -> None:
         """The loss's tensors (the rows' true geometry) onto the model's device."""
@@ -72,6 +83,23 @@ class _LevelObjective:
         p = max(1, batch_size // per)
         rows = rng.integers(0, len(self.data), p)
         return rows, np.repeat(rows, per)
+
+    def _augmented(self, batch: dict, rng: np.random.Generator) -> dict:
+        """The batch with each observation's problem under a random symmetry of the frame
+        (``augment`` "d4"; "none": as it is). Adds ``g (B,)``, each row's element, which
+        :meth:`loss` undoes for the collision loss against the row's true geometry."""
+        if self.loss_cfg.augment == "none":
+            return batch
+        n_obs = batch["obs"].shape[0]
+        g_obs = torch.from_numpy(rng.integers(0, len(symmetry.D4), n_obs))
+        g = g_obs.repeat_interleave(self.loss_cfg.per_obs)
+        out = dict(batch, g=g, obs=symmetry.apply_images(batch["obs"], g_obs))
+        out["x0"] = symmetry.apply_states(batch["x0"], g)
+        b = len(g)
+        out["q"] = symmetry.apply_states(batch["q"].reshape(b, 2, 2), g).reshape(b, 4)
+        if batch.get("ref") is not None:
+            out["ref"] = symmetry.apply_states(batch["ref"], g)
+        return out
 
     def loss(self, model, batch, generator):
         x0, q, ref = batch["x0"], batch["q"], batch.get("ref")
@@ -93,13 +121,17 @@ class _LevelObjective:
         # sphere model against every primitive of the row)
         late = torch.nonzero(t < self.loss_cfg.collision_t_frac * self.cfg.n_train_steps)[:, 0]
         if len(late):
+            pred, expert = x0_hat[late], x0[late]
+            if "g" in batch:  # the plans in the rows' own frame, where their geometry is
+                pred = symmetry.undo_states(pred, batch["g"][late])
+                expert = symmetry.undo_states(expert, batch["g"][late])
             hinge = collision_hinge(
-                x0_hat[late],
+                pred,
                 self.data,
                 batch["rows"][late],
                 self.radius,
                 self.loss_cfg.collision_margin,
-                x0[late] if self.loss_cfg.collision_relative else None,
+                expert if self.loss_cfg.collision_relative else None,
             )
             coll = hinge.mean()
         else:
@@ -120,12 +152,13 @@ class TopObjective(_LevelObjective):
         offsets = rng.integers(0, n, len(rows))
         x0 = torch.from_numpy(subsample_offsets(self.data.traj[rows].numpy(), n, offsets))
         q = torch.cat([x0[:, 0], x0[:, -1]], dim=-1)
-        return {
+        batch = {
             "x0": x0,
             "q": q,
             "obs": self.data.obs(obs_rows, rng),
             "rows": torch.from_numpy(rows),
         }
+        return self._augmented(batch, rng)
 
 
 class LowerObjective(_LevelObjective):
@@ -147,13 +180,14 @@ class LowerObjective(_LevelObjective):
             s = r * rng.integers(0, (length - 1) // r, len(rows))
             idx = torch.from_numpy(s[:, None] + np.arange(r + 1)[None])
             x0 = torch.gather(traj_k, 1, idx[:, :, None].expand(-1, -1, traj_k.shape[-1]))
-            return {
+            batch = {
                 "x0": x0,
                 "q": torch.cat([x0[:, 0], x0[:, -1]], dim=-1),
                 "ref": None,
                 "obs": self.data.obs(obs_rows, rng),
                 "rows": torch.from_numpy(rows),
             }
+            return self._augmented(batch, rng)
         s = rng.integers(0, length - 2 * r, len(rows))
         mids = {}
         if self.pool is not None and self.level == self.cfg.levels - 1:
@@ -172,13 +206,14 @@ class LowerObjective(_LevelObjective):
         ref = ref + 0.25 * sigma * torch.from_numpy(rng.standard_normal(ref.shape)).float()
         ref[:, 0], ref[:, -1] = x0[:, 0], x0[:, -1]
         q = torch.cat([x0[:, 0], x0[:, -1]], dim=-1)
-        return {
+        batch = {
             "x0": x0,
             "q": q,
             "ref": ref,
             "obs": self.data.obs(obs_rows, rng),
             "rows": torch.from_numpy(rows),
         }
+        return self._augmented(batch, rng)
 
     def _pool_mids(self, rng, rows, s, r) -> dict[int, torch.Tensor]:
         """For a share of the rows, the middle reference state from the pretrained top level's

@@ -77,8 +77,13 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
         kw["scene_points"], kw["robot_points"] = a.points
     if getattr(a, "pointnet", None):
         kw["pointnet"] = a.pointnet
+    loss = {}
     if getattr(a, "collision_hinge", None):
-        kw["loss"] = LossConfig(collision_relative=a.collision_hinge == "relative")
+        loss["collision_relative"] = a.collision_hinge == "relative"
+    if getattr(a, "augment", None):
+        loss["augment"] = a.augment
+    if loss:
+        kw["loss"] = LossConfig(**loss)
     kw.update(overrides)
     return CascadeTrainConfig(**kw)
 
@@ -172,6 +177,14 @@ def train_cascade(
     ds = ExpertDataset(data_dir)
     ds.check_robot_model()
     cfg = cascade_config_for(ds, tcfg)
+    if tcfg.loss.augment != "none":
+        from cdmp.io import InputError
+        from cdmp.learned import symmetry
+
+        try:
+            symmetry.check_frame(cfg.lower, cfg.upper, cfg.obs, "--augment")
+        except ValueError as e:
+            raise InputError(ds.manifest_path, f"{e} (this dataset: {cfg.robot})") from None
     rows = None if tcfg.limit is None else np.arange(min(tcfg.limit, len(ds)))
     data = TrainingData(ds, cfg, rows=rows, states=cfg.T + 1)
     sampling = SamplingConfig(sample_steps=tcfg.sample_steps)
