@@ -589,3 +589,39 @@ def test_a_search_motion_is_refused_at_its_first_colliding_sample_coarse_to_fine
     fn = check.motion_fn()
     assert [fn(x, y) for x, y in zip(qa, qb)] == want
     assert 0 < sum(want) < len(want)
+
+
+def test_the_certificate_stops_at_the_budget_refusing_what_it_left_undecided():
+    """A certificate given a budget of advances (the time left over an advance's cost)
+    decides the motions it reaches as an unbounded one does, refuses the rest, and does not
+    remember them: asked again with time, it decides them as the unbounded one."""
+    from cdmp.learned.observe import check_cover, check_points
+
+    g = np.random.default_rng(5)
+    panda = LEGACY()
+    p = make_domain("panda-mixed").sample(78, 2)
+    obs = observe_cloud(p, g, 1024, 128)
+
+    def made():
+        return CloudChecker(check_points(obs, p, 0.02), panda, 0.001, cover=check_cover(p, 0.02))
+
+    q = p.start + g.normal(0, 0.3, (400, 7))
+    qa = q[made().states_valid(q)][:60]
+    qb = qa + g.normal(0, 0.15, qa.shape)
+    free = made()
+    want = free.motions_valid(qa, qb)
+    used = free.advances_used
+    assert want.any() and (used >= 0).all() and used.sum() > 40
+    bounded = made()
+    bounded._advance_s = 1.0
+    budget = int(used.sum() // 2)
+    bounded.time_left = lambda: float(budget)
+    got = bounded.motions_valid(qa, qb)
+    left = bounded.advances_used < 0
+    assert left.any() and not left.all()
+    assert np.maximum(bounded.advances_used, 0).sum() <= budget
+    assert (got[~left] == want[~left]).all() and not got[left].any()
+    bounded.time_left = lambda: 0.0  # no time: every motion not yet decided is refused
+    assert not bounded.motions_valid(qa[left], qb[left]).any()
+    bounded.time_left = None  # time again: the undecided were not remembered
+    assert (bounded.motions_valid(qa, qb) == want).all()

@@ -210,6 +210,9 @@ class CascadePlanner:
                                            sp.check_image, seen, cover,
                                            normals if sp.check_mesh else None,
                                            sp.search_spheres)  # fmt: skip
+            for ch in (checker, getattr(checker, "search", None)):
+                if hasattr(ch, "time_left"):  # a certificate that stops at the budget
+                    ch.time_left = deadline.left
         field = None
         if self.variant.refine or (sp.repair_away and self.variant.repair):
             # the observation's distance field, made when first needed

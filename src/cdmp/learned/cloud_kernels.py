@@ -861,7 +861,7 @@ def _advance(q, dq, sp, kin, s_link, s_local, balls, chain, margins, grid, frame
 @nb.njit(cache=True)
 def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid, n_links, ends,
                                relief, near, reach, link_reach, chain, below, below_r,
-                               min_step, resolution):  # fmt: skip
+                               min_step, resolution, budget, used):  # fmt: skip
     """Straight motions ``qa[i] -> qb[i] (N, dof)`` certified clear of the points by
     conservative advancement -> ``(N,)`` bool: from each state the motion advances as far
     as the spheres' clearance certainly lasts (:func:`_advance`), so nothing between the
@@ -874,7 +874,11 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
     :attr:`~cdmp.robots.panda.collision.PandaModel.chain_reach` (of the centres, and of
     every point of the spheres), for the speeds taken at each state. A motion is first
     sampled at ``resolution`` (rad), coarse to fine: one that touches at a sample fails at
-    once (advancement could not pass it either, only slower)."""
+    once (advancement could not pass it either, only slower). ``budget``: the advances the
+    whole call may take (a graze along a motion's length takes hundreds, each visiting many
+    points); a motion the budget ends on, and every one after it, is not certified and is
+    marked undecided. ``used (N,)`` receives each motion's advances (0 where a sample
+    failed; -1: undecided)."""
     dof = qa.shape[1]
     n_s = s_link.shape[0]
     frames = np.empty((n_links, 3, 4))
@@ -901,7 +905,11 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
     out = np.zeros(qa.shape[0], dtype=np.bool_)
     sp = (speed, mspeed, link_speed, v0, link_v0, link_m0, v1, link_v1, link_v1r, grow_d,
           mgrow_d, link_grow, turn, centres)  # fmt: skip
+    spent = 0
     for i in range(qa.shape[0]):
+        if spent >= budget:
+            used[i] = -1
+            continue
         d = 0.0
         for j in range(dof):
             dq[j] = qb[i, j] - qa[i, j]
@@ -944,11 +952,17 @@ def cloud_motions_certified_nb(qa, qb, kin, s_link, s_local, balls, margin, grid
                     break
                 kk += 2 * step
             step //= 2
+        used[i] = 0
         if hit:
             continue
         floor = min_step / d if d > 0.0 else 1.0
         t = 0.0
         while True:
+            if spent >= budget:
+                used[i] = -1
+                break
+            spent += 1
+            used[i] += 1
             for j in range(dof):
                 q[j] = qa[i, j] + t * dq[j]
             _margins(q, margin, ends, relief, near, margins)

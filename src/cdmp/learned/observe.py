@@ -9,6 +9,7 @@ filled), so a user's sensor data replaces cdmp's rendering.
 from __future__ import annotations
 
 import functools
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -429,6 +430,9 @@ class CloudChecker:
     END_SLACK = 1e-4  # m: how much deeper than at an end a sphere in the points may be there
     KEEP = 100_000  # certified motions remembered (then forgotten at once)
     END_TRIES = 8  # times an end's mesh margins are lowered to clear the end (_end_clear)
+    # seconds one advance of the certificate is first taken to cost (then measured): what
+    # turns the time left (``time_left``) into the advances a call may take
+    ADVANCE_S = 1e-3
 
     def __init__(
         self,
@@ -484,6 +488,11 @@ class CloudChecker:
         # the plan's states alone (False: the screening's, for ranking)
         self.own_checked = True
         self.resolution = robot.resolution  # rad, between a sampled motion's states
+        # () -> seconds the plan has left (None: no budget). Where it runs out inside a
+        # certificate, the motions left undecided are refused, not remembered
+        self.time_left = None
+        self._advance_s = self.ADVANCE_S
+        self.advances_used = np.zeros(0, np.int64)
         grid = self.grid.arrays() + (_mesh_arrays(m, moving, normals, keep, self.grid, rho)
                                      if self.mesh_layer else _no_mesh(len(s_link)))  # fmt: skip
         ends = np.zeros((0, 7)) if ends is None else np.asarray(ends, np.float64)
@@ -580,13 +589,15 @@ class CloudChecker:
         new = np.array([k not in known for k in keys], dtype=bool)
         if new.any():
             fresh = self._certified(qa[new], qb[new])
+            decided = self.advances_used >= 0
             idx = np.nonzero(fresh)[0]
             if len(idx):  # the robot's own motion check (between samples too)
                 fresh[idx] = self.alone.motions_valid(qa[new][idx], qb[new][idx])
             ok[new] = fresh
             if len(known) > self.KEEP:
                 known.clear()
-            known.update(zip((k for k, n in zip(keys, new) if n), fresh.tolist()))
+            new_keys = (k for k, n in zip(keys, new) if n)
+            known.update((k, f) for k, f, d in zip(new_keys, fresh.tolist(), decided) if d)
         return ok
 
     def _certified(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
@@ -595,9 +606,20 @@ class CloudChecker:
 
         if not len(self.points):
             return np.ones(len(qa), bool)
-        return cloud_motions_certified_nb(qa, qb, *self._args, self._reach, self._link_reach,
-                                          *self._chain, CERTIFIED_MIN_STEP,
-                                          self.resolution)  # fmt: skip
+        budget = 1 << 62
+        left = self.time_left() if self.time_left is not None else np.inf
+        if np.isfinite(left):
+            budget = max(int(left / self._advance_s), 0)
+        used = np.zeros(len(qa), np.int64)
+        t0 = time.perf_counter()
+        ok = cloud_motions_certified_nb(qa, qb, *self._args, self._reach, self._link_reach,
+                                        *self._chain, CERTIFIED_MIN_STEP, self.resolution,
+                                        budget, used)  # fmt: skip
+        n = int(np.maximum(used, 0).sum())
+        if n >= 50:  # the cost of an advance here, from a call long enough to tell
+            self._advance_s = 0.5 * self._advance_s + 0.5 * (time.perf_counter() - t0) / n
+        self.advances_used = used  # the last call's advances per motion (-1: undecided)
+        return ok
 
     def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
         """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
