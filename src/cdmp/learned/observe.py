@@ -605,6 +605,7 @@ class CloudChecker:
         from cdmp.robots.panda.robot import CERTIFIED_MIN_STEP
 
         if not len(self.points):
+            self.advances_used = np.zeros(len(qa), np.int64)
             return np.ones(len(qa), bool)
         budget = 1 << 62
         left = self.time_left() if self.time_left is not None else np.inf
