@@ -130,7 +130,7 @@ def main(argv=None) -> None:
                 n += 1
         dt = time.perf_counter() - t0
         t1 = time.perf_counter()
-        m, more, fewer = replay(cert, lambda check, qa, qb: check._certified(qa, qb))
+        m, more, fewer = replay(cert, lambda check, qa, qb: check._certified(qa, qb)[0])
         dc = time.perf_counter() - t1
         print(f"sampled: {n} motions ({free} free), {dt:.3f} s, {1e6 * dt / max(n, 1):.1f} us a "
               f"motion, {differ} verdicts differ | certified: {m} motions, {dc:.3f} s, "

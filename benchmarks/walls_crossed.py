@@ -17,6 +17,7 @@ import argparse
 import json
 
 import numpy as np
+from by_family import counts  # benchmarks/, beside this script
 
 
 def walls_crossed(problem: dict, thin: float = 0.08) -> int:
@@ -46,24 +47,25 @@ def main() -> None:
     if not probs:
         raise SystemExit(f"--problems: no problem of layout {a.layout!r} in {a.problems}")
     crossed = {p["id"]: walls_crossed(p, a.thin) for p in probs}
-    cols: dict[str, dict[str, dict]] = {}
+    group = {i: str(k) for i, k in crossed.items()}  # the other layouts' problems: none
+    learned: dict[str, tuple[dict, dict]] = {}  # {column: (problems, successes) per count}
+    expert = None
     for item in a.results.split(","):
         label, sep, path = item.partition("=")
         if not sep:
             raise SystemExit(f"--results: {item!r} is not label=results.json")
         for planner, v in json.load(open(path))["planners"].items():
-            cols[f"{label}/{planner}"] = {r["id"]: r for r in v["per_problem"]}
-    expert = next((c for n, c in cols.items() if n.endswith("/rrt-connect")), None)
-    learned = {n: c for n, c in cols.items() if not n.endswith("/rrt-connect")}
+            if planner == "rrt-connect":
+                expert = expert or {r["id"]: r for r in v["per_problem"]}
+            else:
+                learned[f"{label}/{planner}"] = counts(v["per_problem"], group)[:2]
     print("| walls crossed (problems) | " + " | ".join(learned)
           + (" | expert path (rrt-connect) |" if expert else " |"))  # fmt: skip
     print("| --- " * (len(learned) + 1 + bool(expert)) + "|")
     for k in sorted(set(crossed.values())):
         ids = [i for i, c in crossed.items() if c == k]
-        cells = []
-        for c in learned.values():
-            ok = [bool(c[i]["success"]) for i in ids if i in c]
-            cells.append(f"{100 * np.mean(ok):.1f} %" if ok else "-")
+        cells = [f"{100 * s[str(k)] / n[str(k)]:.1f} %" if n[str(k)] else "-"
+                 for n, s in learned.values()]  # fmt: skip
         if expert:
             lengths = [expert[i]["path_length"] for i in ids if expert.get(i, {}).get("success")]
             cells.append(f"{np.mean(lengths):.2f}" if lengths else "-")

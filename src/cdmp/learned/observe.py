@@ -588,8 +588,8 @@ class CloudChecker:
         ok = np.array([known.get(k, False) for k in keys], dtype=bool)
         new = np.array([k not in known for k in keys], dtype=bool)
         if new.any():
-            fresh = self._certified(qa[new], qb[new])
-            decided = self.advances_used >= 0
+            fresh, used = self._certified(qa[new], qb[new])
+            decided = used >= 0
             idx = np.nonzero(fresh)[0]
             if len(idx):  # the robot's own motion check (between samples too)
                 fresh[idx] = self.alone.motions_valid(qa[new][idx], qb[new][idx])
@@ -600,18 +600,21 @@ class CloudChecker:
             known.update((k, f) for k, f, d in zip(new_keys, fresh.tolist(), decided) if d)
         return ok
 
-    def _certified(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    def _certified(self, qa: np.ndarray, qb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Motions ``qa[i] -> qb[i] (N, 7)`` certified clear of the points within the time
+        left -> ``(certified (N,) bool, advances (N,) int64)``, -1 advances where the budget
+        left a motion undecided (refused); also kept as :attr:`advances_used`."""
         from cdmp.learned.cloud_kernels import cloud_motions_certified_nb
         from cdmp.robots.panda.robot import CERTIFIED_MIN_STEP
 
+        used = np.zeros(len(qa), np.int64)
+        self.advances_used = used
         if not len(self.points):
-            self.advances_used = np.zeros(len(qa), np.int64)
-            return np.ones(len(qa), bool)
+            return np.ones(len(qa), bool), used
         budget = 1 << 62
         left = self.time_left() if self.time_left is not None else np.inf
         if np.isfinite(left):
             budget = max(int(left / self._advance_s), 0)
-        used = np.zeros(len(qa), np.int64)
         t0 = time.perf_counter()
         ok = cloud_motions_certified_nb(qa, qb, *self._args, self._reach, self._link_reach,
                                         *self._chain, CERTIFIED_MIN_STEP, self.resolution,
@@ -619,8 +622,7 @@ class CloudChecker:
         n = int(np.maximum(used, 0).sum())
         if n >= 50:  # the cost of an advance here, from a call long enough to tell
             self._advance_s = 0.5 * self._advance_s + 0.5 * (time.perf_counter() - t0) / n
-        self.advances_used = used  # the last call's advances per motion (-1: undecided)
-        return ok
+        return ok, used
 
     def paths_valid(self, trajs: np.ndarray) -> np.ndarray:
         """Each plan's motions ``trajs (M, H, 7)`` -> ``(M, H - 1)``: :meth:`motions_valid`
@@ -739,7 +741,7 @@ class CloudChecker:
             alone = self.alone.motion_fn()
 
             def check() -> bool:
-                return bool(self._certified(qa, qb)[0]) and alone(qa[0], qb[0])
+                return bool(self._certified(qa, qb)[0][0]) and alone(qa[0], qb[0])
 
         def fn(s1, s2) -> bool:
             for i in range(7):
