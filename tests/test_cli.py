@@ -166,6 +166,21 @@ def test_train_augment_is_refused_where_it_is_not_exact(panda_tiny_data, tmp_pat
     assert not (tmp_path / "r" / "train" / "level-2").exists()
 
 
+def test_train_detour_power_is_refused_for_mpinets_and_below_zero(tmp_path, capsys):
+    """``--detour-power`` draws the diffusion models' problems by their detour: mpinets
+    draws its own, so other than 0 it is an input error naming the option (exit 2); a
+    negative power is a usage error (exit 2) before any data are read."""
+    from cdmp.cli import main
+
+    base = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--steps", "1"]
+    assert main([*base, "--method", "mpinets", "--detour-power", "2"]) == 2
+    assert "--detour-power" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main([*base, "--detour-power", "-1"])
+    assert e.value.code == 2 and "--detour-power" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "train").exists()
+
+
 def test_checkpoint_takes_a_bundled_name_or_is_refused(tmp_path, capsys):
     """``--checkpoint`` takes a run folder or a bundled checkpoint's name, as ``--init`` does;
     a name that is neither is an input error that lists the bundled ones."""

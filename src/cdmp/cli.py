@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from contextlib import contextmanager
@@ -214,6 +215,17 @@ def _on_off(text: str) -> bool:
     if v in ("off", "false", "no", "0"):
         return False
     raise argparse.ArgumentTypeError(f"expected on or off, got {text!r}")
+
+
+def _non_negative(text: str) -> float:
+    """A finite number >= 0, for argparse."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
 
 
 def sampling_overrides(a) -> dict:
@@ -875,6 +887,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="cascade levels on 2D images: d4 turns each training problem by a random "
         "quarter turn and mirrors it or not (image and plan alike; exact on a square "
         "frame), none trains on the maps as drawn (the default)",
+    )
+    s.add_argument(
+        "--detour-power",
+        type=_non_negative,
+        default=0.0,
+        metavar="P",
+        help="cascade levels: each training problem drawn in proportion to its expert "
+        "plan's detour (path length / straight distance, capped at 4) to the power P: "
+        "winding routes more often (default 0: every problem alike)",
     )
     s.add_argument("--batch-size", type=int, default=256)
     s.add_argument("--lr", type=float, default=5e-4)

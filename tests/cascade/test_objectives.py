@@ -1,6 +1,8 @@
-"""The cascade's training objectives: the collision hinge against the expert's own plan."""
+"""The cascade's training objectives: the collision hinge against the expert's own plan, and
+the rows drawn by their detour."""
 
 import numpy as np
+import pytest
 import torch
 
 from cdmp.cascade.objectives import LossConfig, LowerObjective, collision_hinge
@@ -53,3 +55,52 @@ def test_a_lower_objective_batch_with_the_relative_hinge_trains(panda_tiny_data)
         assert torch.isfinite(loss)
         out.append(parts["collision"])
     assert out[1] <= out[0] + 1e-9
+
+
+def test_detour_ratios_against_hand_worked_plans():
+    """A straight plan is 1; an L of two equal legs is sqrt(2); a plan that comes back to
+    its start, and one that winds more than the cap, weigh as the cap."""
+    from cdmp.cascade.objectives import DETOUR_CAP, detour_ratios
+
+    line = np.linspace([0.0, 0.0], [1.0, 0.0], 9)
+    ell = np.concatenate([np.linspace([0, 0], [1, 0], 5), np.linspace([1, 0], [1, 1], 5)[1:]])
+    loop = np.concatenate([np.linspace([0, 0], [1, 0], 5), np.linspace([1, 0], [0, 0], 5)[1:]])
+    zigzag = np.array([[0, 0], [0, 5], [0.5, 0], [0.5, 5], [1, 0], [1, 0], [1, 0], [1, 0],
+                       [1, 0]], dtype=float)  # fmt: skip
+    got = detour_ratios(np.stack([line, ell, loop, zigzag]))
+    assert np.allclose(got, [1.0, np.sqrt(2.0), DETOUR_CAP, DETOUR_CAP])
+
+
+@pytest.fixture(scope="module")
+def nav2d_tiny_data(tmp_path_factory):
+    """48 expert plans of the 2D benchmark (some straight, some around obstacles)."""
+    from cdmp.data.generate import GenerateConfig, generate
+
+    d = tmp_path_factory.mktemp("nav2d-detour")
+    generate(GenerateConfig(num=48, seed=5, shard_size=48), d, workers=1)
+    return d
+
+
+def test_rows_are_drawn_in_proportion_to_their_detour(nav2d_tiny_data):
+    """With ``detour_power`` the rows a batch draws follow the weights (ratio ** power,
+    normalised): their frequencies over many draws match them, where the weights are far
+    from uniform; with power 0 the draws are the uniform stream of before."""
+    from cdmp.cascade.objectives import TopObjective, detour_ratios, detour_weights
+
+    data, cfg = _data(nav2d_tiny_data)
+    ratios = detour_ratios(data.denorm(data.traj).numpy())
+    p = detour_weights(data.denorm(data.traj).numpy(), 4.0)
+    assert p is not None and np.isclose(p.sum(), 1.0)
+    assert np.allclose(p, ratios**4 / (ratios**4).sum())
+    assert p.max() > 3 * p.min()  # far from uniform, so a uniform draw would fail below
+    obj = TopObjective(cfg, data, LossConfig(detour_power=4.0))
+    n = 40_000
+    rows, _ = obj._rows(np.random.default_rng(1), n * obj.loss_cfg.per_obs)
+    freq = np.bincount(rows, minlength=len(data)) / n
+    sd = np.sqrt(p * (1 - p) / n)
+    assert np.all(np.abs(freq - p) < 5 * sd + 1e-12)
+    plain = TopObjective(cfg, data, LossConfig())
+    got, _ = plain._rows(np.random.default_rng(1), 4 * plain.loss_cfg.per_obs)
+    assert np.array_equal(got, np.random.default_rng(1).integers(0, len(data), 4))
+    with pytest.raises(ValueError, match="detour_power"):
+        TopObjective(cfg, data, LossConfig(detour_power=-1.0))

@@ -43,6 +43,36 @@ class LossConfig:
     # (the image, its plans' states, start, goal and references alike; the collision loss
     # reads the plans turned back): eight maps for every one drawn (2D images only)
     augment: str = "none"
+    # each observation's problem drawn with a probability in proportion to its expert plan's
+    # detour (path length over the straight distance between its ends, capped at
+    # DETOUR_CAP) to this power: winding routes drawn more often (0: every problem alike)
+    detour_power: float = 0.0
+
+
+DETOUR_CAP = 4.0  # detours longer than this many times the straight distance weigh as this
+
+
+def detour_ratios(traj: np.ndarray) -> np.ndarray:
+    """Each plan's path length over the straight distance between its ends, in
+    ``[1, DETOUR_CAP]`` (a plan that ends where it starts: the cap): ``traj (N, H, D)`` ->
+    ``(N,)``."""
+    traj = np.asarray(traj, dtype=np.float64)
+    length = np.linalg.norm(np.diff(traj, axis=1), axis=2).sum(axis=1)
+    chord = np.linalg.norm(traj[:, -1] - traj[:, 0], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(chord > 1e-9, length / np.maximum(chord, 1e-300), DETOUR_CAP)
+    return np.clip(ratio, 1.0, DETOUR_CAP)
+
+
+def detour_weights(traj: np.ndarray, power: float) -> np.ndarray | None:
+    """The probability of drawing each plan of ``traj (N, H, D)`` (:attr:`LossConfig.
+    detour_power`): ``(N,)`` summing to 1, or None for ``power`` 0 (uniform)."""
+    if power < 0:
+        raise ValueError(f"detour_power must be >= 0, got {power}")
+    if power == 0 or len(traj) == 0:
+        return None
+    w = detour_ratios(traj) ** float(power)
+    return w / w.sum()
 
 
 def collision_hinge(
@@ -65,6 +95,9 @@ class _LevelObjective:
     ):
         self.cfg, self.data, self.level = cfg, data, level
         self.loss_cfg = loss or LossConfig()
+        # the rows' drawing weights (world units: the detour of the plan as planned)
+        power = self.loss_cfg.detour_power
+        self._row_p = detour_weights(data.denorm(data.traj).numpy(), power) if power else None
         self.sched = DDIMScheduler(cfg.n_train_steps, cfg.schedule, cfg.prediction, clip=None)
         self.radius = float(cfg.robot_params.get("radius", 0.0))
         if self.loss_cfg.augment not in symmetry.SYMMETRIES:
@@ -81,7 +114,10 @@ class _LevelObjective:
     def _rows(self, rng, batch_size):
         per = self.loss_cfg.per_obs
         p = max(1, batch_size // per)
-        rows = rng.integers(0, len(self.data), p)
+        if self._row_p is None:
+            rows = rng.integers(0, len(self.data), p)
+        else:
+            rows = rng.choice(len(self.data), p, p=self._row_p)
         return rows, np.repeat(rows, per)
 
     def _augmented(self, batch: dict, rng: np.random.Generator) -> dict:

@@ -82,6 +82,8 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
         loss["collision_relative"] = a.collision_hinge == "relative"
     if getattr(a, "augment", None):
         loss["augment"] = a.augment
+    if getattr(a, "detour_power", None):
+        loss["detour_power"] = a.detour_power
     if loss:
         kw["loss"] = LossConfig(**loss)
     kw.update(overrides)
