@@ -255,6 +255,12 @@ def path_length(traj: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()) if len(traj) > 1 else 0.0
 
 
+def path_lengths(trajs: np.ndarray) -> np.ndarray:
+    """:func:`path_length` of each plan of ``trajs (N, H, D)`` -> ``(N,)``."""
+    trajs = np.asarray(trajs, dtype=np.float64)
+    return np.linalg.norm(np.diff(trajs, axis=1), axis=2).sum(axis=1)
+
+
 @dataclass
 class PlanScore:
     """How one trajectory fares under SPEC.md's success definition."""

@@ -104,3 +104,12 @@ def test_rows_are_drawn_in_proportion_to_their_detour(nav2d_tiny_data):
     assert np.array_equal(got, np.random.default_rng(1).integers(0, len(data), 4))
     with pytest.raises(ValueError, match="detour_power"):
         TopObjective(cfg, data, LossConfig(detour_power=-1.0))
+
+
+def test_the_datasets_detours_taken_a_chunk_at_a_time_are_the_whole_sets(nav2d_tiny_data):
+    from cdmp.cascade.objectives import _data_detours, detour_ratios
+
+    data, _ = _data(nav2d_tiny_data)
+    whole = detour_ratios(data.denorm(data.traj).numpy())
+    assert np.array_equal(_data_detours(data, chunk=5), whole)  # 48 plans: 10 chunks
+    assert np.array_equal(_data_detours(data), whole)

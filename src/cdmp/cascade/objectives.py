@@ -22,6 +22,7 @@ from cdmp.data.hierarchy import densify, subsample_offsets
 from cdmp.diffusion.samplers import DDIMScheduler
 from cdmp.learned import symmetry
 from cdmp.learned.data import TrainingData
+from cdmp.types import path_lengths
 
 
 @dataclass
@@ -57,22 +58,34 @@ def detour_ratios(traj: np.ndarray) -> np.ndarray:
     ``[1, DETOUR_CAP]`` (a plan that ends where it starts: the cap): ``traj (N, H, D)`` ->
     ``(N,)``."""
     traj = np.asarray(traj, dtype=np.float64)
-    length = np.linalg.norm(np.diff(traj, axis=1), axis=2).sum(axis=1)
+    length = path_lengths(traj)
     chord = np.linalg.norm(traj[:, -1] - traj[:, 0], axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(chord > 1e-9, length / np.maximum(chord, 1e-300), DETOUR_CAP)
+    ratio = np.divide(length, chord, out=np.full_like(length, DETOUR_CAP), where=chord > 1e-9)
     return np.clip(ratio, 1.0, DETOUR_CAP)
 
 
 def detour_weights(traj: np.ndarray, power: float) -> np.ndarray | None:
     """The probability of drawing each plan of ``traj (N, H, D)`` (:attr:`LossConfig.
     detour_power`): ``(N,)`` summing to 1, or None for ``power`` 0 (uniform)."""
+    return _weights(detour_ratios(traj), power)
+
+
+def _weights(ratios: np.ndarray, power: float) -> np.ndarray | None:
+    """:func:`detour_weights` from the plans' ``ratios (N,)``."""
     if power < 0:
         raise ValueError(f"detour_power must be >= 0, got {power}")
-    if power == 0 or len(traj) == 0:
+    if power == 0 or len(ratios) == 0:
         return None
-    w = detour_ratios(traj) ** float(power)
+    w = ratios ** float(power)
     return w / w.sum()
+
+
+def _data_detours(data: TrainingData, chunk: int = 1 << 16) -> np.ndarray:
+    """:func:`detour_ratios` of ``data``'s plans in world units, ``chunk`` plans at a time (the
+    dataset is not copied whole) -> ``(N,)``."""
+    parts = [detour_ratios(data.denorm(data.traj[i : i + chunk]).numpy())
+             for i in range(0, len(data), chunk)]  # fmt: skip
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def collision_hinge(
@@ -97,7 +110,7 @@ class _LevelObjective:
         self.loss_cfg = loss or LossConfig()
         # the rows' drawing weights (world units: the detour of the plan as planned)
         power = self.loss_cfg.detour_power
-        self._row_p = detour_weights(data.denorm(data.traj).numpy(), power) if power else None
+        self._row_p = _weights(_data_detours(data), power) if power else None
         self.sched = DDIMScheduler(cfg.n_train_steps, cfg.schedule, cfg.prediction, clip=None)
         self.radius = float(cfg.robot_params.get("radius", 0.0))
         if self.loss_cfg.augment not in symmetry.SYMMETRIES:

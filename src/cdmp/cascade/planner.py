@@ -26,7 +26,7 @@ from cdmp.learned.observe import (
     violations_many,
 )
 from cdmp.planning import Deadline, PlannerOptions, checkpoint_path
-from cdmp.types import PlanRecord, PlanResult, Problem, path_length
+from cdmp.types import PlanRecord, PlanResult, Problem, path_length, path_lengths
 
 
 @dataclass(frozen=True)
@@ -233,8 +233,7 @@ class CascadePlanner:
             # violations of each top-level plan, linearly densified to the dense resolution
             r = c.cfg.T // (coarse.shape[1] - 1)
             lin = c.denorm(densify(coarse, r)).cpu().numpy().astype(np.float64)
-            lengths = np.linalg.norm(np.diff(lin, axis=1), axis=2).sum(axis=1)
-            return violations_many(ranker, lin).sum(axis=1) + 1e-3 * lengths
+            return violations_many(ranker, lin).sum(axis=1) + 1e-3 * path_lengths(lin)
 
         # a single full-horizon model has nothing cheap to screen
         top_n = sp.top_candidates if c.cfg.levels > 1 else None
