@@ -69,7 +69,7 @@ def test_bad_config():
         Nav2DConfig(min_obstacles=5, max_obstacles=2)
 
 
-@pytest.mark.parametrize("layout", ["walls", "rooms", "narrow", "dense", "mixed"])
+@pytest.mark.parametrize("layout", ["walls", "rooms", "narrow", "dense", "corridors", "mixed"])
 def test_other_layouts_are_pure_functions_of_seed_and_index_with_free_ends(layout):
     from cdmp.robots import Disk2D
 
@@ -104,12 +104,14 @@ def test_the_default_layout_makes_the_problems_it_made_before():
     assert problems_to_json(make_problem_set(3, seed=5))["problems"][0]["id"] == "nav2d-5-000000"
 
 
-def test_rooms_are_joined_by_doors():
-    """Every room of a rooms layout reaches every other: the expert solves start to goal."""
+@pytest.mark.parametrize("layout", ["rooms", "corridors"])
+def test_rooms_are_joined_by_doors_and_every_corridor_reached(layout):
+    """Every room of a rooms layout reaches every other, and a maze's spanning tree joins
+    every cell: the expert solves start to goal."""
     from cdmp.experts.ompl_planner import OMPLExpert
     from cdmp.robots import Disk2D
 
-    d = make_domain("nav2d-rooms")
+    d = make_domain(f"nav2d-{layout}")
     robot = Disk2D(0.03)
     expert = OMPLExpert(robot, d.expert_config())
     solved = sum(expert.plan(d.sample(9, i).obstacles, d.sample(9, i).start,
@@ -120,11 +122,11 @@ def test_rooms_are_joined_by_doors():
 def test_a_mixture_without_one_layout_never_draws_it_and_keeps_old_fingerprints():
     from collections import Counter
 
-    from cdmp.scenes.nav2d import MIXABLE
+    from cdmp.scenes.nav2d import DEFAULT_MIXTURE, MIXABLE
 
     d = make_domain("nav2d-mixed-no-walls")
     seen = Counter((d.sample(5, i).tags[1:] or ["clutter"])[0] for i in range(60))
-    assert "walls" not in seen and set(seen) == set(MIXABLE) - {"walls"}
+    assert "walls" not in seen and set(seen) == set(DEFAULT_MIXTURE) - {"walls"}
     assert d.config_dict()["mixture"] == ["clutter", "rooms", "narrow", "dense"]
     # the full mixture and the clutter domain write no "mixture" field (their datasets'
     # fingerprints stay as they were)
@@ -132,3 +134,15 @@ def test_a_mixture_without_one_layout_never_draws_it_and_keeps_old_fingerprints(
     assert "mixture" not in make_domain("nav2d").config_dict()
     with pytest.raises(ValueError, match="mixture"):
         Nav2DConfig(layout="mixed", mixture=("clutter", "caves"))
+    # the corridors came later: "mixed" never draws them (its problems are those it made
+    # before), the six-layout world does, and its splits leave one of the six out
+    assert "corridors" not in DEFAULT_MIXTURE and "corridors" in MIXABLE
+    mixed = Counter((make_domain("nav2d-mixed").sample(5, i).tags[1:] or ["clutter"])[0]
+                    for i in range(60))  # fmt: skip
+    assert set(mixed) == set(DEFAULT_MIXTURE)
+    world = Counter((make_domain("nav2d-world").sample(5, i).tags[1:] or ["clutter"])[0]
+                    for i in range(90))  # fmt: skip
+    assert set(world) == set(MIXABLE)
+    assert make_domain("nav2d-world-no-walls").config_dict()["mixture"] == [
+        "clutter", "rooms", "narrow", "dense", "corridors"
+    ]  # fmt: skip

@@ -13,6 +13,7 @@ import numpy as np
 
 from cdmp.robots.disk2d import Disk2D
 from cdmp.scenes.nav2d import (
+    DEFAULT_MIXTURE,
     LAYOUTS,
     MAX_OBSTACLES,
     MIXABLE,
@@ -222,17 +223,23 @@ def _nav2d(layout: str):
     return lambda: Nav2DDomain(Nav2DConfig(layout=layout), f"nav2d-{layout}", MAX_OBSTACLES)
 
 
-def _nav2d_without(left_out: str):
-    """The mixture of every layout but one (a leave-one-layout-out training world)."""
-    mix = tuple(k for k in MIXABLE if k != left_out)
-    name = f"nav2d-mixed-no-{left_out}"
+def _nav2d_mix(name: str, mix: tuple[str, ...]):
     return lambda: Nav2DDomain(Nav2DConfig(layout="mixed", mixture=mix), name, MAX_OBSTACLES)
+
+
+def _nav2d_without(left_out: str, world: tuple[str, ...] = DEFAULT_MIXTURE, prefix="mixed"):
+    """The mixture of every layout of ``world`` but one (a leave-one-layout-out training
+    world): ``nav2d-<prefix>-no-<left_out>``."""
+    mix = tuple(k for k in world if k != left_out)
+    return _nav2d_mix(f"nav2d-{prefix}-no-{left_out}", mix)
 
 
 DOMAINS = {
     "nav2d": Nav2DDomain,
     **{f"nav2d-{k}": _nav2d(k) for k in LAYOUTS if k != "clutter"},
-    **{f"nav2d-mixed-no-{k}": _nav2d_without(k) for k in MIXABLE},
+    **{f"nav2d-mixed-no-{k}": _nav2d_without(k) for k in DEFAULT_MIXTURE},
+    "nav2d-world": _nav2d_mix("nav2d-world", MIXABLE),  # every layout, corridors too
+    **{f"nav2d-world-no-{k}": _nav2d_without(k, MIXABLE, "world") for k in MIXABLE},
     **{f"panda-{f}": _panda(f) for f in ("tabletop", "cubby", "merged-cubby", "dresser", "mixed")},
     "arm": ArmDomain,
 }

@@ -4,9 +4,11 @@ Layouts (``Nav2DConfig.layout``; each a registered domain ``nav2d-<layout>``, ea
 pure function of its seed and index): ``clutter`` (the project's 2D benchmark: boxes and
 circles anywhere), ``walls`` (long walls across the workspace, each with one or two gaps),
 ``rooms`` (a grid of rooms joined by doors, a little furniture), ``narrow`` (a barrier of
-blocks with gaps barely wider than the disk), ``dense`` (many small obstacles) and ``mixed``
-(one of those per problem; ``Nav2DConfig.mixture`` names which, e.g. all but one for a
-leave-one-layout-out split: the domains ``nav2d-mixed-no-<layout>``)."""
+blocks with gaps barely wider than the disk), ``dense`` (many small obstacles),
+``corridors`` (a maze: dead ends, winding routes) and ``mixed`` (one of those per problem;
+``Nav2DConfig.mixture`` names which, by default the first five, e.g. all but one for a
+leave-one-layout-out split: the domains ``nav2d-mixed-no-<layout>``; ``nav2d-world`` is all
+six, ``nav2d-world-no-<layout>`` all six but one)."""
 
 from __future__ import annotations
 
@@ -175,17 +177,87 @@ def _dense(rng: np.random.Generator) -> list:
     return obs
 
 
-GENERATORS = {"walls": _walls, "rooms": _rooms, "narrow": _narrow, "dense": _dense}
-MIXABLE = ("clutter", *GENERATORS)
+def _corridors(rng: np.random.Generator) -> list:
+    """A maze of corridors: a grid of 3-5 x 3-5 cells (0.4-0.67 wide), each pair of
+    neighbours joined where a random spanning tree joins them (every cell reached, most of
+    them by one way: dead ends and winding routes), a few more joined to make loops while the
+    boxes stay within :data:`MAX_OBSTACLES`. Each grid line is a wall (0.03-0.06 thick) with
+    a gap where it joins two cells: a doorway (0.14-0.3) in three joins of four, the whole
+    side in the fourth. Then 0-2 pillars, within the same bound."""
+    nx, ny = (int(v) for v in rng.integers(3, 6, size=2))
+    xs, ys = np.linspace(-1, 1, nx + 1), np.linspace(-1, 1, ny + 1)
+    thick = float(rng.uniform(0.03, 0.06))
+    # each side between two cells: (line, k): line < nx - 1 is x = xs[line + 1], the side
+    # between cells (line, k) and (line + 1, k); else y = ys[line - nx + 2], between
+    # (k, j) and (k, j + 1) for j = line - nx + 1
+    lines = (nx - 1) + (ny - 1)
+    sides = [(i, j) for i in range(nx - 1) for j in range(ny)]
+    sides += [(nx - 1 + j, i) for j in range(ny - 1) for i in range(nx)]
+
+    def cells(line: int, k: int) -> tuple[int, int]:
+        if line < nx - 1:
+            return line * ny + k, (line + 1) * ny + k
+        j = line - (nx - 1)
+        return k * ny + j, k * ny + j + 1
+
+    parent = list(range(nx * ny))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    joined = np.zeros(len(sides), bool)
+    for s in rng.permutation(len(sides)):  # Kruskal's spanning tree on a random order
+        a, b = cells(*sides[s])
+        if root(a) != root(b):
+            parent[root(a)] = root(b)
+            joined[s] = True
+    # loops: each gap adds at most one box to its line's
+    for s in np.nonzero(~joined & (rng.random(len(sides)) < 0.1))[0]:
+        if lines + int(joined.sum()) < MAX_OBSTACLES:
+            joined[s] = True
+    gaps: list[list[tuple[float, float]]] = [[] for _ in range(lines)]
+    for s, (line, k) in enumerate(sides):
+        edges = ys if line < nx - 1 else xs
+        lo, hi = edges[k] + thick / 2, edges[k + 1] - thick / 2
+        door = rng.random() < 0.75
+        w = float(rng.uniform(0.14, 0.3))
+        c = float(rng.uniform(lo + w / 2, hi - w / 2))
+        if joined[s]:
+            gaps[line].append((c - w / 2, c + w / 2) if door else (lo, hi))
+    obs = []
+    for line in range(lines):
+        if line < nx - 1:
+            obs += _line_with_gaps(float(xs[line + 1]), thick, gaps[line])
+        else:  # a line across y, made as one across x and mirrored
+            obs += _transpose(_line_with_gaps(float(ys[line - nx + 2]), thick, gaps[line]))
+    for _ in range(min(int(rng.integers(0, 3)), MAX_OBSTACLES - len(obs))):
+        obs.append(
+            Circle(tuple(rng.uniform(-0.9, 0.9, 2).tolist()), float(rng.uniform(0.03, 0.07)))
+        )
+    return obs
+
+
+GENERATORS = {
+    "walls": _walls, "rooms": _rooms, "narrow": _narrow, "dense": _dense,
+    "corridors": _corridors,
+}  # fmt: skip
+# what "mixed" draws from when its config names no mixture (corridors came later and is in a
+# mixture only when named: the problems and datasets of "mixed" stay as they were)
+DEFAULT_MIXTURE = ("clutter", "walls", "rooms", "narrow", "dense")
+MIXABLE = (*DEFAULT_MIXTURE, "corridors")
 LAYOUTS = (*MIXABLE, "mixed")
-MAX_OBSTACLES = 32  # the most any layout makes (rooms: up to 12 wall pieces + 4; dense: 30)
+# the most any layout makes (rooms: up to 12 wall pieces + 4; dense: 30; corridors: 32)
+MAX_OBSTACLES = 32
 
 
 def _layout_obstacles(cfg: Nav2DConfig, rng: np.random.Generator) -> tuple[list, str]:
     """One scene's obstacles and the layout it was drawn from."""
     layout = cfg.layout
     if layout == "mixed":
-        layout = str(rng.choice(list(cfg.mixture or MIXABLE)))
+        layout = str(rng.choice(list(cfg.mixture or DEFAULT_MIXTURE)))
     if layout == "clutter":
         return _obstacles(cfg, rng), layout
     return GENERATORS[layout](rng), layout
