@@ -143,6 +143,12 @@ def test_a_mixture_without_one_layout_never_draws_it_and_keeps_old_fingerprints(
     world = Counter((make_domain("nav2d-world").sample(5, i).tags[1:] or ["clutter"])[0]
                     for i in range(90))  # fmt: skip
     assert set(world) == set(MIXABLE)
+    # pinned: the first problems of seed 1253 as the five-layout code made them
+    first = [make_domain("nav2d-mixed").sample(1253, i) for i in range(8)]
+    assert [p.tags[-1] for p in first] == [
+        "walls", "narrow", "walls", "dense", "walls", "rooms", "dense", "walls"
+    ]  # fmt: skip
+    assert np.allclose(first[0].start, [-0.799693, 0.876865], atol=1e-6)
     assert make_domain("nav2d-world-no-walls").config_dict()["mixture"] == [
         "clutter", "rooms", "narrow", "dense", "corridors"
     ]  # fmt: skip

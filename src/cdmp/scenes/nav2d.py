@@ -36,7 +36,8 @@ class Nav2DConfig:
     endpoint_clearance: float = 0.01  # free space around start and goal, beyond the radius
     max_tries: int = 2000
     layout: str = "clutter"  # see the module's docstring (LAYOUTS)
-    mixture: tuple[str, ...] = ()  # the layouts "mixed" draws from, uniformly; (): all
+    # the layouts "mixed" draws from, uniformly; (): DEFAULT_MIXTURE (the first five)
+    mixture: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
@@ -222,7 +223,7 @@ def _corridors(rng: np.random.Generator) -> list:
     for s, (line, k) in enumerate(sides):
         edges = ys if line < nx - 1 else xs
         lo, hi = edges[k] + thick / 2, edges[k + 1] - thick / 2
-        door = rng.random() < 0.75
+        door = rng.random() < 0.75  # drawn for every side alike, joined or not
         w = float(rng.uniform(0.14, 0.3))
         c = float(rng.uniform(lo + w / 2, hi - w / 2))
         if joined[s]:
