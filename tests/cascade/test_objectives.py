@@ -89,7 +89,7 @@ def test_rows_are_drawn_in_proportion_to_their_detour(nav2d_tiny_data):
 
     data, cfg = _data(nav2d_tiny_data)
     ratios = detour_ratios(data.denorm(data.traj).numpy())
-    p = detour_weights(data.denorm(data.traj).numpy(), 4.0)
+    p = detour_weights(ratios, 4.0)
     assert p is not None and np.isclose(p.sum(), 1.0)
     assert np.allclose(p, ratios**4 / (ratios**4).sum())
     assert p.max() > 3 * p.min()  # far from uniform, so a uniform draw would fail below

@@ -64,14 +64,10 @@ def detour_ratios(traj: np.ndarray) -> np.ndarray:
     return np.clip(ratio, 1.0, DETOUR_CAP)
 
 
-def detour_weights(traj: np.ndarray, power: float) -> np.ndarray | None:
-    """The probability of drawing each plan of ``traj (N, H, D)`` (:attr:`LossConfig.
-    detour_power`): ``(N,)`` summing to 1, or None for ``power`` 0 (uniform)."""
-    return _weights(detour_ratios(traj), power)
-
-
-def _weights(ratios: np.ndarray, power: float) -> np.ndarray | None:
-    """:func:`detour_weights` from the plans' ``ratios (N,)``."""
+def detour_weights(ratios: np.ndarray, power: float) -> np.ndarray | None:
+    """The probability of drawing each plan, from their :func:`detour_ratios` ``(N,)``
+    (:attr:`LossConfig.detour_power`): ``(N,)`` summing to 1, or None for ``power`` 0
+    (uniform)."""
     if power < 0:
         raise ValueError(f"detour_power must be >= 0, got {power}")
     if power == 0 or len(ratios) == 0:
@@ -110,7 +106,7 @@ class _LevelObjective:
         self.loss_cfg = loss or LossConfig()
         # the rows' drawing weights (world units: the detour of the plan as planned)
         power = self.loss_cfg.detour_power
-        self._row_p = _weights(_data_detours(data), power) if power else None
+        self._row_p = detour_weights(_data_detours(data), power) if power else None
         self.sched = DDIMScheduler(cfg.n_train_steps, cfg.schedule, cfg.prediction, clip=None)
         self.radius = float(cfg.robot_params.get("radius", 0.0))
         if self.loss_cfg.augment not in symmetry.SYMMETRIES:

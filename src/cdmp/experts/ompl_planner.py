@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdmp.robots.base import path_valid, scalar_fns
+from cdmp.types import path_length
 
 # Name -> OMPL geometric planner class name. Any other OMPL planner is reachable by its
 # class name with the ``ompl:`` prefix (e.g. ``ompl:LBKPIECE1``).
@@ -399,8 +400,7 @@ class OMPLExpert:
         _, si, _ = self._setup(search, traj[0], traj[-1])
         short = self._shortcut(og.PathSimplifier(si), self._path(si, traj), traj.shape[1])
         short[0], short[-1] = traj[0], traj[-1]
-        length = np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()
-        if np.linalg.norm(np.diff(short, axis=0), axis=1).sum() >= length - 1e-9:
+        if path_length(short) >= path_length(traj) - 1e-9:
             return None
         if not path_valid(checker, short):
             return None
