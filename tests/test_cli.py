@@ -181,6 +181,27 @@ def test_train_detour_power_is_refused_for_mpinets_and_below_zero(tmp_path, caps
     assert not (tmp_path / "r" / "train").exists()
 
 
+def test_train_level_steps_that_do_not_fit_are_refused(panda_tiny_data, tmp_path, capsys):
+    """``--level-steps`` sets each level's sub-sampling step: steps that do not fit the
+    data's plans (49 states: T = 48, and 48 / 16 is odd), a count other than ``--levels``,
+    or mpinets (no levels) are input errors naming the option (exit 2), before any training;
+    text that is not integers is a usage error."""
+    from cdmp.cli import main
+
+    base = ["train", "--data", str(panda_tiny_data), "--out", str(tmp_path / "r"), "--steps", "1"]
+    assert main([*base, "--level-steps", "1,16"]) == 2
+    err = capsys.readouterr().err
+    assert "--level-steps" in err and "manifest.json" in err and "49 states" in err
+    assert main([*base, "--level-steps", "1,4", "--levels", "3"]) == 2
+    assert "2 steps" in capsys.readouterr().err
+    assert main([*base, "--level-steps", "1,4", "--method", "mpinets"]) == 2
+    assert "--level-steps" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main([*base, "--level-steps", "1,x"])
+    assert e.value.code == 2 and "--level-steps" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "train" / "level-2").exists()
+
+
 def test_checkpoint_takes_a_bundled_name_or_is_refused(tmp_path, capsys):
     """``--checkpoint`` takes a run folder or a bundled checkpoint's name, as ``--init`` does;
     a name that is neither is an input error that lists the bundled ones."""

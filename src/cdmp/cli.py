@@ -217,6 +217,17 @@ def _on_off(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected on or off, got {text!r}")
 
 
+def _int_list(text: str) -> tuple[int, ...]:
+    """Comma-separated positive integers, for argparse."""
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers as A,B[,C], got {text!r}") from None
+    if any(v < 1 for v in values):
+        raise argparse.ArgumentTypeError(f"steps must be positive, got {text!r}")
+    return values
+
+
 def _non_negative(text: str) -> float:
     """A finite number >= 0, for argparse."""
     try:
@@ -410,9 +421,8 @@ def _train(a) -> int:
     t0 = time.perf_counter()
     train_cascade(a.data, a.out, tcfg, device=a.device)
     if maybe_init_distributed()[0] == 0:
-        print(
-            f"trained a {a.levels}-level cascade into {a.out} in {time.perf_counter() - t0:.0f} s"
-        )
+        took = time.perf_counter() - t0
+        print(f"trained a {tcfg.levels}-level cascade into {a.out} in {took:.0f} s")
     return 0
 
 
@@ -840,7 +850,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="start from this checkpoint's weights (fine-tuning on new data: the same "
         "architecture): a run folder or a bundled name (panda-cascade, panda-mpinets, ...)",
     )
-    s.add_argument("--levels", type=int, default=2, choices=(2, 3))
+    s.add_argument(
+        "--levels",
+        type=int,
+        default=None,
+        choices=(2, 3),
+        help="cascade levels (default 2, or as many as --level-steps gives)",
+    )
+    s.add_argument(
+        "--level-steps",
+        type=_int_list,
+        default=None,
+        metavar="N1,N2[,N3]",
+        help="cascade: each level's sub-sampling step, lowest first (default 1,8 for two "
+        "levels): the top level plans T/N_K + 1 states (1,4: 17 of a 65-state plan, "
+        "against 9 for 1,8); each must divide the next and T",
+    )
     s.add_argument("--steps", type=int, default=3000, help="training steps per level")
     s.add_argument(
         "--points",

@@ -58,6 +58,37 @@ def test_tiny_end_to_end(tiny_data, tmp_path, levels):
     np.testing.assert_allclose(r.trajectory[-1], p.goal)
 
 
+def test_level_steps_give_the_top_level_more_states(tiny_data, tmp_path):
+    """``level_steps=(1, 4)``: the top level plans 17 states of a 65-state plan and the lower
+    level windows of 9; a run of the default steps (1, 8) is a valid ``init`` for it (the
+    U-Nets do not depend on the horizon), and the cascade plans the whole 65 states."""
+    small = dict(steps_per_level=3, batch_size=8, pool_problems=4, dims=(16, 32, 64))
+    first = tmp_path / "s8"
+    train_cascade(tiny_data, first, CascadeTrainConfig(**small), progress=False)
+    cfg = CascadeTrainConfig(**small, level_steps=(1, 4), init=str(first))
+    c = train_cascade(tiny_data, tmp_path / "s4", cfg, progress=False)
+    assert c.cfg.steps == (1, 4) and c.cfg.horizon(2) == 17 and c.cfg.horizon(1) == 9
+    opts = PlannerOptions(checkpoint=str(tmp_path / "s4"), sampling={"candidates": 2})
+    r = CascadePlanner("cascade", CascadeVariant(), opts).plan(
+        Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.7, -0.6]), np.array([0.6, 0.7])),
+        Disk2D(0.03), np.random.default_rng(0),
+    )  # fmt: skip
+    assert r.trajectory.shape == (65, 2)
+
+
+@pytest.mark.parametrize(
+    "steps, why",
+    [((1, 3), "does not fit"), ((2, 8), "lowest"), ((1, 8, 12), "multiple"),
+     ((1, 64), "does not fit"), ((1, 4), "2 steps")],
+)  # fmt: skip
+def test_check_level_steps_names_the_rule_that_fails(steps, why):
+    from cdmp.cascade.train import check_level_steps
+
+    assert check_level_steps((1, 4, 16), 64, 3) == (1, 4, 16)
+    with pytest.raises(ValueError, match=why):
+        check_level_steps(steps, 64, 3 if why == "2 steps" else len(steps))
+
+
 def test_save_load_gives_identical_samples(tmp_path):
     from cdmp.cascade.model import CascadeConfig, SamplingConfig
 

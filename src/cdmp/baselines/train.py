@@ -39,6 +39,8 @@ def train_baseline(a) -> int:
 
         if getattr(a, "augment", "none") != "none":
             raise InputError(None, "mpinets trains on the maps as drawn", field="--augment")
+        if getattr(a, "level_steps", None):
+            raise InputError(None, "mpinets has no levels", field="--level-steps")
         if getattr(a, "detour_power", 0.0):
             raise InputError(None, "mpinets draws its problems alike", field="--detour-power")
         from cdmp.models import encoders

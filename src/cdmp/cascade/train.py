@@ -48,9 +48,17 @@ class CascadeTrainConfig:
     precision: str = "auto"  # TrainConfig.precision: bf16/fp16 autocast on CUDA, else fp32
     workers: int | None = None  # TrainConfig.workers: loader processes (None: auto)
 
+    # the sub-sampling steps n_k, lowest level first (``cdmp train --level-steps``); None:
+    # the first of :meth:`steps`'s defaults that fits the data
+    level_steps: tuple[int, ...] | None = None
+
     def steps(self, T: int = 64) -> tuple[int, ...]:
-        """Sub-sampling steps n_k per level: the first that fits ``T`` (each n_k divides it,
-        ``T / n_k`` even): K = 2: (1, 8); K = 3: (1, 4, 16) for T = 64, (1, 4, 12) for 48."""
+        """Sub-sampling steps n_k per level: ``level_steps`` when given (checked against
+        ``T``), else the first that fits ``T`` (each n_k divides it, ``T / n_k`` even): K = 2:
+        (1, 8); K = 3: (1, 4, 16) for T = 64, (1, 4, 12) for 48. The top level plans
+        ``T / n_K + 1`` states; a lower level k works on windows of ``2 n_{k+1} / n_k + 1``."""
+        if self.level_steps is not None:
+            return check_level_steps(tuple(self.level_steps), T, self.levels)
         options = {1: [(1,)], 2: [(1, 8), (1, 4)], 3: [(1, 4, 16), (1, 4, 12), (1, 2, 8)]}
         for steps in options[self.levels]:
             if all(T % n == 0 and (n == 1 or (T // n) % 2 == 0) for n in steps):
@@ -58,10 +66,29 @@ class CascadeTrainConfig:
         raise ValueError(f"no {self.levels}-level steps fit T = {T}")
 
 
+def check_level_steps(steps: tuple[int, ...], T: int, levels: int | None = None) -> tuple:
+    """``steps`` (n_1 = 1 < n_2 < ...) if a cascade can sub-sample plans of ``T + 1`` states
+    by them, else a ValueError that says which rule fails: each n_k divides the next and
+    ``T``, and ``T / n_k`` is even above the lowest level (its windows span two coarse
+    steps)."""
+    if levels is not None and len(steps) != levels:
+        raise ValueError(f"{len(steps)} steps {steps} for a {levels}-level cascade")
+    if not steps or steps[0] != 1:
+        raise ValueError(f"the lowest level's step must be 1 (every state), got {steps}")
+    for lo, hi in zip(steps, steps[1:]):
+        if hi <= lo or hi % lo:
+            raise ValueError(f"each step must be a multiple of the one below it, got {steps}")
+    for n in steps[1:]:
+        if T % n or (T // n) % 2:
+            raise ValueError(f"step {n} does not fit plans of {T + 1} states: T = {T} must be "
+                             f"an even multiple of it")  # fmt: skip
+    return steps
+
+
 def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
     """The ``cdmp train`` options as a config (one place for the cascade and the baselines)."""
     kw = dict(
-        levels=getattr(a, "levels", 2),
+        levels=getattr(a, "levels", None) or len(getattr(a, "level_steps", None) or (1, 8)),
         steps_per_level=a.steps,
         batch_size=a.batch_size,
         lr=a.lr,
@@ -73,6 +100,8 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
         precision=getattr(a, "precision", None) or "auto",
         workers=getattr(a, "workers", None),
     )
+    if getattr(a, "level_steps", None):
+        kw["level_steps"] = tuple(a.level_steps)
     if getattr(a, "points", None):
         kw["scene_points"], kw["robot_points"] = a.points
     if getattr(a, "pointnet", None):
@@ -178,7 +207,13 @@ def train_cascade(
     dev = pick_device(device)
     ds = ExpertDataset(data_dir)
     ds.check_robot_model()
-    cfg = cascade_config_for(ds, tcfg)
+    try:
+        cfg = cascade_config_for(ds, tcfg)
+    except ValueError as e:
+        from cdmp.io import InputError
+
+        option = "--level-steps" if tcfg.level_steps else "--levels"
+        raise InputError(ds.manifest_path, str(e), field=option) from None
     if tcfg.loss.augment != "none":
         from cdmp.io import InputError
         from cdmp.learned import symmetry
