@@ -194,6 +194,8 @@ def test_train_level_steps_that_do_not_fit_are_refused(panda_tiny_data, tmp_path
     assert "--level-steps" in err and "manifest.json" in err and "49 states" in err
     assert main([*base, "--level-steps", "1,4", "--levels", "3"]) == 2
     assert "2 steps" in capsys.readouterr().err
+    assert main([*base, "--level-steps", "1"]) == 2
+    assert "2 or 3 levels" in capsys.readouterr().err
     assert main([*base, "--level-steps", "1,4", "--method", "mpinets"]) == 2
     assert "--level-steps" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:

@@ -417,6 +417,9 @@ def _train(a) -> int:
         from cdmp.baselines.train import train_baseline
 
         return train_baseline(a)
+    if a.level_steps is not None and len(a.level_steps) not in (2, 3):
+        raise InputError(None, f"a cascade has 2 or 3 levels, got {len(a.level_steps)} steps "
+                         "(one level: --method diffuser)", field="--level-steps")  # fmt: skip
     tcfg = train_config_from_args(a)
     t0 = time.perf_counter()
     train_cascade(a.data, a.out, tcfg, device=a.device)
