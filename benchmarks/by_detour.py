@@ -4,7 +4,7 @@ straight distance between start and goal, and every planner of every results fil
 tabulated by bins of it.
 
     python benchmarks/by_detour.py --problems data/nav2d-corridors-1257.json \\
-        --results mixture=corridors1257-mixture.json,steps4=corridors1257-steps4.json
+        --results mixture=corridors1257-mixture.json,six=corridors1257-six-layout.json
 
 The reference is taken from the first results file that has it (``--reference`` names
 another planner). Problems the reference did not solve, or invalid ones, are left out.

@@ -10,6 +10,7 @@ from cdmp.cascade.repair import invalid_segments, reference_variants, repair, re
 from cdmp.cascade.train import CascadeTrainConfig, train_cascade
 from cdmp.data.generate import GenerateConfig, generate
 from cdmp.evaluation.metrics import score_trajectory
+from cdmp.io import InputError
 from cdmp.learned.observe import ImageChecker, TruthChecker, observe_image, violations
 from cdmp.planners import PlannerOptions
 from cdmp.planning import bundled_checkpoint
@@ -61,7 +62,8 @@ def test_tiny_end_to_end(tiny_data, tmp_path, levels):
 def test_level_steps_give_the_top_level_more_states(tiny_data, tmp_path):
     """``level_steps=(1, 4)``: the top level plans 17 states of a 65-state plan and the lower
     level windows of 9; a run of the default steps (1, 8) is a valid ``init`` for it (the
-    U-Nets do not depend on the horizon), and the cascade plans the whole 65 states."""
+    U-Nets do not depend on the horizon), and the cascade plans the whole 65 states; the run
+    resumed with other steps is refused (its checkpoints would load into the other shape)."""
     small = dict(steps_per_level=3, batch_size=8, pool_problems=4, dims=(16, 32, 64))
     first = tmp_path / "s8"
     train_cascade(tiny_data, first, CascadeTrainConfig(**small), progress=False)
@@ -74,6 +76,8 @@ def test_level_steps_give_the_top_level_more_states(tiny_data, tmp_path):
         Disk2D(0.03), np.random.default_rng(0),
     )  # fmt: skip
     assert r.trajectory.shape == (65, 2)
+    with pytest.raises(InputError, match=r"started with level steps \(1, 4\)"):
+        train_cascade(tiny_data, tmp_path / "s4", CascadeTrainConfig(**small), progress=False)
 
 
 @pytest.mark.parametrize(

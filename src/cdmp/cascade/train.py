@@ -191,6 +191,24 @@ def _trained_steps(final: Path) -> int:
     return int(json.loads(f.read_text()).get("step", 0))
 
 
+def _check_resumes_alike(path: Path, cfg: CascadeConfig) -> None:
+    """A run folder resumed with other levels or steps than it was started with would load
+    its checkpoints into the other shape of cascade (the U-Nets take any horizon): refused,
+    naming the file."""
+    if not path.exists():
+        return
+    from cdmp.io import InputError
+
+    try:
+        was = json.loads(path.read_text())["cascade"]["steps"]
+    except (ValueError, KeyError, TypeError):
+        return  # an older or partial record: nothing to compare
+    if tuple(was) != tuple(cfg.steps):
+        raise InputError(path, f"this run was started with level steps {tuple(was)}, not "
+                         f"{tuple(cfg.steps)}: resume it with those, or train into another "
+                         "--out", field="--level-steps")  # fmt: skip
+
+
 def train_cascade(
     data_dir: str | os.PathLike,
     out: str | os.PathLike,
@@ -226,6 +244,7 @@ def train_cascade(
     data = TrainingData(ds, cfg, rows=rows, states=cfg.T + 1)
     sampling = SamplingConfig(sample_steps=tcfg.sample_steps)
     rank = _dist()[0]  # under DDP only rank 0 writes
+    _check_resumes_alike(out / "train" / "config.json", cfg)
     (out / "train").mkdir(parents=True, exist_ok=True)
     if rank == 0:
         (out / "train" / "config.json").write_text(
