@@ -20,6 +20,7 @@ import dataclasses
 import types
 
 import numpy as np
+from planner_ab import _Planned  # benchmarks/, beside this script: prepared once
 
 
 def main(argv=None) -> None:
@@ -53,14 +54,13 @@ def main(argv=None) -> None:
         c.sample_top = types.MethodType(kept, c)
     c = next(iter(planner._cascades.values()))
 
-    class Planned:  # `run_planner` would prepare (and warm up) a planner again
-        plan = planner.plan
-
     rows = []
     for k, problem in enumerate(ps.problems[: a.num]):
         draws.clear()
         one = dataclasses.replace(ps, problems=[problem])
-        success = run_planner(Planned, one, a.seed, robot=robot, offset=k)[0][0]["success"]
+        success = run_planner(_Planned(planner), one, a.seed, robot=robot, offset=k)[0][0][
+            "success"
+        ]
         truth = TruthChecker(robot, problem)
         free = total = 0
         for x in draws:
