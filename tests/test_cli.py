@@ -204,6 +204,24 @@ def test_train_level_steps_that_do_not_fit_are_refused(panda_tiny_data, tmp_path
     assert not (tmp_path / "r" / "train" / "level-2").exists()
 
 
+def test_train_local_features_are_refused_off_2d_images(panda_tiny_data, tmp_path, capsys):
+    """``--local-features`` reads a 2D image at each state: on a Panda dataset or for mpinets
+    an input error naming the option (exit 2), before any training; a negative count is a
+    usage error."""
+    from cdmp.cli import main
+
+    base = ["train", "--out", str(tmp_path / "r"), "--steps", "1", "--local-features", "8"]
+    assert main([*base, "--data", str(panda_tiny_data)]) == 2
+    err = capsys.readouterr().err
+    assert "--local-features" in err and "manifest.json" in err
+    assert main([*base, "--data", str(tmp_path), "--method", "mpinets"]) == 2
+    assert "--local-features" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main([*base[:-1], "-2", "--data", str(tmp_path)])
+    assert e.value.code == 2 and "--local-features" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "train" / "level-2").exists()
+
+
 def test_checkpoint_takes_a_bundled_name_or_is_refused(tmp_path, capsys):
     """``--checkpoint`` takes a run folder or a bundled checkpoint's name, as ``--init`` does;
     a name that is neither is an input error that lists the bundled ones."""

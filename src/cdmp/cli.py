@@ -228,6 +228,17 @@ def _int_list(text: str) -> tuple[int, ...]:
     return values
 
 
+def _non_negative_int(text: str) -> int:
+    """An integer >= 0, for argparse."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return v
+
+
 def _non_negative(text: str) -> float:
     """A finite number >= 0, for argparse."""
     try:
@@ -915,6 +926,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="cascade levels on 2D images: d4 turns each training problem by a random "
         "quarter turn and mirrors it or not (image and plan alike; exact on a square "
         "frame), none trains on the maps as drawn (the default)",
+    )
+    s.add_argument(
+        "--local-features",
+        type=_non_negative_int,
+        default=0,
+        metavar="C",
+        help="cascade levels on 2D images: the image encoder also makes a map of C channels "
+        "that each level reads at its states' positions (what lies around each state, not "
+        "only the whole map's summary); with --init from a checkpoint without them, the new "
+        "inputs start at zero (default 0: none, the paper's)",
     )
     s.add_argument(
         "--detour-power",

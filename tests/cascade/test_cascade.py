@@ -80,6 +80,24 @@ def test_level_steps_give_the_top_level_more_states(tiny_data, tmp_path):
         train_cascade(tiny_data, tmp_path / "s4", CascadeTrainConfig(**small), progress=False)
 
 
+def test_local_features_train_from_a_run_without_them_and_plan(tiny_data, tmp_path):
+    """``local_feat``: a run without local features is a valid ``init`` (widened), the
+    trained cascade saves and loads its local heads, plans the whole plan, and a point-cloud
+    dataset is refused naming ``--local-features``."""
+    small = dict(steps_per_level=3, batch_size=8, pool_problems=4, dims=(16, 32, 64))
+    first = tmp_path / "plain"
+    train_cascade(tiny_data, first, CascadeTrainConfig(**small), progress=False)
+    cfg = CascadeTrainConfig(**small, local_feat=4, init=str(first))
+    c = train_cascade(tiny_data, tmp_path / "local", cfg, progress=False)
+    assert c.cfg.local_feat == 4 and all(m.cfg.local == 4 for m in c.models.values())
+    opts = PlannerOptions(checkpoint=str(tmp_path / "local"), sampling={"candidates": 2})
+    r = CascadePlanner("cascade", CascadeVariant(), opts).plan(
+        Problem("x", [Circle((0.0, 0.0), 0.2)], np.array([-0.7, -0.6]), np.array([0.6, 0.7])),
+        Disk2D(0.03), np.random.default_rng(0),
+    )  # fmt: skip
+    assert r.trajectory.shape == (65, 2)
+
+
 @pytest.mark.parametrize(
     "steps, why",
     [((1, 3), "does not fit"), ((2, 8), "lowest"), ((1, 8, 12), "multiple"),

@@ -79,3 +79,32 @@ def test_init_starts_from_given_weights_and_refuses_another_architecture(tmp_pat
         load_init(tmp_path / "a" / "final", wider)
     with pytest.raises(InputError, match="no weights"):
         load_init(tmp_path / "nothing", wider)
+
+
+def test_widened_init_starts_as_the_network_it_was(tmp_path):
+    """``load_init(widen=True)``: a denoiser given local features starts from one without
+    them as the same function (the new input channels at zero, the new head its own init);
+    without ``widen`` the wider network is refused."""
+    import pytest
+    from safetensors.torch import save_file
+
+    from cdmp.io import InputError
+    from cdmp.models import Denoiser, DenoiserConfig
+    from cdmp.training.loop import load_init
+
+    torch.manual_seed(0)
+    kw = dict(horizon=5, ref_dim=2, obs_dim=16, dims=(8, 16))
+    old = Denoiser(DenoiserConfig(**kw)).eval()
+    (tmp_path / "old").mkdir()
+    save_file(old.state_dict(), str(tmp_path / "old" / "model.safetensors"))
+    new = Denoiser(DenoiserConfig(**kw, local=4)).eval()
+    with pytest.raises(InputError, match="do not fit"):
+        load_init(tmp_path / "old", new)
+    new.load_state_dict(load_init(tmp_path / "old", new, widen=True))
+    img, x, ref = torch.rand(3, 64, 64), torch.randn(3, 5, 2), torch.randn(3, 5, 2)
+    t, q = torch.randint(0, 100, (3,)), torch.randn(3, 4)
+    with torch.no_grad():
+        want = old(x, t, old.encode_obs(img), q, ref)
+        got = new(x, t, new.encode_obs(img), q, ref)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    assert new.obs_encoder.local_head.weight.abs().sum() > 0  # its own init, not zeros

@@ -43,6 +43,8 @@ def train_baseline(a) -> int:
             raise InputError(None, "mpinets has no levels", field="--level-steps")
         if getattr(a, "detour_power", 0.0):
             raise InputError(None, "mpinets draws its problems alike", field="--detour-power")
+        if getattr(a, "local_features", 0):
+            raise InputError(None, "mpinets reads the whole map only", field="--local-features")
         from cdmp.models import encoders
 
         train_mpinets(

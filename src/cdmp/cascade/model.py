@@ -62,6 +62,9 @@ class CascadeConfig:
     # "subgoals": Hierarchical Diffuser (windows of r + 1 states between consecutive
     # sub-goals, conditioned on the two sub-goals only)
     lower_mode: str = "reference"
+    # channels of the image's local features read at each state (DenoiserConfig.local;
+    # ``cdmp train --local-features``); 0: the whole map's vector alone (the paper's)
+    local_feat: int = 0
 
     def __post_init__(self):
         if self.lower_mode not in ("reference", "subgoals"):
@@ -102,6 +105,7 @@ class CascadeConfig:
             pointnet=self.pointnet,
             obs_dim=self.obs_dim,
             dims=self.dims,
+            local=self.local_feat,
         )
 
     def to_dict(self) -> dict:

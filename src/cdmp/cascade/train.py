@@ -51,6 +51,8 @@ class CascadeTrainConfig:
     # the sub-sampling steps n_k, lowest level first (``cdmp train --level-steps``); None:
     # the first of :meth:`steps`'s defaults that fits the data
     level_steps: tuple[int, ...] | None = None
+    # channels of local image features read at each state (``--local-features``; 2D images)
+    local_feat: int = 0
 
     def steps(self, T: int = 64) -> tuple[int, ...]:
         """Sub-sampling steps n_k per level: ``level_steps`` when given (checked against
@@ -102,6 +104,8 @@ def train_config_from_args(a, **overrides) -> CascadeTrainConfig:
     )
     if getattr(a, "level_steps", None):
         kw["level_steps"] = tuple(a.level_steps)
+    if getattr(a, "local_features", None):
+        kw["local_feat"] = a.local_features
     if getattr(a, "points", None):
         kw["scene_points"], kw["robot_points"] = a.points
     if getattr(a, "pointnet", None):
@@ -143,6 +147,7 @@ def cascade_config_for(dataset, tcfg: CascadeTrainConfig) -> CascadeConfig:
         pointnet=tcfg.pointnet,
         dims=tcfg.dims,
         lower_mode=tcfg.lower_mode,
+        local_feat=tcfg.local_feat,
     )
 
 
@@ -225,6 +230,12 @@ def train_cascade(
     dev = pick_device(device)
     ds = ExpertDataset(data_dir)
     ds.check_robot_model()
+    if tcfg.local_feat and ds.domain.robot().name != "disk2d":
+        from cdmp.io import InputError
+
+        raise InputError(ds.manifest_path, f"local image features need 2D images "
+                         f"(this dataset: {ds.domain.robot().name})",
+                         field="--local-features")  # fmt: skip
     try:
         cfg = cascade_config_for(ds, tcfg)
     except ValueError as e:
@@ -288,7 +299,8 @@ def train_cascade(
             )
             init = None
             if tcfg.init is not None:
-                init = load_init(Path(tcfg.init) / f"level-{k}", model)
+                init = load_init(Path(tcfg.init) / f"level-{k}", model,
+                                 widen=tcfg.local_feat > 0)  # fmt: skip
             model = train(
                 model,
                 obj,

@@ -17,10 +17,23 @@ class ImageEncoder(nn.Module):
     Strided convolutions, then a linear layer over the flattened map, which keeps *where*
     obstacles are (a global pool would throw that away). CoordConv channels make the position
     explicit to the first layer.
+
+    ``local`` > 0: a map of ``local`` channels at a quarter of the size (after the second
+    convolution, one 1 x 1 convolution) is appended, flattened: ``(B, out_dim + local *
+    (size / 4)²)``, for a denoiser to read at each state (:meth:`split`).
     """
 
-    def __init__(self, size: int = 64, out_dim: int = 256, width: int = 16, channels: int = 1):
+    def __init__(
+        self,
+        size: int = 64,
+        out_dim: int = 256,
+        width: int = 16,
+        channels: int = 1,
+        local: int = 0,
+    ):
         super().__init__()
+        if local and size % 4:
+            raise ValueError(f"local features need an image size divisible by 4, got {size}")
         # no normalisation layers: GroupNorm on 2D maps costs more than the convolutions on a CPU
         chans = [channels + 2, width, 2 * width, 4 * width, 4 * width]
         layers: list[nn.Module] = []
@@ -33,13 +46,26 @@ class ImageEncoder(nn.Module):
             torch.linspace(1, -1, size), torch.linspace(-1, 1, size), indexing="ij"
         )
         self.register_buffer("coords", torch.stack([xs, ys])[None], persistent=False)
-        self.out_dim = out_dim
+        self.out_dim, self.local, self.local_size = out_dim, local, size // 4
+        self.local_head = nn.Conv2d(chans[2], local, 1) if local else None
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         if img.dim() == 3:
             img = img[:, None]
         x = torch.cat([img, self.coords.expand(img.shape[0], -1, -1, -1)], dim=1)
-        return self.head(self.conv(x))
+        if not self.local:
+            return self.head(self.conv(x))
+        h = self.conv[:4](x)  # (B, 2 width, S / 4, S / 4): two strided convolutions
+        out = self.head(self.conv[4:](h))
+        return torch.cat([out, self.local_head(h).flatten(1)], dim=1)
+
+    def split(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``forward``'s output ``(B, F)`` -> the global vector ``(B, out_dim)`` and the local
+        map ``(B, local, S / 4, S / 4)`` (None without local features)."""
+        if not self.local:
+            return feat, None
+        s = self.local_size
+        return feat[:, : self.out_dim], feat[:, self.out_dim :].reshape(-1, self.local, s, s)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -306,9 +306,19 @@ def load_state(path: str | os.PathLike, file: str = "model.safetensors") -> dict
     return load_file(str(Path(path) / file))
 
 
-def load_init(path: str | os.PathLike, model: nn.Module, file: str = "model.safetensors") -> dict:
+def load_init(
+    path: str | os.PathLike,
+    model: nn.Module,
+    file: str = "model.safetensors",
+    widen: bool = False,
+) -> dict:
     """The weights at ``path/file`` to start ``model``'s training from (``cdmp train --init``),
-    refused with the file named when they do not fit ``model`` (another architecture)."""
+    refused with the file named when they do not fit ``model`` (another architecture).
+
+    ``widen``: ``model`` may have more than the weights hold: tensors the file lacks keep
+    ``model``'s own initial values, and one with more input channels (dim 1) than the file's
+    takes the file's in its leading channels and zeros in the new ones, so that the network
+    starts as the function it was (new inputs appended after the old)."""
     from cdmp.io import InputError
 
     f = Path(path) / file
@@ -316,6 +326,8 @@ def load_init(path: str | os.PathLike, model: nn.Module, file: str = "model.safe
         raise InputError(f, "no weights to start from", field="--init")
     state = load_state(path, file)
     want = model.state_dict()
+    if widen:
+        state = _widened(state, want)
     misfit = sorted(set(want) ^ set(state)) or [
         k for k in want if tuple(want[k].shape) != tuple(state[k].shape)
     ]
@@ -324,6 +336,23 @@ def load_init(path: str | os.PathLike, model: nn.Module, file: str = "model.safe
                          f"{len(misfit)} tensors missing, extra or of another shape)",
                          field="--init")  # fmt: skip
     return state
+
+
+def _widened(state: dict, want: dict) -> dict:
+    """``state`` made to fit ``want`` where it can by :func:`load_init`'s ``widen`` rule; what
+    does not fit that rule is left as it is (and refused by the caller)."""
+    out = dict(state)
+    for k, w in want.items():
+        if k not in state:
+            out[k] = w.clone()
+            continue
+        v = state[k]
+        if v.dim() >= 2 and v.shape[0] == w.shape[0] and v.shape[2:] == w.shape[2:]:
+            if v.shape[1] < w.shape[1]:
+                wide = torch.zeros_like(w)
+                wide[:, : v.shape[1]] = v
+                out[k] = wide
+    return out
 
 
 def _average_gradients(model: nn.Module, world: int) -> None:
