@@ -81,9 +81,8 @@ def test_level_steps_give_the_top_level_more_states(tiny_data, tmp_path):
 
 
 def test_local_features_train_from_a_run_without_them_and_plan(tiny_data, tmp_path):
-    """``local_feat``: a run without local features is a valid ``init`` (widened), the
-    trained cascade saves and loads its local heads, plans the whole plan, and a point-cloud
-    dataset is refused naming ``--local-features``."""
+    """``local_feat``: a run without local features is a valid ``init`` (widened), and the
+    trained cascade saves, loads (its local heads too) and plans the whole plan."""
     small = dict(steps_per_level=3, batch_size=8, pool_problems=4, dims=(16, 32, 64))
     first = tmp_path / "plain"
     train_cascade(tiny_data, first, CascadeTrainConfig(**small), progress=False)

@@ -82,14 +82,16 @@ def test_init_starts_from_given_weights_and_refuses_another_architecture(tmp_pat
 
 
 def test_widened_init_starts_as_the_network_it_was(tmp_path):
-    """``load_init(widen=True)``: a denoiser given local features starts from one without
-    them as the same function (the new input channels at zero, the new head its own init);
-    without ``widen`` the wider network is refused."""
+    """``load_init(widen=LOCAL_FEATURE_WEIGHTS)``: a denoiser given local features starts
+    from one without them as the same function (the new input channels at zero, the new
+    head its own init); without ``widen``, or where the weights differ elsewhere, the wider
+    network is refused."""
     import pytest
     from safetensors.torch import save_file
 
     from cdmp.io import InputError
     from cdmp.models import Denoiser, DenoiserConfig
+    from cdmp.models.denoiser import LOCAL_FEATURE_WEIGHTS
     from cdmp.training.loop import load_init
 
     torch.manual_seed(0)
@@ -100,7 +102,7 @@ def test_widened_init_starts_as_the_network_it_was(tmp_path):
     new = Denoiser(DenoiserConfig(**kw, local=4)).eval()
     with pytest.raises(InputError, match="do not fit"):
         load_init(tmp_path / "old", new)
-    new.load_state_dict(load_init(tmp_path / "old", new, widen=True))
+    new.load_state_dict(load_init(tmp_path / "old", new, widen=LOCAL_FEATURE_WEIGHTS))
     img, x, ref = torch.rand(3, 64, 64), torch.randn(3, 5, 2), torch.randn(3, 5, 2)
     t, q = torch.randint(0, 100, (3,)), torch.randn(3, 4)
     with torch.no_grad():
@@ -108,3 +110,8 @@ def test_widened_init_starts_as_the_network_it_was(tmp_path):
         got = new(x, t, new.encode_obs(img), q, ref)
     torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
     assert new.obs_encoder.local_head.weight.abs().sum() > 0  # its own init, not zeros
+    # only where local features add weights: a wider conditioning (another obs_dim) is
+    # refused even when widening
+    other = Denoiser(DenoiserConfig(**{**kw, "obs_dim": 24}, local=4))
+    with pytest.raises(InputError, match="do not fit"):
+        load_init(tmp_path / "old", other, widen=LOCAL_FEATURE_WEIGHTS)

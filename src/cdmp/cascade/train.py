@@ -15,7 +15,7 @@ from cdmp.cascade.model import Cascade, CascadeConfig, SamplingConfig
 from cdmp.cascade.objectives import LossConfig, LowerObjective, TopObjective
 from cdmp.io import atomic_path
 from cdmp.learned.data import TrainingData
-from cdmp.models.denoiser import Denoiser
+from cdmp.models.denoiser import LOCAL_FEATURE_WEIGHTS, Denoiser
 from cdmp.models.encoders import POINTNET_DEFAULT
 from cdmp.training.loop import TrainConfig, _dist, load_init, load_state, pick_device, train
 
@@ -299,8 +299,8 @@ def train_cascade(
             )
             init = None
             if tcfg.init is not None:
-                init = load_init(Path(tcfg.init) / f"level-{k}", model,
-                                 widen=tcfg.local_feat > 0)  # fmt: skip
+                widen = LOCAL_FEATURE_WEIGHTS if tcfg.local_feat else ()
+                init = load_init(Path(tcfg.init) / f"level-{k}", model, widen=widen)
             model = train(
                 model,
                 obj,

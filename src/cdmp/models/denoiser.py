@@ -69,6 +69,11 @@ class DenoiserConfig:
         return d
 
 
+# what local features add to a denoiser without them (``load_init``'s ``widen``): the
+# encoder's local head, and the U-Net's first block, whose inputs they extend
+LOCAL_FEATURE_WEIGHTS = ("obs_encoder.local_head.", "unet.downs.0.0.")
+
+
 class Denoiser(nn.Module):
     """``forward(x_t (B, H, D), t (B,), obs_feat (B, F), q (B, n_configs * D),
     ref (B, H, R) | None) -> (B, H, D)``; ``obs_feat`` is :meth:`encode_obs`'s (``F`` =

@@ -310,15 +310,16 @@ def load_init(
     path: str | os.PathLike,
     model: nn.Module,
     file: str = "model.safetensors",
-    widen: bool = False,
+    widen: tuple[str, ...] = (),
 ) -> dict:
     """The weights at ``path/file`` to start ``model``'s training from (``cdmp train --init``),
     refused with the file named when they do not fit ``model`` (another architecture).
 
-    ``widen``: ``model`` may have more than the weights hold: tensors the file lacks keep
-    ``model``'s own initial values, and one with more input channels (dim 1) than the file's
-    takes the file's in its leading channels and zeros in the new ones, so that the network
-    starts as the function it was (new inputs appended after the old)."""
+    ``widen``: key prefixes under which ``model`` may have more than the weights hold: a
+    tensor there that the file lacks keeps ``model``'s own initial values, and one with more
+    input channels (dim 1) than the file's takes the file's in its leading channels and zeros
+    in the new ones, so that the network starts as the function it was (new inputs appended
+    after the old). Anything else that does not fit is refused as before."""
     from cdmp.io import InputError
 
     f = Path(path) / file
@@ -327,7 +328,7 @@ def load_init(
     state = load_state(path, file)
     want = model.state_dict()
     if widen:
-        state = _widened(state, want)
+        state = _widened(state, want, widen)
     misfit = sorted(set(want) ^ set(state)) or [
         k for k in want if tuple(want[k].shape) != tuple(state[k].shape)
     ]
@@ -338,11 +339,13 @@ def load_init(
     return state
 
 
-def _widened(state: dict, want: dict) -> dict:
-    """``state`` made to fit ``want`` where it can by :func:`load_init`'s ``widen`` rule; what
-    does not fit that rule is left as it is (and refused by the caller)."""
+def _widened(state: dict, want: dict, prefixes: tuple[str, ...]) -> dict:
+    """``state`` made to fit ``want`` under ``prefixes`` by :func:`load_init`'s ``widen``
+    rule; what does not fit that rule is left as it is (and refused by the caller)."""
     out = dict(state)
     for k, w in want.items():
+        if not k.startswith(prefixes):
+            continue
         if k not in state:
             out[k] = w.clone()
             continue
