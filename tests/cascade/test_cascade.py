@@ -81,8 +81,9 @@ def test_level_steps_give_the_top_level_more_states(tiny_data, tmp_path):
 
 
 def test_local_features_train_from_a_run_without_them_and_plan(tiny_data, tmp_path):
-    """``local_feat``: a run without local features is a valid ``init`` (widened), and the
-    trained cascade saves, loads (its local heads too) and plans the whole plan."""
+    """``local_feat``: a run without local features is a valid ``init`` (widened), the
+    trained cascade saves, loads (its local heads too) and plans the whole plan, and the run
+    resumed without them is refused (its checkpoints hold other weights)."""
     small = dict(steps_per_level=3, batch_size=8, pool_problems=4, dims=(16, 32, 64))
     first = tmp_path / "plain"
     train_cascade(tiny_data, first, CascadeTrainConfig(**small), progress=False)
@@ -95,6 +96,8 @@ def test_local_features_train_from_a_run_without_them_and_plan(tiny_data, tmp_pa
         Disk2D(0.03), np.random.default_rng(0),
     )  # fmt: skip
     assert r.trajectory.shape == (65, 2)
+    with pytest.raises(InputError, match="started with 4 local features"):
+        train_cascade(tiny_data, tmp_path / "local", CascadeTrainConfig(**small), progress=False)
 
 
 @pytest.mark.parametrize(

@@ -198,20 +198,26 @@ def _trained_steps(final: Path) -> int:
 
 def _check_resumes_alike(path: Path, cfg: CascadeConfig) -> None:
     """A run folder resumed with other levels or steps than it was started with would load
-    its checkpoints into the other shape of cascade (the U-Nets take any horizon): refused,
-    naming the file."""
+    its checkpoints into the other shape of cascade (the U-Nets take any horizon), and one
+    with another count of local features into other weights: refused, naming the file."""
     if not path.exists():
         return
     from cdmp.io import InputError
 
     try:
-        was = json.loads(path.read_text())["cascade"]["steps"]
+        started = json.loads(path.read_text())["cascade"]
+        was = started["steps"]
     except (ValueError, KeyError, TypeError):
         return  # an older or partial record: nothing to compare
     if tuple(was) != tuple(cfg.steps):
         raise InputError(path, f"this run was started with level steps {tuple(was)}, not "
                          f"{tuple(cfg.steps)}: resume it with those, or train into another "
                          "--out", field="--level-steps")  # fmt: skip
+    local = started.get("local_feat", 0)
+    if local != cfg.local_feat:
+        raise InputError(path, f"this run was started with {local} local features, not "
+                         f"{cfg.local_feat}: resume it with those, or train into another "
+                         "--out", field="--local-features")  # fmt: skip
 
 
 def train_cascade(
