@@ -236,12 +236,6 @@ def train_cascade(
     dev = pick_device(device)
     ds = ExpertDataset(data_dir)
     ds.check_robot_model()
-    if tcfg.local_feat and ds.domain.robot().name != "disk2d":
-        from cdmp.io import InputError
-
-        raise InputError(ds.manifest_path, f"local image features need 2D images "
-                         f"(this dataset: {ds.domain.robot().name})",
-                         field="--local-features")  # fmt: skip
     try:
         cfg = cascade_config_for(ds, tcfg)
     except ValueError as e:
@@ -249,6 +243,11 @@ def train_cascade(
 
         option = "--level-steps" if tcfg.level_steps else "--levels"
         raise InputError(ds.manifest_path, str(e), field=option) from None
+    if cfg.local_feat and cfg.obs != "image":
+        from cdmp.io import InputError
+
+        raise InputError(ds.manifest_path, f"local image features need 2D images "
+                         f"(this dataset: {cfg.robot})", field="--local-features")  # fmt: skip
     if tcfg.loss.augment != "none":
         from cdmp.io import InputError
         from cdmp.learned import symmetry
