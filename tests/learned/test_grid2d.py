@@ -130,3 +130,104 @@ def test_the_looks_draw_no_image_beyond_the_last_one_asked_for():
     drawn.clear()
     assert [c.grid.shape[0] for c in looks(base, 1)] == [64] and not drawn
     assert [c.grid.shape[0] for c in looks(base, 3, t_end=0.0)] == [64] and not drawn
+
+
+def _maze(seed: int) -> Problem:
+    """Walls across the square at random heights, each with one gap a few millimetres wider
+    to two centimetres wider than the disk's diameter (0.06), start below and goal above."""
+    g = np.random.default_rng(seed)
+    obstacles = []
+    for y in (-0.5, 0.0, 0.5):
+        x, gap = g.uniform(-0.7, 0.7), 0.06 + g.uniform(0.0, 0.02)
+        left, right = x - gap / 2, x + gap / 2
+        obstacles += [Box2D(((left - 1) / 2, y), (left + 1, 0.04)),
+                      Box2D(((right + 1) / 2, y), (1 - right, 0.04))]  # fmt: skip
+    obstacles.append(Circle((g.uniform(-0.5, 0.5), 0.25), 0.1))
+    return Problem(f"maze{seed}", obstacles, np.array([-0.2, -0.85]), np.array([0.3, 0.85]))
+
+
+def test_the_search_steered_by_the_coarse_field_finds_a_path_where_the_plain_one_does():
+    """On walls with gaps up to 2 cm wider than the disk, at three looks: the search steered
+    by the coarse distance to go finds a path where the plain one (the straight line's
+    estimate, the reference) does and only there, each free against its look and the true
+    walls, and it expands fewer cells to find it."""
+    from cdmp.learned import grid2d
+
+    robot = Disk2D(0.03)
+    found = {True: 0, False: 0}
+    calls: list = []
+    plain_astar = grid2d.astar_nb
+
+    def counted(*args):
+        out = plain_astar(*args)
+        calls.append(out[1])
+        return out
+
+    grid2d.astar_nb = counted
+    try:
+        for seed in range(4):
+            p = _maze(seed)
+            for look in grid2d.looks(drawn_image_check(p, robot, 128, 0.0051, 0.25 * 2 / 64), 3):
+                h = 0.5 * look.pixel
+                calls.clear()
+                path = grid_plan(look, p.start, p.goal, h, coarse=False)
+                steered = grid_plan(look, p.start, p.goal, h)
+                assert (path is None) == (steered is None)
+                if path is not None:
+                    assert path_valid(look, steered)
+                    assert path_valid(robot.bind(p.obstacles), steered)
+                    assert calls[1] < calls[0]
+                found[path is not None] += 1
+    finally:
+        grid2d.astar_nb = plain_astar
+    assert found[True] and found[False]  # some looks open their gaps, some do not
+
+
+def test_the_search_reached_from_the_start_lies_where_the_coarse_field_is_finite():
+    """Every cell the fine search could reach from the start (a flood over the free cells
+    and their 8 neighbours: more than it reaches) lies in a coarse cell of finite distance
+    to go: the relaxation closes nothing (the module's argument)."""
+    import math
+
+    from scipy import ndimage
+
+    from cdmp.learned.grid2d import COARSE_CELLS, coarse_to_go_nb
+
+    robot = Disk2D(0.03)
+    p = Problem("gap", _wall_with_gap(0.07), np.array([-0.6, -0.5]), np.array([0.6, -0.6]))
+    look = drawn_image_check(p, robot, 512, 0.0051 / 2, 0.25 * 2 / 128)
+    lo, hi = (np.asarray(b, np.float64) for b in look.bounds)
+    h = 0.5 * look.pixel
+    n = int(round(2 / h))
+    ij = np.argwhere(np.ones((n, n)))
+    val = look.clearance(lo + (ij + 0.5) * h, 1e-6).reshape(n, n)
+    # a flood of the free cells over 8 neighbours holds every cell the search reaches (its
+    # edges join 8 neighbours, both free, and ask more: their clearances cover the step)
+    lab, _ = ndimage.label(val > 0, structure=np.ones((3, 3)))
+    s = tuple(((p.start - lo) / h).astype(int))
+    gcell = tuple(((p.goal - lo) / h).astype(int))
+    assert lab[s] and lab[s] == lab[gcell]
+    reach = ij[(lab == lab[s]).ravel()]
+    thresh = look.radius + look.margin
+    side = min(2.0 / COARSE_CELLS, 0.5 * thresh)
+    m = int(math.ceil(2.0 / side))
+    togo = coarse_to_go_nb(look.grid, lo, hi, thresh, look.radius, lo.copy(), side, m, m, p.goal)
+    cells = np.minimum(((lo + (reach + 0.5) * h) - lo) // side, m - 1).astype(int)
+    assert np.isfinite(togo[cells[:, 0], cells[:, 1]]).all()
+
+
+def test_pulling_the_string_keeps_the_path_valid_and_its_ends():
+    """A grid path's corners cut: the same ends, fewer vertices, no longer, and every motion
+    passes the check it was cut against."""
+    from cdmp.cascade.planner import path_length
+    from cdmp.learned.grid2d import pull_string
+
+    robot = Disk2D(0.03)
+    p = Problem("gap", _wall_with_gap(0.08), np.array([-0.6, -0.5]), np.array([0.6, -0.6]))
+    check = drawn_image_check(p, robot, 256, 0.005, 0.002)
+    path = grid_plan(check, p.start, p.goal, 0.5 * check.pixel)
+    pulled = pull_string(path, check)
+    np.testing.assert_array_equal(pulled[[0, -1]], path[[0, -1]])
+    assert len(pulled) < len(path) and path_length(pulled) <= path_length(path) + 1e-12
+    assert check.motions_valid(pulled[:-1], pulled[1:]).all()
+    assert path_valid(robot.bind(p.obstacles), pulled)

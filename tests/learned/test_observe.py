@@ -214,3 +214,40 @@ def test_many_plans_at_once_get_the_violations_of_each_alone():
     np.testing.assert_array_equal(
         violations_many(cloud, arm), np.stack([violations(cloud, t) for t in arm])
     )
+
+
+def test_each_sampled_motion_gets_its_own_count_of_states():
+    """sampled_motions_valid (one call, each motion at its own count) against a loop that
+    samples each motion alone at ``max(2, ceil(length / step) + 1)`` evenly spaced states;
+    and the states it asks about are exactly those (no motion sampled at another's count)."""
+    from cdmp.learned.observe import sampled_motions_valid
+
+    g = np.random.default_rng(11)
+    qa = g.uniform(-1, 1, (200, 2))
+    qb = qa + g.normal(size=(200, 2)) * g.choice([0.001, 0.05, 0.6], (200, 1))
+    qb[7] = qa[7]  # a motion of no length
+    step = 0.02
+
+    def valid(q):  # free outside a disk of radius 0.4 about the origin
+        return np.linalg.norm(q, axis=1) > 0.4
+
+    for metric in ("l2", "max"):
+        asked: list[np.ndarray] = []
+
+        def counted(q):
+            asked.append(q)
+            return valid(q)
+
+        got = sampled_motions_valid(counted, qa, qb, step, 2, metric)
+        ref, pts = [], []
+        for a, b in zip(qa, qb):
+            d = np.linalg.norm(b - a) if metric == "l2" else np.abs(b - a).max()
+            s = np.linspace(0, 1, max(2, int(np.ceil(d / step)) + 1))
+            q = a + s[:, None] * (b - a)
+            ref.append(valid(q).all())
+            pts.append(q)
+        np.testing.assert_array_equal(got, ref)
+        assert len(asked) == 1
+        np.testing.assert_allclose(asked[0], np.vstack(pts), atol=1e-12)
+        assert 0 < np.sum(ref) < len(ref)
+    assert sampled_motions_valid(valid, qa[:0], qb[:0], step, 2, "l2").shape == (0,)

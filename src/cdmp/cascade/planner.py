@@ -537,17 +537,20 @@ def _grid_whole(
 ) -> np.ndarray | None:
     """The start-to-goal plan of :func:`cdmp.learned.grid2d.grid_fallback` (on the image check
     and its finer looks), shortcut against the look it passes and spread over at least
-    ``H`` states; None where none is found in time. ``detail["fallback_look"]``: the image
-    size of that look."""
+    ``H`` states (its corners cut first, :func:`~cdmp.learned.grid2d.pull_string`; OMPL's
+    shortcut only while time is left); None where none is found in time.
+    ``detail["fallback_look"]``: the image size of that look."""
     from cdmp.experts.ompl_planner import resample_keep_vertices
-    from cdmp.learned.grid2d import grid_fallback
+    from cdmp.learned.grid2d import grid_fallback, pull_string
     from cdmp.robots.base import path_valid
 
     path, look, size = grid_fallback(checker, traj[0], traj[-1], t_end, looks)
     if path is None:
         return None
-    short = shorten_plan(path, look, robot) if len(path) > 2 else None
-    path = path if short is None else short
+    path = pull_string(path, look)
+    if len(path) > 2 and time.perf_counter() < t_end:  # shorter still, while time is left
+        short = shorten_plan(path, look, robot)
+        path = path if short is None else short
     out = resample_keep_vertices(path, max(len(traj), len(path)))
     if out is None or not path_valid(look, out):
         return None

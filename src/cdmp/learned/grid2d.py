@@ -8,7 +8,17 @@ leaves (:meth:`~cdmp.learned.observe.ImageChecker.clearance`, 1-Lipschitz), comp
 for the cells the search reaches; an edge between cells of clearances ``a`` and ``b`` is
 taken only where ``a + b`` exceeds its length, so every point of it passes the check (no
 motion of the path needs sampling to be trusted). A* with the straight-line distance to the
-goal; the start and goal join the cells around them through the check's motion test.
+goal, or, sharper, the distance to go over a coarse grid that relaxes the check (below);
+the start and goal join the cells around them through the check's motion test.
+
+The coarse distance to go (:func:`coarse_to_go_nb`): cells of side ``H`` (128 or so a side,
+and no wider than half the check's threshold), each open where the check's clearance at its
+centre exceeds ``-H``, joined by 8 neighbours, and Dijkstra's distances from the goal's cell
+over them. Every cell the fine search may pass lies within ``H / sqrt 2`` of the centre of
+its coarse cell, so (the clearance being 1-Lipschitz) that coarse cell is open, and a fine
+path's coarse cells are a coarse path: the relaxation closes nothing the fine search could
+pass. Where the check leaves one narrow passage the fine search then follows it, instead of
+filling every cell nearer the goal first (on a 1,024-pixel look: millions of cells).
 
 Where a problem is drawn, not only seen, the check can look again at a finer image
 (``checker.finer``: the same margin in pixels, so a smaller one in the workspace's units),
@@ -41,19 +51,103 @@ def _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap) -> float:
                               radius, thresh, cap)  # fmt: skip
 
 
+# a quick try's fewest cells expanded (see grid_plan), and how many times the coarse
+# distance to go (in cells) it expands at most: a path the coarse field leads to is found
+# in a few times its length; where it is not, the next, finer look is tried first
+QUICK_MIN_CELLS = 20_000
+QUICK_TIMES = 40.0
+
+# the coarse grid's cells per side (at most; finer where half the check's threshold is
+# smaller than the workspace over this)
+COARSE_CELLS = 128
+
+
+@nb.njit(cache=True)
+def _to_go(x, y, goal, org, togo, side, big) -> float:
+    """The search's estimate of the distance to go from ``(x, y)``: the straight line's,
+    or, with a coarse field ``togo`` (cells of ``side`` from ``org``), the larger of that
+    and the field's at the point's cell less one and a half cells (the point's distance
+    from its cell's centre, and the centre's from the goal's), or the line's plus ``big``
+    where the field has no way to the goal."""
+    dx, dy = x - goal[0], y - goal[1]
+    line = math.sqrt(dx * dx + dy * dy)
+    if togo.shape[0] == 0:
+        return line
+    a = min(togo.shape[0] - 1, max(0, int((x - org[0]) / side)))
+    b = min(togo.shape[1] - 1, max(0, int((y - org[1]) / side)))
+    d = togo[a, b]
+    if d == np.inf:
+        return line + big
+    return max(line, d - 1.5 * side)
+
+
+@nb.njit(cache=True)
+def coarse_to_go_nb(
+    grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float, radius: float,
+    org: np.ndarray, side: float, m0: int, m1: int, goal: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Dijkstra's distance (8 neighbours, between centres) from the goal's cell to every
+    cell of the ``m0 x m1`` coarse grid (cells of ``side`` from ``org``) over the open
+    ones: those where the image check (``grid``, ``lo``, ``hi``, ``thresh``, ``radius``, as
+    :func:`astar_nb` takes them) leaves a clearance above ``-side`` -> ``(m0, m1)``, inf
+    where closed or out of reach. The goal's own cell counts as open."""
+    n = m0 * m1
+    opened = np.zeros(n, np.int8)  # 0 not looked at, 1 open, 2 closed
+    dist = np.full(n, np.inf)
+    done = np.zeros(n, np.bool_)
+    a = min(m0 - 1, max(0, int((goal[0] - org[0]) / side)))
+    b = min(m1 - 1, max(0, int((goal[1] - org[1]) / side)))
+    g = a * m1 + b
+    opened[g] = 1
+    dist[g] = 0.0
+    heap = [(0.0, np.int64(g))]
+    diag = math.sqrt(2.0) * side
+    while len(heap) > 0:
+        d, k = heapq.heappop(heap)
+        if done[k]:
+            continue
+        done[k] = True
+        i, j = k // m1, k % m1
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                if di == 0 and dj == 0:
+                    continue
+                ii, jj = i + di, j + dj
+                if ii < 0 or jj < 0 or ii >= m0 or jj >= m1:
+                    continue
+                m = ii * m1 + jj
+                if done[m]:
+                    continue
+                if opened[m] == 0:
+                    x, y = org[0] + (ii + 0.5) * side, org[1] + (jj + 0.5) * side
+                    # clearance > -side, asked as a clearance > 0 of the threshold less side
+                    ok = image_clearance_nb(x, y, grid, lo, hi, radius - side, thresh - side,
+                                            side) > 0.0  # fmt: skip
+                    opened[m] = 1 if ok else 2
+                if opened[m] != 1:
+                    continue
+                c = d + (diag if di != 0 and dj != 0 else side)
+                if c < dist[m]:
+                    dist[m] = c
+                    heapq.heappush(heap, (c, m))
+    return dist.reshape(m0, m1)
+
+
 @nb.njit(cache=True)
 def astar_nb(
     grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float, radius: float,
     org: np.ndarray, h: float, n0: int, n1: int,
     src: np.ndarray, src_cost: np.ndarray, dst: np.ndarray, goal: np.ndarray,
-    max_expand: int,
+    max_expand: int, togo: np.ndarray, side: float, big: float,
 ) -> tuple[np.ndarray, int]:  # fmt: skip
     """A* over the ``n0 x n1`` cells (centres ``org + (i + 0.5, j + 0.5) * h``) of the image
     check (``grid``, ``lo``, ``hi``: :class:`ImageChecker`'s, its bounds the workspace the
     disk of ``radius`` stays in; ``thresh``: radius + margin) from the cells ``src (k,)``
     (flat indices, reached at ``src_cost``) to any cell of ``dst (m,)``, expanding at most
     ``max_expand`` cells -> ``(the cells of the path, first to last (``(0,)`` when none),
-    the cells expanded)``. Values are computed when a cell is first reached."""
+    the cells expanded)``. Values are computed when a cell is first reached. The estimate of
+    the distance to go is the straight line's, or, with ``togo`` ``(m0, m1)`` (shape
+    ``(0, 0)``: none; cells of ``side``), the estimate of :func:`_to_go`."""
     ncell = n0 * n1
     cap = 2.0 * h
     val = np.full(ncell, np.nan)
@@ -70,9 +164,9 @@ def astar_nb(
         if src_cost[t] < cost[k]:
             cost[k] = src_cost[t]
             i, j = k // n1, k % n1
-            hx = org[0] + (i + 0.5) * h - goal[0]
-            hy = org[1] + (j + 0.5) * h - goal[1]
-            heapq.heappush(heap, (cost[k] + HEURISTIC_WEIGHT * math.sqrt(hx * hx + hy * hy), k))
+            est = _to_go(org[0] + (i + 0.5) * h, org[1] + (j + 0.5) * h, goal, org, togo,
+                         side, big)  # fmt: skip
+            heapq.heappush(heap, (cost[k] + HEURISTIC_WEIGHT * est, k))
     diag = math.sqrt(2.0) * h
     end = -1
     expanded = 0
@@ -107,9 +201,9 @@ def astar_nb(
                 if c < cost[m]:
                     cost[m] = c
                     parent[m] = k
-                    hx = org[0] + (ii + 0.5) * h - goal[0]
-                    hy = org[1] + (jj + 0.5) * h - goal[1]
-                    heapq.heappush(heap, (c + HEURISTIC_WEIGHT * math.sqrt(hx * hx + hy * hy), m))
+                    est = _to_go(org[0] + (ii + 0.5) * h, org[1] + (jj + 0.5) * h, goal,
+                                 org, togo, side, big)  # fmt: skip
+                    heapq.heappush(heap, (c + HEURISTIC_WEIGHT * est, m))
     if end < 0:
         return np.zeros(0, dtype=np.int64), expanded
     n = 1
@@ -137,13 +231,18 @@ def _straight(path: np.ndarray) -> np.ndarray:
 
 
 def grid_plan(
-    checker, start: np.ndarray, goal: np.ndarray, spacing: float, max_expand: int = 1 << 40
-) -> np.ndarray | None:
+    checker, start: np.ndarray, goal: np.ndarray, spacing: float, max_expand: int = 1 << 40,
+    coarse: bool = True, quick: float = 0.0,
+) -> np.ndarray | None:  # fmt: skip
     """A path ``(M, 2)`` from ``start`` to ``goal`` that ``checker`` (an
     :class:`~cdmp.learned.observe.ImageChecker`) passes, found on a grid of cells
     ``spacing`` apart (see the module's docstring); its vertices only where it turns. None
     when the ends are refused, no path exists at this resolution, or none was found within
-    ``max_expand`` expanded cells."""
+    ``max_expand`` expanded cells. ``coarse``: the search steered by the coarse distance to
+    go (the module's docstring), else by the straight line alone (the reference); where
+    that distance says the goal is out of reach, there is no path (None at once). ``quick``
+    > 0 (with ``coarse``): a quick try, at most ``quick`` times the coarse distance to go
+    (in cells) expanded, at least :data:`QUICK_MIN_CELLS`."""
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     if not checker.states_valid(np.stack([start, goal])).all():
         return None
@@ -170,13 +269,44 @@ def grid_plan(
     dst, _ = near(goal)
     if not len(src) or not len(dst):
         return None
-    cells, _ = astar_nb(checker.grid, lo, hi, checker.radius + checker.margin,
-                        checker.radius, org, h, n0, n1, src, src_cost, dst, goal,
-                        max_expand)  # fmt: skip
+    thresh = checker.radius + checker.margin
+    togo, side = np.zeros((0, 0)), 0.0
+    if coarse:
+        side = min(float(np.max(hi - lo)) / COARSE_CELLS, 0.5 * thresh)
+        m0, m1 = (int(math.ceil((hi[d] - lo[d]) / side)) for d in (0, 1))
+        togo = coarse_to_go_nb(checker.grid, lo, hi, thresh, checker.radius, org, side, m0,
+                               m1, goal)  # fmt: skip
+        ij = np.minimum(((start - org) / side).astype(np.int64), [m0 - 1, m1 - 1])
+        ahead = float(togo[max(0, ij[0]), max(0, ij[1])])
+        if not np.isfinite(ahead):
+            return None  # the relaxation has no way: neither has the check
+        if quick > 0:
+            max_expand = min(max_expand, max(QUICK_MIN_CELLS, int(quick * ahead / h)))
+    big = 10.0 * float(np.sum(hi - lo))  # more than any path over the grid's cells
+    cells, _ = astar_nb(checker.grid, lo, hi, thresh, checker.radius, org, h, n0, n1, src,
+                        src_cost, dst, goal, max_expand, togo, side, big)  # fmt: skip
     if not len(cells):
         return None
     centres = org + (np.c_[cells // n1, cells % n1] + 0.5) * h
     return _straight(np.vstack([start, centres, goal]))
+
+
+def pull_string(path: np.ndarray, checker, window: int = 16) -> np.ndarray:
+    """``path (M, 2)`` (valid under ``checker``) with its corners cut: from each vertex kept,
+    straight to the farthest of the next ``window`` vertices that ``checker``'s motion test
+    passes (one batched call per vertex kept), the ends kept -> ``(M', 2)``, ``M' <= M``,
+    every motion of it passed by that test. A grid path's hundreds of short steps become a
+    few straight motions, for OMPL's shortcut (a call into Python per motion) to take in
+    milliseconds."""
+    path = np.asarray(path, dtype=np.float64)
+    out, i = [0], 0
+    while i < len(path) - 1:
+        ahead = np.arange(i + 1, min(len(path), i + 1 + window))
+        ok = checker.motions_valid(np.repeat(path[i][None], len(ahead), 0), path[ahead])
+        ok[0] = True  # the path's own motion (passed before)
+        i = int(ahead[np.nonzero(ok)[0][-1]])
+        out.append(i)
+    return path[out]
 
 
 def looks(checker, most: int, t_end: float = math.inf):
@@ -195,6 +325,9 @@ def looks(checker, most: int, t_end: float = math.inf):
 # the arrays of a finer look's grid take time to make too); a finer image visits more
 # pixels per cell: the rate scales with its pixel
 EXPAND_RATE_256 = 1.5e6
+# the share of the time left that the last look's search leaves to what follows it (the
+# path's corners cut, shortcut, spread and checked: about 0.05 s of 0.45 on a 1,024 look)
+FINISH_SHARE = 0.15
 
 
 def grid_fallback(
@@ -204,14 +337,20 @@ def grid_fallback(
     all, each on cells half its pixel apart) until one finds a path or ``time.perf_counter()``
     passes ``t_end`` (each search stops after the cells the time left allows at
     :data:`EXPAND_RATE_256`) -> ``(path (M, 2) or None, the checker it passes, the look's
-    image size, 0 if none)``."""
-    for look in looks(checker, max_looks, t_end):
+    image size, 0 if none)``. Every look but the last is a quick try (``grid_plan(quick=)``):
+    a finer look's smaller margin opens what a coarser one's closes, so the time a coarser
+    look's whole search would take (where it has no way, every cell it reaches) goes to the
+    last look, which searches as long as time is left."""
+    for n, look in enumerate(looks(checker, max_looks, t_end)):
         left = t_end - time.perf_counter()
         if left <= 0:
             break
         size = look.grid.shape[0]
-        cells = int(left * EXPAND_RATE_256 * 256 / size) + 1
-        path = grid_plan(look, start, goal, 0.5 * look.pixel, cells)
+        last = n + 1 == max_looks or getattr(look, "finer", None) is None
+        # the last look leaves a share of the time for what the caller does with its path
+        cells = int(left * (1 - FINISH_SHARE * last) * EXPAND_RATE_256 * 256 / size) + 1
+        path = grid_plan(look, start, goal, 0.5 * look.pixel, cells,
+                         quick=0.0 if last else QUICK_TIMES)  # fmt: skip
         if path is not None:
             return path, look, size
     return None, checker, 0

@@ -261,21 +261,28 @@ class TruthChecker:
 def sampled_motions_valid(states_valid, qa, qb, step: float, dim: int, metric: str) -> np.ndarray:
     """Straight motions ``qa[i] -> qb[i]`` ``(N, dim)`` checked by a batched ``states_valid``
     at states no more than ``step`` apart, measured by ``metric`` (``"l2"`` or ``"max"``:
-    the largest coordinate step) -> ``(N,)`` bool."""
+    the largest coordinate step) -> ``(N,)`` bool. Each motion is sampled at its own count,
+    ``max(2, ceil(length / step) + 1)`` evenly spaced states from end to end (not at the
+    batch's longest motion's: a grid search's path of hundreds of short motions and one
+    long one was sampled hundreds of times too often), all in one call."""
     qa = np.asarray(qa, dtype=np.float64).reshape(-1, dim)
     qb = np.asarray(qb, dtype=np.float64).reshape(-1, dim)
+    if not len(qa):
+        return np.ones(0, dtype=bool)
     d = np.linalg.norm(qb - qa, axis=1) if metric == "l2" else np.abs(qb - qa).max(axis=1)
-    n = max(2, int(np.ceil(d.max(initial=0) / step)) + 1)
-    s = np.linspace(0, 1, n)
-    pts = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]
-    return states_valid(pts.reshape(-1, dim)).reshape(len(qa), n).all(axis=1)
+    n = np.maximum(2, np.ceil(d / step).astype(np.int64) + 1)
+    first = np.cumsum(n) - n  # each motion's first sample
+    which = np.repeat(np.arange(len(qa)), n)
+    t = (np.arange(int(n.sum())) - first[which]) / (n[which] - 1)
+    pts = qa[which] + t[:, None] * (qb - qa)[which]
+    return np.logical_and.reduceat(states_valid(pts), first)
 
 
 def violations_many(checker, trajs: np.ndarray) -> np.ndarray:
     """:func:`violations` of many plans at once, ``trajs (M, H, D)`` -> ``(M, H)`` bool: one
     batched call per check instead of one per plan, the same answer as plan by plan (a
-    sampled motion check samples each plan's motions as finely as that plan's longest
-    motion needs, as :func:`violations` does)."""
+    sampled motion check samples each motion at its own count, as :func:`violations`
+    does)."""
     trajs = np.asarray(trajs, dtype=np.float64)
     m, h, dim = trajs.shape
     if h >= 2 and hasattr(checker, "paths_valid"):  # its motions check their ends
@@ -288,16 +295,11 @@ def violations_many(checker, trajs: np.ndarray) -> np.ndarray:
     if h < 2:
         return bad
     qa, qb = trajs[:, :-1], trajs[:, 1:]
-    if hasattr(checker, "motion_sampling"):
+    if hasattr(checker, "motion_sampling"):  # each motion at its own count, in one call
         step, metric = checker.motion_sampling()
-        d = np.linalg.norm(qb - qa, axis=2) if metric == "l2" else np.abs(qb - qa).max(axis=2)
-        n = np.maximum(2, np.ceil(d.max(axis=1) / step).astype(int) + 1)  # per plan
-        ok = np.empty((m, h - 1), dtype=bool)
-        for k in np.unique(n):  # one call per sample count: the plans that need k samples
-            rows = np.nonzero(n == k)[0]
-            a, b = qa[rows].reshape(-1, dim), qb[rows].reshape(-1, dim)
-            valid = sampled_motions_valid(checker.states_valid, a, b, step, dim, metric)
-            ok[rows] = valid.reshape(len(rows), h - 1)
+        a, b = qa.reshape(-1, dim), qb.reshape(-1, dim)
+        ok = sampled_motions_valid(checker.states_valid, a, b, step, dim, metric)
+        ok = ok.reshape(m, h - 1)
     else:
         ok = checker.motions_valid(qa.reshape(-1, dim), qb.reshape(-1, dim)).reshape(m, h - 1)
     bad[:, :-1] |= ~ok
