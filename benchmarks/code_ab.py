@@ -23,9 +23,10 @@ import subprocess
 import sys
 
 
-def serve(problems: str, planner: str, limit: float) -> None:
+def serve(problems: str, planner: str, limit: float, checkpoint: str = "") -> None:
     """The worker: reads a problem index per line on stdin, writes its scored row as one
-    JSON line (``ready`` once warmed up)."""
+    JSON line (``ready`` once warmed up). ``checkpoint``: the learned planners' ("": the
+    bundled default)."""
     import dataclasses
 
     from cdmp.evaluation.bench import run_planner
@@ -36,7 +37,9 @@ def serve(problems: str, planner: str, limit: float) -> None:
 
     ps = load_problems(problems)
     robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
-    planner_ = make_planner(planner, PlannerOptions(time_limit=limit))
+    planner_ = make_planner(
+        planner, PlannerOptions(time_limit=limit, checkpoint=checkpoint or None)
+    )
     if hasattr(planner_, "prepare"):
         planner_.prepare(robot)
 
@@ -54,10 +57,11 @@ def serve(problems: str, planner: str, limit: float) -> None:
         print(json.dumps(row(int(line), seed=0), default=float), flush=True)
 
 
-def _start(name: str, src: str, problems: str, planner: str, limit: float):
+def _start(name: str, src: str, problems: str, planner: str, limit: float, checkpoint: str):
     env = dict(os.environ, PYTHONPATH=os.path.abspath(src))
     p = subprocess.Popen(
-        [sys.executable, os.path.abspath(__file__), "--serve", problems, planner, str(limit)],
+        [sys.executable, os.path.abspath(__file__), "--serve", problems, planner, str(limit),
+         checkpoint],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     if p.stdout.readline().strip() != "ready":
@@ -76,6 +80,7 @@ def main(argv=None) -> None:
     ap.add_argument("--num", type=int, default=None, help="the first N problems (all)")
     ap.add_argument("--planner", required=True, help="one or more, comma-separated")
     ap.add_argument("--time-limit", type=float, default=1.0)
+    ap.add_argument("--checkpoint", default="", help="the learned planners' (default: bundled)")
     ap.add_argument("--out", default=None, help="a JSON file of every version's rows")
     ap.add_argument("versions", nargs="+", help="NAME=SRC")
     a = ap.parse_args(argv)
@@ -89,7 +94,7 @@ def main(argv=None) -> None:
     n = n if a.num is None else min(n, a.num)
     out = {}
     for planner in a.planner.split(","):
-        workers = [(name, _start(name, src, a.problems, planner, a.time_limit))
+        workers = [(name, _start(name, src, a.problems, planner, a.time_limit, a.checkpoint))
                    for name, src in versions]  # fmt: skip
         rows: dict[str, list[dict]] = {name: [] for name, _ in workers}
         for k in range(n):
@@ -121,7 +126,7 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 5 and sys.argv[1] == "--serve":
-        serve(sys.argv[2], sys.argv[3], float(sys.argv[4]))
+    if len(sys.argv) == 6 and sys.argv[1] == "--serve":
+        serve(sys.argv[2], sys.argv[3], float(sys.argv[4]), sys.argv[5])
     else:
         main()
