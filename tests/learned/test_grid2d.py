@@ -231,3 +231,37 @@ def test_pulling_the_string_keeps_the_path_valid_and_its_ends():
     assert len(pulled) < len(path) and path_length(pulled) <= path_length(path) + 1e-12
     assert check.motions_valid(pulled[:-1], pulled[1:]).all()
     assert path_valid(robot.bind(p.obstacles), pulled)
+
+
+def test_the_far_bound_is_a_lower_bound_and_leaves_the_search_as_it_was():
+    """far_bound's value at a point's block never exceeds the check's estimate there less
+    its threshold (computed pixel by pixel, uncapped), on images of 256 and 1,024 pixels
+    (blocks of 1 and 4); and the search that settles far cells by it finds the same path,
+    cell for cell, as the one that visits each cell's pixels."""
+    from cdmp.learned.grid2d import far_bound
+    from cdmp.learned.observe import image_value_nb
+
+    robot = Disk2D(0.03)
+    g = np.random.default_rng(2)
+    found = 0
+    for size in (256, 1024):
+        p = _maze(7)
+        look = drawn_image_check(p, robot, size, 0.0051 * 256 / size, 0.002)
+        far, block = far_bound(look)
+        assert block == size // 256 and far.shape == (256, 256)
+        lo, hi = (np.asarray(b, np.float64) for b in look.bounds)
+        q = g.uniform(-1, 1, (4000, 2))
+        exact = np.array([image_value_nb(x, y, look.grid, lo, hi, look.radius + look.margin,
+                                         1e9) for x, y in q])  # fmt: skip
+        c = np.minimum(((q[:, 0] - lo[0]) / (2 / 256)).astype(int), 255)
+        r = np.minimum(((hi[1] - q[:, 1]) / (2 / 256)).astype(int), 255)
+        assert (far[r, c] <= exact + 1e-12).all()
+        assert (far[r, c] > 0.05).mean() > 0.3  # and it settles much of the open space
+        h = 0.5 * look.pixel
+        a = grid_plan(look, p.start, p.goal, h, far=False)
+        b = grid_plan(look, p.start, p.goal, h)
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, b)
+            found += 1
+    assert found

@@ -45,17 +45,54 @@ HEURISTIC_WEIGHT = 2.0
 
 
 @nb.njit(cache=True)
-def _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap) -> float:
+def _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap, far, block) -> float:
+    """:func:`image_clearance_nb` (capped at ``cap``) at cell ``k``'s centre; where ``far``
+    (:func:`far_bound`: a lower bound of the image's estimate less the threshold over each
+    block of ``block`` pixels) already clears ``cap`` there, the same value without visiting
+    a pixel."""
     i, j = k // n1, k % n1
-    return image_clearance_nb(org[0] + (i + 0.5) * h, org[1] + (j + 0.5) * h, grid, lo, hi,
-                              radius, thresh, cap)  # fmt: skip
+    x, y = org[0] + (i + 0.5) * h, org[1] + (j + 0.5) * h
+    if far.shape[0] > 0:
+        walls = min(x - lo[0], hi[0] - x, y - lo[1], hi[1] - y) - radius
+        if walls <= 0.0:
+            return walls
+        s = grid.shape[0]
+        c = min(far.shape[1] - 1, max(0, int((x - lo[0]) * s / ((hi[0] - lo[0]) * block))))
+        r = min(far.shape[0] - 1, max(0, int((hi[1] - y) * s / ((hi[1] - lo[1]) * block))))
+        if far[r, c] >= cap:
+            return min(walls, cap)
+    return image_clearance_nb(x, y, grid, lo, hi, radius, thresh, cap)
 
 
-# a quick try's fewest cells expanded (see grid_plan), and how many times the coarse
-# distance to go (in cells) it expands at most: a path the coarse field leads to is found
-# in a few times its length; where it is not, the next, finer look is tried first
-QUICK_MIN_CELLS = 20_000
-QUICK_TIMES = 40.0
+# the blocks of far_bound: at most this many a side (a 1,024-pixel look in blocks of 4)
+FAR_BLOCKS = 256
+
+
+def far_bound(checker) -> tuple[np.ndarray, int]:
+    """For the image check ``checker``: ``(far (B, B), block)``, the image in blocks of
+    ``block x block`` pixels (``B = S / block`` at most :data:`FAR_BLOCKS`), and for each block
+    a lower bound, anywhere in it, of the check's estimate less its threshold (before the
+    cap): the distance from the block's centre to the nearest occupied block's centre (an
+    exact distance transform, in numba), less what a point and an occupied pixel centre can
+    lie from their blocks' centres, plus the smallest offset, less ``radius + margin``."""
+    from cdmp.learned.cloud_kernels import _FAR, _edt_nb
+
+    grid = checker.grid
+    s = grid.shape[0]
+    block = max(1, s // FAR_BLOCKS)
+    b = s // block
+    occ = np.isfinite(grid[: b * block, : b * block]).reshape(b, block, b, block).any(axis=(1, 3))
+    if not occ.any() or b * block != s:
+        return np.zeros((0, 0)), block
+    d2 = np.where(occ.ravel(), 0.0, _FAR)
+    _edt_nb(d2, 1, b, b)
+    lo, hi = checker.bounds
+    px = float(np.max((np.asarray(hi) - np.asarray(lo)) / s))
+    slack = 0.5 * math.sqrt(2.0) * (2 * block - 1) * px
+    off = float(grid[np.isfinite(grid)].min())
+    far = np.sqrt(d2).reshape(b, b) * block * px - slack + off - (checker.radius + checker.margin)
+    return far, block
+
 
 # the coarse grid's cells per side (at most; finer where half the check's threshold is
 # smaller than the workspace over this)
@@ -138,7 +175,7 @@ def astar_nb(
     grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, thresh: float, radius: float,
     org: np.ndarray, h: float, n0: int, n1: int,
     src: np.ndarray, src_cost: np.ndarray, dst: np.ndarray, goal: np.ndarray,
-    max_expand: int, togo: np.ndarray, side: float, big: float,
+    max_expand: int, togo: np.ndarray, side: float, big: float, far: np.ndarray, block: int,
 ) -> tuple[np.ndarray, int]:  # fmt: skip
     """A* over the ``n0 x n1`` cells (centres ``org + (i + 0.5, j + 0.5) * h``) of the image
     check (``grid``, ``lo``, ``hi``: :class:`ImageChecker`'s, its bounds the workspace the
@@ -147,7 +184,9 @@ def astar_nb(
     ``max_expand`` cells -> ``(the cells of the path, first to last (``(0,)`` when none),
     the cells expanded)``. Values are computed when a cell is first reached. The estimate of
     the distance to go is the straight line's, or, with ``togo`` ``(m0, m1)`` (shape
-    ``(0, 0)``: none; cells of ``side``), the estimate of :func:`_to_go`."""
+    ``(0, 0)``: none; cells of ``side``), the estimate of :func:`_to_go`. ``far``, ``block``:
+    :func:`far_bound`'s (shape ``(0, 0)``: none), which settles the cells far from every
+    obstacle without visiting a pixel (the same values)."""
     ncell = n0 * n1
     cap = 2.0 * h
     val = np.full(ncell, np.nan)
@@ -180,7 +219,7 @@ def astar_nb(
             end = k
             break
         if np.isnan(val[k]):
-            val[k] = _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap)
+            val[k] = _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap, far, block)
         i, j = k // n1, k % n1
         for di in range(-1, 2):
             for dj in range(-1, 2):
@@ -193,7 +232,8 @@ def astar_nb(
                 if done[m]:
                     continue
                 if np.isnan(val[m]):
-                    val[m] = _cell_value(m, n1, org, h, grid, lo, hi, thresh, radius, cap)
+                    val[m] = _cell_value(m, n1, org, h, grid, lo, hi, thresh, radius, cap, far,
+                                         block)  # fmt: skip
                 step = diag if di != 0 and dj != 0 else h
                 if val[m] <= 0.0 or val[k] + val[m] <= step:
                     continue  # a refused cell, or an edge the clearances do not cover
@@ -232,7 +272,7 @@ def _straight(path: np.ndarray) -> np.ndarray:
 
 def grid_plan(
     checker, start: np.ndarray, goal: np.ndarray, spacing: float, max_expand: int = 1 << 40,
-    coarse: bool = True, quick: float = 0.0,
+    coarse: bool = True, far: bool = True,
 ) -> np.ndarray | None:  # fmt: skip
     """A path ``(M, 2)`` from ``start`` to ``goal`` that ``checker`` (an
     :class:`~cdmp.learned.observe.ImageChecker`) passes, found on a grid of cells
@@ -240,9 +280,9 @@ def grid_plan(
     when the ends are refused, no path exists at this resolution, or none was found within
     ``max_expand`` expanded cells. ``coarse``: the search steered by the coarse distance to
     go (the module's docstring), else by the straight line alone (the reference); where
-    that distance says the goal is out of reach, there is no path (None at once). ``quick``
-    > 0 (with ``coarse``): a quick try, at most ``quick`` times the coarse distance to go
-    (in cells) expanded, at least :data:`QUICK_MIN_CELLS`."""
+    that distance says the goal is out of reach, there is no path (None at once). ``far``:
+    the cells far from every obstacle settled by :func:`far_bound` (the same search, faster),
+    else each by its pixels (the reference)."""
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     if not checker.states_valid(np.stack([start, goal])).all():
         return None
@@ -280,11 +320,11 @@ def grid_plan(
         ahead = float(togo[max(0, ij[0]), max(0, ij[1])])
         if not np.isfinite(ahead):
             return None  # the relaxation has no way: neither has the check
-        if quick > 0:
-            max_expand = min(max_expand, max(QUICK_MIN_CELLS, int(quick * ahead / h)))
     big = 10.0 * float(np.sum(hi - lo))  # more than any path over the grid's cells
+    bound, block = far_bound(checker) if far else (np.zeros((0, 0)), 1)
     cells, _ = astar_nb(checker.grid, lo, hi, thresh, checker.radius, org, h, n0, n1, src,
-                        src_cost, dst, goal, max_expand, togo, side, big)  # fmt: skip
+                        src_cost, dst, goal, max_expand, togo, side, big, bound,
+                        block)  # fmt: skip
     if not len(cells):
         return None
     centres = org + (np.c_[cells // n1, cells % n1] + 0.5) * h
@@ -321,13 +361,15 @@ def looks(checker, most: int, t_end: float = math.inf):
         checker = finer()
 
 
-# cells expanded per second on a 256-pixel image (2 cores, measured 1.3-2.1 M/s; taken low:
-# the arrays of a finer look's grid take time to make too); a finer image visits more
-# pixels per cell: the rate scales with its pixel
-EXPAND_RATE_256 = 1.5e6
+# cells expanded per second, on any look (2 cores, measured 1.4 M/s on a 256-pixel image and
+# 1.9 M/s on 512 and 1,024 pixels, where far_bound settles most cells without visiting a
+# pixel; before it, a finer image's cell visited more pixels: 1.3-2.1 M/s at 256, 0.6 M/s at
+# 1,024; taken low)
+EXPAND_RATE = 1.2e6
 # the share of the time left that the last look's search leaves to what follows it (the
-# path's corners cut, shortcut, spread and checked: about 0.05 s of 0.45 on a 1,024 look)
-FINISH_SHARE = 0.15
+# path's corners cut, shortcut, spread and checked, and the search's own set-up: about 0.1 s
+# of 0.45 on a 1,024 look)
+FINISH_SHARE = 0.25
 
 
 def grid_fallback(
@@ -336,11 +378,8 @@ def grid_fallback(
     """:func:`grid_plan` on ``checker`` and then on its finer looks (at most ``max_looks`` in
     all, each on cells half its pixel apart) until one finds a path or ``time.perf_counter()``
     passes ``t_end`` (each search stops after the cells the time left allows at
-    :data:`EXPAND_RATE_256`) -> ``(path (M, 2) or None, the checker it passes, the look's
-    image size, 0 if none)``. Every look but the last is a quick try (``grid_plan(quick=)``):
-    a finer look's smaller margin opens what a coarser one's closes, so the time a coarser
-    look's whole search would take (where it has no way, every cell it reaches) goes to the
-    last look, which searches as long as time is left."""
+    :data:`EXPAND_RATE`) -> ``(path (M, 2) or None, the checker it passes, the look's
+    image size, 0 if none)``."""
     for n, look in enumerate(looks(checker, max_looks, t_end)):
         left = t_end - time.perf_counter()
         if left <= 0:
@@ -348,9 +387,8 @@ def grid_fallback(
         size = look.grid.shape[0]
         last = n + 1 == max_looks or getattr(look, "finer", None) is None
         # the last look leaves a share of the time for what the caller does with its path
-        cells = int(left * (1 - FINISH_SHARE * last) * EXPAND_RATE_256 * 256 / size) + 1
-        path = grid_plan(look, start, goal, 0.5 * look.pixel, cells,
-                         quick=0.0 if last else QUICK_TIMES)  # fmt: skip
+        cells = int(left * (1 - FINISH_SHARE * last) * EXPAND_RATE) + 1
+        path = grid_plan(look, start, goal, 0.5 * look.pixel, cells)
         if path is not None:
             return path, look, size
     return None, checker, 0
