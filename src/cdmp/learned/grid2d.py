@@ -87,11 +87,12 @@ def far_bound(checker) -> tuple[np.ndarray, int]:
     d2 = np.where(occ.ravel(), 0.0, _FAR)
     _edt_nb(d2, 1, b, b)
     lo, hi = checker.bounds
-    px = float(np.max((np.asarray(hi) - np.asarray(lo)) / s))
-    slack = 0.5 * math.sqrt(2.0) * (2 * block - 1) * px
+    pixel = (np.asarray(hi, np.float64) - np.asarray(lo, np.float64)) / s
+    # distances in blocks scaled by the shorter side of a pixel, the slack by the diagonal
+    slack = 0.5 * (2 * block - 1) * float(np.hypot(*pixel))
     off = float(grid[np.isfinite(grid)].min())
-    far = np.sqrt(d2).reshape(b, b) * block * px - slack + off - (checker.radius + checker.margin)
-    return far, block
+    dist = np.sqrt(d2).reshape(b, b) * block * float(pixel.min())
+    return dist - slack + off - (checker.radius + checker.margin), block
 
 
 # the coarse grid's cells per side (at most; finer where half the check's threshold is
