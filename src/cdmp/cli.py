@@ -196,6 +196,7 @@ SAMPLING_OPTIONS = (
     "repair_samples",
     "replan_rounds",
     "attempts",
+    "attempt_views",
     "observed_guidance",
     "check_margin",
     "check_image",
@@ -691,6 +692,15 @@ def _learned_options(s) -> None:
         default=None,
         help="fresh samples while the repaired plan still fails the observation check "
         "(default: the checkpoint's setting; planners without repair make one)",
+    )
+    g.add_argument(
+        "--attempt-views",
+        type=_on_off,
+        default=None,
+        metavar="on|off",
+        help="2D images on a square frame: each attempt after the first draws on the map "
+        "turned or mirrored by another of the frame's symmetries, the plan turned back "
+        "(default: the checkpoint's setting, off in the bundled ones)",
     )
     g.add_argument(
         "--guidance",

@@ -222,3 +222,53 @@ def test_the_bundled_panda_fallback_replans_with_lbkpiece():
     planner.prepare(Disk2D(0.03))
     assert planner.cascade_for("panda").sampling.fallback_planner == "lbkpiece"
     assert planner.cascade_for("disk2d").sampling.fallback_planner == "rrt-connect"
+
+
+def test_attempts_in_other_views_draw_on_the_turned_map_and_plan_in_the_map_as_drawn(
+    monkeypatch,
+):
+    """``attempt_views``: the first draw in the map as drawn, each later attempt with the
+    image, start and goal turned or mirrored by the next symmetry of VIEW_ORDER (the network
+    sees them so); the plan comes back in the map as drawn, from start to goal, and the
+    check's verdict is on it there. Off, every draw sees the map as drawn."""
+    from cdmp.cascade.model import Cascade
+    from cdmp.cascade.planner import VIEW_ORDER
+    from cdmp.learned.observe import observe, observed_checker, violations
+    from cdmp.learned.symmetry import D4
+    from cdmp.robots import make_robot
+
+    ps = _demo()
+    hard = ps.problems[-1]
+    robot = make_robot(ps.robot, ps.robot_params, ps.bounds)
+    starts = []
+    real = Cascade.plan_normalised
+
+    def spy(self, feats, s, g, *a, **k):
+        starts.append(s.detach().cpu().numpy().reshape(-1).copy())
+        return real(self, feats, s, g, *a, **k)
+
+    monkeypatch.setattr(Cascade, "plan_normalised", spy)
+    sampling = {"attempts": 3, "quick_top_candidates": 0, "repair_rounds": 0,
+                "replan_rounds": 0, "top_candidates": 4}  # fmt: skip
+    for views in (False, True):
+        starts.clear()
+        p = make_planner(
+            "cascade", PlannerOptions(math.inf, sampling={**sampling, "attempt_views": views})
+        )
+        p.prepare(robot)
+        starts.clear()  # the warm-up's draws left out
+        r = p.plan(hard, robot, np.random.default_rng(0))
+        assert r.record.attempts >= 2
+        s0 = starts[0]
+        for k, s in enumerate(starts[: r.record.attempts]):
+            turned = D4[VIEW_ORDER[k]] @ s0 if views else s0
+            np.testing.assert_allclose(s, turned, atol=1e-6)
+        np.testing.assert_allclose(r.trajectory[0], hard.start, atol=1e-9)
+        np.testing.assert_allclose(r.trajectory[-1], hard.goal, atol=1e-9)
+        # the check's verdict was on the plan in the map as drawn: the same check made
+        # again counts the same violations on it
+        c = p.cascade_for(robot.name)
+        obs = observe(hard, robot, c.cfg, np.random.default_rng(0))
+        sp = c.sampling
+        check = observed_checker(obs, robot, c.cfg, sp.check_margin, hard, sp.check_image)
+        assert int(violations(check, r.trajectory).sum()) == r.record.violations_after

@@ -149,6 +149,11 @@ class SamplingConfig:
     guidance_clearance: float = 0.03
     # fresh draws while the plan still fails the observation check (planners with repair)
     attempts: int = 1
+    # 2D images on a square frame: each attempt after the first draws in another of the
+    # frame's eight symmetries (the map turned or mirrored, start and goal with it, the plan
+    # turned back: the network sees another input, so draws another route; False: every
+    # attempt in the map as drawn)
+    attempt_views: bool = False
     # clearance the observation check asks for; on the check's own grid of a point-cloud
     # scene (check_spacing > 0), the true clearance kept: each sphere asks for what the
     # grid's cover needs on top (GridCover.margins), and motions are certified

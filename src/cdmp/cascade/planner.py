@@ -242,6 +242,11 @@ class CascadePlanner:
         # problems; the draws as set come after it only when none of its candidates passes
         quick = sp.quick_top_candidates
         quick = quick if self.variant.repair and top_n and 0 < quick < top_n else 0
+        # (an exact symmetry on a square frame only; not with a planner's own guide: it
+        # guides in the map as drawn)
+        span = np.subtract(c.cfg.upper, c.cfg.lower)
+        views = (sp.attempt_views and c.cfg.obs == "image" and c.cfg.state_dim == 2
+                 and bool(np.isclose(span[0], span[-1])) and self.guide is None)  # fmt: skip
         best_traj, best = None, None
         rec.attempts = 0
         for attempt in range(attempts + (quick > 0)):
@@ -249,9 +254,16 @@ class CascadePlanner:
                 rec.out_of_time = rec.out_of_time or "attempts"
                 break
             first = quick > 0 and attempt == 0
+            # the first draw (and the quick one) in the map as drawn, each later one in
+            # another symmetry of the frame
+            k = attempt - (quick > 0)
+            view = None
+            if views and k > 0:
+                with rec.stage("encode"):
+                    view = self._view(c, obs, s, g, VIEW_ORDER[k % len(VIEW_ORDER)], radius)
             traj, draw = self._draw(c, feats, s, g, gen, guide, quick if first else top_n,
                                     screen, checker, robot, problem, rec, learned, field,
-                                    mend=not first)  # fmt: skip
+                                    mend=not first, view=view)  # fmt: skip
             if best is None or draw.violations_after < best.violations_after:
                 best_traj, best = traj, draw
             rec.out_of_time = rec.out_of_time or draw.out_of_time  # the first step cut
@@ -285,6 +297,25 @@ class CascadePlanner:
             best_traj = plan_back(frame, best_traj, original)
         return PlanResult(best_traj, record=rec)
 
+    def _view(self, c: Cascade, obs: np.ndarray, s, g, element: int, radius: float) -> tuple:
+        """The network's inputs for a draw in symmetry ``element`` of the square frame
+        (:data:`cdmp.learned.symmetry.D4`): ``(element tensor (1,), features, start, goal,
+        guide)``, the image turned or mirrored (its pixels permuted), start and goal alike,
+        and the observed guidance made on that image."""
+        from cdmp.learned.symmetry import apply_images, apply_states
+
+        el = torch.tensor([element])
+        img = apply_images(torch.as_tensor(obs)[None], el)
+        feats = c.encode(img)
+        sv = apply_states(s, el.to(s.device))
+        gv = apply_states(g, el.to(g.device))
+        sp = c.sampling
+        guide = None
+        if sp.observed_guidance > 0 and not self.unguided:
+            guide = observed_guide(img[0].numpy(), c, radius, sp.guidance_clearance,
+                                   sp.observed_guidance)  # fmt: skip
+        return el, feats, sv, gv, guide
+
     @staticmethod
     def _certify(checker, cands: np.ndarray, scores: list) -> tuple[int, list]:
         """The best of ``cands (n, H, D)`` under ``checker`` itself, given ``scores`` (their
@@ -306,16 +337,31 @@ class CascadePlanner:
 
     def _draw(
         self, c, feats, s, g, gen, guide, top_n, screen, checker, robot, problem, rec, deadline,
-        field=None, mend=True,
+        field=None, mend=True, view=None,
     ):  # fmt: skip
         """One batch of candidates (refined against ``field()`` when given), the best of them
         repaired (unless ``mend`` is false, or the planner's variant repairs nothing):
         ``(trajectory (H, D), what this draw did)``; its ``violations_after``
         counts the violations left under the planner's check, its ``out_of_time`` the step
-        the deadline cut. Stage times go to ``rec``."""
+        the deadline cut. Stage times go to ``rec``. ``view`` (:meth:`_view`'s): the plans
+        drawn in that symmetry of the frame and turned back (repair and re-planning in the
+        map as drawn)."""
         sp = c.sampling
         n = sp.candidates
-        x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen, record=rec)
+        if view is None:
+            x = c.plan_normalised(feats, s, g, n, gen, guide, top_n=top_n, screen=screen,
+                                  record=rec)  # fmt: skip
+        else:
+            from cdmp.learned.symmetry import undo_states
+
+            el, fv, sv, gv, guide_v = view
+
+            def screen_v(coarse: torch.Tensor) -> np.ndarray:  # screened in the map as drawn
+                return screen(undo_states(coarse, el.expand(len(coarse)).to(coarse.device)))
+
+            x = c.plan_normalised(fv, sv, gv, n, gen, guide_v, top_n=top_n, screen=screen_v,
+                                  record=rec)  # fmt: skip
+            x = undo_states(x, el.expand(len(x)).to(x.device))
         # a check that certifies motions ranks the candidates by its sampled form (several
         # times cheaper; the robot's own collisions at the plans' states, where it can) and
         # certifies only those it picks (below)
@@ -455,6 +501,9 @@ def warm_up_problem(robot) -> Problem | None:
 # distance field's cost (on a 2-core CPU the Panda's field takes 0.15 s and 30 steps 0.35 s;
 # a disk's field and steps 24 ms together)
 REFINE_NEEDS = 2.0
+# the frame's symmetries (cdmp.learned.symmetry.D4) that attempt_views draws in, in turn:
+# the map as drawn, mirrored, turned half round, then the quarter turns
+VIEW_ORDER = (0, 4, 2, 1, 3, 5, 6, 7)
 FALLBACK_SHARE = 0.5  # of the time budget, kept for the classical fallback
 FALLBACK_CAP_S = 60.0  # the fallback's budget when the planner has none (time_limit inf)
 
