@@ -95,6 +95,20 @@ def far_bound(checker) -> tuple[np.ndarray, int]:
     return dist - slack + off - (checker.radius + checker.margin), block
 
 
+# a cell's 8 neighbours, in the order both searches visit them (ties in the heap break the
+# same way run to run)
+EIGHT = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+@nb.njit(cache=True, inline="always")
+def _neighbour(i: int, j: int, di: int, dj: int, n0: int, n1: int) -> int:
+    """The flat index of cell ``(i + di, j + dj)`` of an ``n0 x n1`` grid, -1 off it."""
+    ii, jj = i + di, j + dj
+    if ii < 0 or jj < 0 or ii >= n0 or jj >= n1:
+        return -1
+    return ii * n1 + jj
+
+
 # the coarse grid's cells per side (at most; finer where half the check's threshold is
 # smaller than the workspace over this)
 COARSE_CELLS = 128
@@ -146,28 +160,22 @@ def coarse_to_go_nb(
             continue
         done[k] = True
         i, j = k // m1, k % m1
-        for di in range(-1, 2):
-            for dj in range(-1, 2):
-                if di == 0 and dj == 0:
-                    continue
-                ii, jj = i + di, j + dj
-                if ii < 0 or jj < 0 or ii >= m0 or jj >= m1:
-                    continue
-                m = ii * m1 + jj
-                if done[m]:
-                    continue
-                if opened[m] == 0:
-                    x, y = org[0] + (ii + 0.5) * side, org[1] + (jj + 0.5) * side
-                    # clearance > -side, asked as a clearance > 0 of the threshold less side
-                    ok = image_clearance_nb(x, y, grid, lo, hi, radius - side, thresh - side,
-                                            side) > 0.0  # fmt: skip
-                    opened[m] = 1 if ok else 2
-                if opened[m] != 1:
-                    continue
-                c = d + (diag if di != 0 and dj != 0 else side)
-                if c < dist[m]:
-                    dist[m] = c
-                    heapq.heappush(heap, (c, m))
+        for di, dj in EIGHT:
+            m = _neighbour(i, j, di, dj, m0, m1)
+            if m < 0 or done[m]:
+                continue
+            if opened[m] == 0:
+                x, y = org[0] + (i + di + 0.5) * side, org[1] + (j + dj + 0.5) * side
+                # clearance > -side, asked as a clearance > 0 of the threshold less side
+                ok = image_clearance_nb(x, y, grid, lo, hi, radius - side, thresh - side,
+                                        side) > 0.0  # fmt: skip
+                opened[m] = 1 if ok else 2
+            if opened[m] != 1:
+                continue
+            c = d + (diag if di != 0 and dj != 0 else side)
+            if c < dist[m]:
+                dist[m] = c
+                heapq.heappush(heap, (c, m))
     return dist.reshape(m0, m1)
 
 
@@ -222,29 +230,23 @@ def astar_nb(
         if np.isnan(val[k]):
             val[k] = _cell_value(k, n1, org, h, grid, lo, hi, thresh, radius, cap, far, block)
         i, j = k // n1, k % n1
-        for di in range(-1, 2):
-            for dj in range(-1, 2):
-                if di == 0 and dj == 0:
-                    continue
-                ii, jj = i + di, j + dj
-                if ii < 0 or jj < 0 or ii >= n0 or jj >= n1:
-                    continue
-                m = ii * n1 + jj
-                if done[m]:
-                    continue
-                if np.isnan(val[m]):
-                    val[m] = _cell_value(m, n1, org, h, grid, lo, hi, thresh, radius, cap, far,
-                                         block)  # fmt: skip
-                step = diag if di != 0 and dj != 0 else h
-                if val[m] <= 0.0 or val[k] + val[m] <= step:
-                    continue  # a refused cell, or an edge the clearances do not cover
-                c = cost[k] + step
-                if c < cost[m]:
-                    cost[m] = c
-                    parent[m] = k
-                    est = _to_go(org[0] + (ii + 0.5) * h, org[1] + (jj + 0.5) * h, goal,
-                                 org, togo, side, big)  # fmt: skip
-                    heapq.heappush(heap, (c + HEURISTIC_WEIGHT * est, m))
+        for di, dj in EIGHT:
+            m = _neighbour(i, j, di, dj, n0, n1)
+            if m < 0 or done[m]:
+                continue
+            if np.isnan(val[m]):
+                val[m] = _cell_value(m, n1, org, h, grid, lo, hi, thresh, radius, cap, far,
+                                     block)  # fmt: skip
+            step = diag if di != 0 and dj != 0 else h
+            if val[m] <= 0.0 or val[k] + val[m] <= step:
+                continue  # a refused cell, or an edge the clearances do not cover
+            c = cost[k] + step
+            if c < cost[m]:
+                cost[m] = c
+                parent[m] = k
+                est = _to_go(org[0] + (i + di + 0.5) * h, org[1] + (j + dj + 0.5) * h, goal,
+                             org, togo, side, big)  # fmt: skip
+                heapq.heappush(heap, (c + HEURISTIC_WEIGHT * est, m))
     if end < 0:
         return np.zeros(0, dtype=np.int64), expanded
     n = 1
